@@ -1,0 +1,60 @@
+"""ccdt_jax: a JAX batch simulator for resilient output containment under composite attacks.
+
+The scheme is Cui et al., "Resilient Output Containment Control of Heterogeneous
+Multiagent Systems Against Composite Attacks: A Digital Twin Approach". Data flows
+one way: scenario → synthesis (numpy/scipy) → params → solve (diffrax) → metrics.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+# Errors
+from ._errors import ScenarioError as ScenarioError, SolveError as SolveError
+
+# Scenarios: the problem data, TOML in and out, the paper's two examples
+from ._scenario import (
+    BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
+    DoSSchedule as DoSSchedule,
+    Follower as Follower,
+    Gains as Gains,
+    Graph as Graph,
+    InitialConditions as InitialConditions,
+    Leaders as Leaders,
+    PeriodicDoS as PeriodicDoS,
+    RampAttack as RampAttack,
+    Scenario as Scenario,
+    SimulationSettings as SimulationSettings,
+    apply_overrides as apply_overrides,
+    load_scenario as load_scenario,
+    scenario_from_dict as scenario_from_dict,
+    scenario_to_dict as scenario_to_dict,
+    scenario_to_toml as scenario_to_toml,
+)
+
+# Design synthesis (set-up, numpy/scipy): graph matrices, CARE, G, bounds
+from ._design import (
+    Design as Design,
+    FollowerDesign as FollowerDesign,
+    StableLeaderWarning as StableLeaderWarning,
+    check_assumptions as check_assumptions,
+    synthesize as synthesize,
+)
+
+# The closed loop: params and state as equinox Modules, the pure vector field
+from ._dynamics import (
+    ClosedLoopParams as ClosedLoopParams,
+    ClosedLoopState as ClosedLoopState,
+    FollowerGroup as FollowerGroup,
+    FollowerGroupState as FollowerGroupState,
+    build_initial_state as build_initial_state,
+    build_params as build_params,
+    under_attack as under_attack,
+    vector_field as vector_field,
+)
+
+# Solving, observing, measuring
+from ._simulate import solve as solve
+from ._outputs import Observation as Observation, observe as observe
+from ._metrics import RunMetrics as RunMetrics, run_metrics as run_metrics
+from ._run import RunResult as RunResult, run as run

@@ -1,0 +1,184 @@
+"""Design synthesis: everything the paper computes before the closed loop runs.
+
+numpy/scipy only, run once per scenario; the results are handed to the jitted
+vector field as arrays. Equation labels refer to the paper's LaTeX source.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from .._errors import ScenarioError
+from .._scenario import Follower, Scenario
+from ._assumptions import check_assumptions
+from ._graph import containment_weights, laplacian, psi_bar, psi_matrices, theta_omega
+
+
+@dataclass(frozen=True)
+class FollowerDesign:
+    """Per-follower synthesis results.
+
+    - `P`, `K`: the CARE solution of EQ 64 and K_i = −R_i⁻¹B_iᵀP_i (EQ0968), or the override.
+    - `M`, `N`: M_i = [[A_i, B_i], [C_i, 0]] and N_i = [[I, 0], [0, 0]] of EQ48.
+    - `Phi`: Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i (EQ52).
+    - `Pi`, `Gamma`: the exact solution of the regulator equations (EQ10).
+    - `error_bound`: ē_i = d̄‖C_i‖/σ_min(P_iB_i) (end of Theorem 4's proof).
+    - `epsilon_bound`: ε̄_i = d̄/σ_min(P_iB_i).
+    - `mu3_lower_bound`: σ_max(S)/λ_min(Φ_iᵀΦ_i) (Theorem 3).
+    """
+
+    P: np.ndarray
+    K: np.ndarray
+    K_source: str
+    M: np.ndarray
+    N: np.ndarray
+    Phi: np.ndarray
+    Pi: np.ndarray
+    Gamma: np.ndarray
+    error_bound: float
+    epsilon_bound: float
+    mu3_lower_bound: float
+
+
+@dataclass(frozen=True)
+class Design:
+    """The synthesized design of one scenario.
+
+    - `laplacian`, `psi` (M, N, N), `psi_bar`, `theta`, `omega`: graph matrices.
+    - `containment_weights`: W = Ψ̄_L⁻¹ [g_ik]; follower i's target is Σ_k W_ik y_k.
+    - `P2_bar`: the solution of Theorem 2's Riccati equality for the chosen α̃1.
+    - `G_theorem`: μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2); `G` is the gain actually used
+      (`G_source` is "theorem" or "override").
+    - `mu1_lower_bound`: σ_max(S)/(λ_min(ΩΘ⁻¹)(1 − 1/τ_a)) (Theorem 1), with `tau_a`.
+    - `dbar`: d̄ of Assumption 5.
+    - `followers`: one :class:`FollowerDesign` per follower.
+    """
+
+    laplacian: np.ndarray
+    psi: np.ndarray
+    psi_bar: np.ndarray
+    theta: np.ndarray
+    omega: np.ndarray
+    containment_weights: np.ndarray
+    P2_bar: np.ndarray
+    G_theorem: np.ndarray
+    G: np.ndarray
+    G_source: str
+    lambda_min_omega_theta_inv: float
+    lambda_max_omega_inv_theta: float
+    tau_a: float
+    mu1_lower_bound: float
+    dbar: float
+    followers: tuple[FollowerDesign, ...]
+
+    @property
+    def error_bounds(self) -> np.ndarray:
+        return np.array([f.error_bound for f in self.followers])
+
+    @property
+    def epsilon_bounds(self) -> np.ndarray:
+        return np.array([f.epsilon_bound for f in self.followers])
+
+    @property
+    def mu3_lower_bounds(self) -> np.ndarray:
+        return np.array([f.mu3_lower_bound for f in self.followers])
+
+
+def care_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
+    """P solving AᵀP + PA + Q − PBR⁻¹BᵀP = 0 (EQ 64), and K = −R⁻¹BᵀP (EQ0968)."""
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    P = 0.5 * (P + P.T)
+    return P, -np.linalg.solve(R, B.T @ P)
+
+
+def estimator_riccati(S: np.ndarray, mu2: float, alpha1_tilde: float) -> np.ndarray:
+    """P̄2 > 0 with P̄2 S + SᵀP̄2 − μ2² P̄2² + α̃1 P̄2 = 0 (Theorem 2).
+
+    With Â = S + (α̃1/2) I the equality reads P̄2Â + ÂᵀP̄2 − μ2²P̄2² = 0; multiplying by
+    P̄2⁻¹ on both sides gives the Lyapunov equation ÂY + YÂᵀ = μ2² I for Y = P̄2⁻¹,
+    which has a positive definite solution exactly when −Â is Hurwitz.
+    """
+    q = S.shape[0]
+    A_hat = S + 0.5 * alpha1_tilde * np.eye(q)
+    if np.any(np.linalg.eigvals(A_hat).real <= 0):
+        raise ScenarioError(
+            "Theorem 2's Riccati equality has no positive definite solution: S + (α̃1/2)I "
+            f"has an eigenvalue with real part <= 0 for gains.alpha1_tilde = {alpha1_tilde}; "
+            "raise alpha1_tilde"
+        )
+    Y = scipy.linalg.solve_continuous_lyapunov(A_hat, mu2**2 * np.eye(q))
+    P2 = np.linalg.inv(0.5 * (Y + Y.T))
+    return 0.5 * (P2 + P2.T)
+
+
+def regulator_matrices(f: Follower, S: np.ndarray):
+    """M_i, N_i and Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i of EQ48/EQ52."""
+    n, m, p, q = f.state_size, f.input_size, f.C.shape[0], S.shape[0]
+    M = np.block([[f.A, f.B], [f.C, np.zeros((p, m))]])
+    N = np.zeros((n + p, n + m))
+    N[:n, :n] = np.eye(n)
+    Phi = np.kron(np.eye(q), M) - np.kron(S.T, N)
+    return M, N, Phi
+
+
+def _follower_design(f: Follower, S: np.ndarray, R: np.ndarray, dbar: float) -> FollowerDesign:
+    n, m, p, q = f.state_size, f.input_size, R.shape[0], S.shape[0]
+    P, K = care_gain(f.A, f.B, f.state_weight, f.input_weight)
+    K_source = "care"
+    if f.K is not None:
+        K, K_source = f.K, "override"
+    M, N, Phi = regulator_matrices(f, S)
+    R_star = np.vstack([np.zeros((n, q)), R])
+    delta, *_ = np.linalg.lstsq(Phi, R_star.reshape(-1, order="F"), rcond=None)
+    Y = delta.reshape((n + m, q), order="F")
+    sigma_pb = np.linalg.svd(P @ f.B, compute_uv=False).min()
+    eps_bound = dbar / sigma_pb if sigma_pb > 0 else math.inf
+    lam_phi = np.linalg.eigvalsh(Phi.T @ Phi).min()
+    sigma_s = np.linalg.svd(S, compute_uv=False).max()
+    mu3_bound = sigma_s / lam_phi if lam_phi > 1e-12 else math.inf
+    return FollowerDesign(
+        P=P, K=K, K_source=K_source, M=M, N=N, Phi=Phi, Pi=Y[:n], Gamma=Y[n:],
+        error_bound=eps_bound * np.linalg.norm(f.C, 2), epsilon_bound=eps_bound,
+        mu3_lower_bound=mu3_bound,
+    )
+
+
+def synthesize(scenario: Scenario) -> Design:
+    """Check the assumptions, then compute every set-up quantity of the paper's design.
+
+    **Returns:** a :class:`Design`.
+
+    **Raises:** :class:`ScenarioError` naming the follower, leader or field at fault.
+    """
+    check_assumptions(scenario)
+    adj, pin = scenario.graph.adjacency, scenario.graph.pinning
+    S, R = scenario.leaders.S, scenario.leaders.R
+    gains = scenario.gains
+    L = laplacian(adj)
+    psi = psi_matrices(adj, pin)
+    pbar = psi_bar(adj, pin)
+    theta, omega = theta_omega(pbar)
+    inv_sqrt_theta = np.diag(1.0 / np.sqrt(np.diag(theta)))
+    # ΩΘ⁻¹ and Ω⁻¹Θ are similar to symmetric matrices, so their spectra are real.
+    lam_min = float(np.linalg.eigvalsh(inv_sqrt_theta @ omega @ inv_sqrt_theta).min())
+    lam_max_inv = float(np.real(np.linalg.eigvals(np.linalg.solve(omega, theta))).max())
+    tau_a = scenario.dos.asymptotic_tau_a
+    sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
+    denominator = lam_min * (1.0 - 1.0 / tau_a)
+    mu1_bound = sigma_s / denominator if denominator > 0 else math.inf
+    P2 = estimator_riccati(S, gains.mu2, gains.alpha1_tilde)
+    G_theorem = gains.mu2 * lam_max_inv * P2
+    G, G_source = (G_theorem, "theorem") if gains.G is None else (gains.G, "override")
+    dbar = scenario.dbar
+    followers = tuple(_follower_design(f, S, R, dbar) for f in scenario.followers)
+    return Design(
+        laplacian=L, psi=psi, psi_bar=pbar, theta=theta, omega=omega,
+        containment_weights=containment_weights(adj, pin), P2_bar=P2, G_theorem=G_theorem,
+        G=G, G_source=G_source, lambda_min_omega_theta_inv=lam_min,
+        lambda_max_omega_inv_theta=lam_max_inv, tau_a=tau_a, mu1_lower_bound=mu1_bound,
+        dbar=dbar, followers=followers,
+    )

@@ -1,0 +1,69 @@
+"""Scalar summaries of a trajectory: measured ultimate bounds, settling, effort.
+
+jax.numpy throughout, so the same functions run on one trajectory or under vmap.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._custom_types import Array, Float, Scalar
+from ._outputs import Observation
+
+
+def nan_norm(x: Float[Array, "... k"], axis=-1):
+    """Euclidean norm over `axis`, ignoring NaN padding."""
+    return jnp.sqrt(jnp.nansum(x**2, axis=axis))
+
+
+def tail_max(values: Float[Array, "T ..."], ts: Float[Array, " T"], tail_start: Scalar):
+    """max over the saved times t ≥ tail_start of `values`, per trailing entry."""
+    in_tail = (ts >= tail_start).reshape((-1,) + (1,) * (values.ndim - 1))
+    return jnp.max(jnp.where(in_tail, values, -jnp.inf), axis=0)
+
+
+def settling_time(norms: Float[Array, " T"], ts: Float[Array, " T"], tolerance: Scalar):
+    """The first saved time after which `norms` stays at or below `tolerance`.
+
+    ts[0] if it never exceeds it; +inf if it is still above at the last saved time.
+    """
+    above = norms > tolerance
+    index = jnp.arange(ts.shape[0])
+    last_above = jnp.max(jnp.where(above, index, -1))
+    return jnp.where(
+        last_above < 0, ts[0],
+        jnp.where(last_above >= ts.shape[0] - 1, jnp.inf,
+                  ts[jnp.minimum(last_above + 1, ts.shape[0] - 1)]),
+    )
+
+
+class RunMetrics(eqx.Module):
+    """Per-run summaries.
+
+    - `measured_ultimate_bound`: max_{t in tail} ‖e_i(t)‖, per follower.
+    - `epsilon_measured_bound`: max_{t in tail} ‖ε_i(t)‖, per follower.
+    - `max_containment_error`: max over the whole horizon of ‖e_i(t)‖, per follower.
+    - `leader_model_settling_time`: when ‖Υ̃‖ (all followers) stays below the tolerance.
+    - `control_effort`: ∫‖u_i‖² dt over the horizon, per follower.
+    """
+
+    measured_ultimate_bound: Float[Array, " N"]
+    epsilon_measured_bound: Float[Array, " N"]
+    max_containment_error: Float[Array, " N"]
+    leader_model_settling_time: Scalar
+    control_effort: Float[Array, " N"]
+
+
+def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetrics:
+    """:class:`RunMetrics` of one trajectory of observations (time on axis 0)."""
+    e_norm = nan_norm(obs.containment_error)
+    eps_norm = nan_norm(obs.tracking_error)
+    upsilon_norm = jnp.sqrt(jnp.sum(obs.leader_model_error**2, axis=(1, 2, 3)))
+    return RunMetrics(
+        measured_ultimate_bound=tail_max(e_norm, ts, tail_start),
+        epsilon_measured_bound=tail_max(eps_norm, ts, tail_start),
+        max_containment_error=jnp.max(e_norm, axis=0),
+        leader_model_settling_time=settling_time(upsilon_norm, ts, settling_tolerance),
+        control_effort=obs.control_energy[-1],
+    )

@@ -1,0 +1,101 @@
+"""Derived signals at the saved times: outputs, errors, control inputs, DoS mask.
+
+Pure functions of (t, state, params), vmapped over time; heterogeneous follower
+sizes are padded with NaN to the largest n_i and m_i.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._custom_types import Array, Float, Scalar
+from ._dynamics import ClosedLoopParams, ClosedLoopState, control_signals, under_attack
+
+
+class Observation(eqx.Module):
+    """What the paper plots, for every follower, at one time (or stacked over time).
+
+    - `output`: y_i = C_i x_i; `leader_output`: y_k = R x_k.
+    - `containment_error`: e_i of EQ13.
+    - `tracking_error`: ε_i of EQ58 (padded to max n_i).
+    - `leader_model_error`: Υ̃_i = Υ̂_i − Υ (TL modelling error).
+    - `state_estimation_error`: ζ̃_i = ζ_i − Σ_k W_ik x_k (TL estimation error).
+    - `regulator_error`: Δ̃_i = Ŷ_i − Y_i against the exact solution of EQ10 (padded).
+    - `adaptive_gain` ρ̂_i, `compensation` χ̂_i, `control_input` u_i, `attack` χ_i.
+    - `plant_state`: x_i (padded); `control_energy`: ∫₀ᵗ‖u_i‖²; `under_attack`: the DoS mask.
+    """
+
+    output: Float[Array, "N p"]
+    leader_output: Float[Array, "M p"]
+    containment_error: Float[Array, "N p"]
+    tracking_error: Float[Array, "N n_max"]
+    leader_model_error: Float[Array, "N p+q q"]
+    state_estimation_error: Float[Array, "N q"]
+    regulator_error: Float[Array, "N nm_max q"]
+    adaptive_gain: Float[Array, " N"]
+    compensation: Float[Array, "N m_max"]
+    control_input: Float[Array, "N m_max"]
+    attack: Float[Array, "N m_max"]
+    plant_state: Float[Array, "N n_max"]
+    control_energy: Float[Array, " N"]
+    under_attack: Scalar
+
+
+def _padded(N, width, dtype=None):
+    return jnp.full((N, width), jnp.nan, dtype=dtype)
+
+
+def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Observation:
+    """The :class:`Observation` at time t."""
+    N = params.n_followers
+    p, q = params.R.shape
+    n_max = max(g.state_size for g in params.groups)
+    m_max = max(g.input_size for g in params.groups)
+    upsilon = jnp.concatenate([params.S, params.R], axis=0)
+    leader_output = state.leader_states @ params.R.T
+    target_state = params.containment_weights @ state.leader_states
+    target_output = params.containment_weights @ leader_output
+
+    output = jnp.zeros((N, p))
+    tracking, plant = _padded(N, n_max), _padded(N, n_max)
+    compensation, control, attack = _padded(N, m_max), _padded(N, m_max), _padded(N, m_max)
+    regulator = jnp.full((N, n_max + m_max, q), jnp.nan)
+    rho, energy = jnp.zeros(N), jnp.zeros(N)
+    for group, gs in zip(params.groups, state.groups):
+        idx, n, m = group.index, group.state_size, group.input_size
+        sig = control_signals(t, group, gs, state.state_estimate[idx], params.omega)
+        output = output.at[idx].set(jnp.einsum("gpn,gn->gp", group.C, gs.plant_state))
+        tracking = tracking.at[idx, :n].set(sig.tracking_error)
+        plant = plant.at[idx, :n].set(gs.plant_state)
+        compensation = compensation.at[idx, :m].set(sig.compensation)
+        control = control.at[idx, :m].set(sig.control_input)
+        attack = attack.at[idx, :m].set(sig.attack)
+        regulator = regulator.at[idx, : n + m].set(
+            gs.regulator_solution_estimate - group.regulator_solution
+        )
+        rho = rho.at[idx].set(gs.adaptive_gain)
+        energy = energy.at[idx].set(gs.control_energy)
+    return Observation(
+        output=output,
+        leader_output=leader_output,
+        containment_error=output - target_output,
+        tracking_error=tracking,
+        leader_model_error=state.leader_model_estimate - upsilon,
+        state_estimation_error=state.state_estimate - target_state,
+        regulator_error=regulator,
+        adaptive_gain=rho,
+        compensation=compensation,
+        control_input=control,
+        attack=attack,
+        plant_state=plant,
+        control_energy=energy,
+        under_attack=under_attack(t, params.dos_switch_times),
+    )
+
+
+@eqx.filter_jit
+def observe_trajectory(ts, states: ClosedLoopState, params: ClosedLoopParams) -> Observation:
+    """:func:`observe` at every saved time (the leading axis of `states`)."""
+    return jax.vmap(observe, in_axes=(0, 0, None))(ts, states, params)

@@ -1,0 +1,169 @@
+"""A single run, end to end: scenario → synthesis → params → solve → metrics.
+
+Data flows one way; this driver composes the pieces and owns no physics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import diffrax
+import jax
+import numpy as np
+
+from ._design import Design, synthesize
+from ._dynamics import ClosedLoopParams, ClosedLoopState, build_initial_state, build_params
+from ._errors import SolveError
+from ._metrics import RunMetrics, run_metrics
+from ._outputs import Observation, observe_trajectory
+from ._scenario import Scenario
+from ._simulate import solve
+
+
+@dataclass
+class RunResult:
+    """Everything one run produced, on the host, as numpy.
+
+    - `status`: "ok", "max_steps_reached", "diverged" or the solver's failure message.
+    - `ts`, `observation`: the saved times and the :class:`Observation` stacked over them.
+    - `metrics`: :class:`RunMetrics` as numpy arrays.
+    - `solver_stats`: step counts, wall and compile time.
+    """
+
+    scenario: Scenario
+    design: Design
+    seed: int
+    status: str
+    ts: np.ndarray
+    observation: Observation
+    metrics: RunMetrics
+    solver_stats: dict = field(default_factory=dict)
+    final_state: ClosedLoopState | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def summary(self) -> dict:
+        """The JSON summary printed by ``ccdt run --json``."""
+        return run_summary(self)
+
+    def to_dataset(self):
+        """The trajectories and metrics as an :class:`xarray.Dataset`."""
+        from ._results import run_dataset
+
+        return run_dataset(self)
+
+
+def _status(sol: diffrax.Solution, observation: Observation) -> str:
+    if sol.result == diffrax.RESULTS.max_steps_reached:
+        return "max_steps_reached"
+    if sol.result != diffrax.RESULTS.successful:
+        return "solver_failed: " + diffrax.RESULTS[sol.result]
+    finite = all(np.all(np.isfinite(np.asarray(leaf)))
+                 for leaf in jax.tree_util.tree_leaves(sol.ys))
+    return "ok" if finite else "diverged"
+
+
+def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = None,
+        check: bool = True) -> RunResult:
+    """Simulate one scenario and measure it.
+
+    **Arguments:**
+
+    - `scenario`: a validated :class:`Scenario`.
+    - `seed`: the seed of the initial-state draw (default: the scenario's).
+    - `design`: a precomputed :func:`synthesize` result (default: computed here).
+    - `check`: raise :class:`SolveError` if the solve did not finish cleanly. The error
+      carries the partial result as `error.result`, so nothing computed is lost.
+
+    **Returns:** a :class:`RunResult`.
+    """
+    design = design if design is not None else synthesize(scenario)
+    seed = scenario.initial.seed if seed is None else int(seed)
+    params: ClosedLoopParams = build_params(scenario, design)
+    y0 = build_initial_state(scenario, params, seed)
+    sim = scenario.simulation
+    ts = np.asarray(sim.output_times)
+
+    start = time.perf_counter()
+    compiled = solve.lower(params, y0, ts, sim.rtol, sim.atol, max_steps=sim.max_steps)
+    compiled = compiled.compile()
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    sol = compiled(params, y0, ts, sim.rtol, sim.atol, max_steps=sim.max_steps)
+    jax.block_until_ready(sol.ys)
+    solve_s = time.perf_counter() - start
+
+    observation = observe_trajectory(sol.ts, sol.ys, params)
+    metrics = run_metrics(sol.ts, observation, sim.tail_start, sim.settling_tolerance)
+    observation, metrics = jax.tree_util.tree_map(np.asarray, (observation, metrics))
+    status = _status(sol, observation)
+    stats = {
+        "num_steps": int(sol.stats["num_steps"]),
+        "num_accepted_steps": int(sol.stats["num_accepted_steps"]),
+        "num_rejected_steps": int(sol.stats["num_rejected_steps"]),
+        "max_steps": sim.max_steps,
+        "rtol": sim.rtol,
+        "atol": sim.atol,
+        "solver": "Tsit5 + PIDController, DoS switches as jump_ts",
+        "result": status,
+        "compile_s": compile_s,
+        "solve_s": solve_s,
+    }
+    result = RunResult(
+        scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
+        observation=observation, metrics=metrics, solver_stats=stats,
+        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), sol.ys),
+    )
+    if check and status != "ok":
+        reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
+        last = float(reached[-1]) if reached.size else float(ts[0])
+        hint = (f"raise simulation.max_steps (now {sim.max_steps})"
+                if status == "max_steps_reached" else "check the gains and the attack slopes")
+        error = SolveError(
+            f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
+            f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
+            f"{sim.t_final:.4g} s; {hint}"
+        )
+        error.result = result
+        raise error
+    return result
+
+
+def _floats(values) -> list:
+    return [float(v) for v in np.asarray(values).reshape(-1)]
+
+
+def run_summary(result: RunResult) -> dict:
+    """JSON-ready summary of a run (the keys of ``ccdt run --json``)."""
+    d, m, sim = result.design, result.metrics, result.scenario.simulation
+    return {
+        "scenario": result.scenario.name,
+        "seed": result.seed,
+        "status": result.status,
+        "t_final": sim.t_final,
+        "tail_window": [sim.tail_start, sim.t_final],
+        "measured_ultimate_bound": _floats(m.measured_ultimate_bound),
+        "theoretical_bound": _floats(d.error_bounds),
+        "epsilon_measured_bound": _floats(m.epsilon_measured_bound),
+        "epsilon_theoretical_bound": _floats(d.epsilon_bounds),
+        "max_containment_error": _floats(m.max_containment_error),
+        "leader_model_settling_time": float(m.leader_model_settling_time),
+        "settling_tolerance": sim.settling_tolerance,
+        "control_effort": float(np.sum(m.control_effort)),
+        "control_effort_per_follower": _floats(m.control_effort),
+        "followers": [f.name for f in result.scenario.followers],
+        "K": [np.asarray(f.K).tolist() for f in d.followers],
+        "G": np.asarray(d.G).tolist(),
+        "G_source": d.G_source,
+        "G_theorem": np.asarray(d.G_theorem).tolist(),
+        "P2_bar": np.asarray(d.P2_bar).tolist(),
+        "dbar": d.dbar,
+        "tau_a": d.tau_a,
+        "mu_bounds": {"mu1": float(d.mu1_lower_bound), "mu3": _floats(d.mu3_lower_bounds)},
+        "gains": {"mu1": result.scenario.gains.mu1, "mu2": result.scenario.gains.mu2,
+                  "mu3": result.scenario.gains.mu3, "omega": result.scenario.gains.omega},
+        "solver_stats": result.solver_stats,
+    }

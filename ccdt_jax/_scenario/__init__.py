@@ -1,0 +1,21 @@
+from ._model import (
+    DoSSchedule as DoSSchedule,
+    Follower as Follower,
+    Gains as Gains,
+    Graph as Graph,
+    InitialConditions as InitialConditions,
+    Leaders as Leaders,
+    PeriodicDoS as PeriodicDoS,
+    RampAttack as RampAttack,
+    Scenario as Scenario,
+    SimulationSettings as SimulationSettings,
+)
+from ._toml import (
+    BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
+    apply_overrides as apply_overrides,
+    load_scenario as load_scenario,
+    load_scenario_dict as load_scenario_dict,
+    scenario_from_dict as scenario_from_dict,
+    scenario_to_dict as scenario_to_dict,
+    scenario_to_toml as scenario_to_toml,
+)

@@ -1,0 +1,527 @@
+"""The problem data of one scenario, as plain validated numpy dataclasses.
+
+Everything here is set-up data: it is checked once, on construction, and then handed
+to the design synthesis (numpy/scipy) and to the jitted closed loop as arrays.
+Structural errors (shapes, DoS ordering, signs) are raised here; the paper's
+standing assumptions (reachability, stabilizability, the regulator rank condition)
+are checked by :func:`ccdt_jax.check_assumptions` before any synthesis runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._errors import ScenarioError
+
+
+def _matrix(value, where: str, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where} must be a matrix of numbers ({exc})") from None
+    if array.ndim != 2:
+        raise ScenarioError(f"{where} must be a 2-D matrix, got an array of shape {array.shape}")
+    if rows is not None and array.shape[0] != rows:
+        raise ScenarioError(f"{where} must have {rows} rows, got shape {array.shape}")
+    if cols is not None and array.shape[1] != cols:
+        raise ScenarioError(f"{where} must have {cols} columns, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ScenarioError(f"{where} contains non-finite entries")
+    array.setflags(write=False)
+    return array
+
+
+def _vector(value, where: str, *, size: int | None = None) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where} must be a vector of numbers ({exc})") from None
+    if array.ndim != 1:
+        raise ScenarioError(f"{where} must be a 1-D vector, got an array of shape {array.shape}")
+    if size is not None and array.shape[0] != size:
+        raise ScenarioError(f"{where} must have {size} entries, got {array.shape[0]}")
+    if not np.all(np.isfinite(array)):
+        raise ScenarioError(f"{where} contains non-finite entries")
+    array.setflags(write=False)
+    return array
+
+
+def _positive(value, where: str, *, allow_zero: bool = False) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where} must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ScenarioError(f"{where} must be finite and {bound}, got {number}")
+    return number
+
+
+@dataclass(frozen=True)
+class Leaders:
+    """M leaders ẋ_k = S x_k, y_k = R x_k (EQ1), with their initial states.
+
+    **Arguments:**
+
+    - `S`: the leader dynamics, shape (q, q).
+    - `R`: the leader output matrix, shape (p, q).
+    - `initial_states`: x_k(0), shape (M, q), one row per leader.
+    - `names`: optional labels, one per leader (default "L1", "L2", ...).
+    """
+
+    S: np.ndarray
+    R: np.ndarray
+    initial_states: np.ndarray
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        S = _matrix(self.S, "leaders.S")
+        if S.shape[0] != S.shape[1]:
+            raise ScenarioError(f"leaders.S must be square, got shape {S.shape}")
+        q = S.shape[0]
+        R = _matrix(self.R, "leaders.R", cols=q)
+        x0 = _matrix(self.initial_states, "leaders.initial_states", cols=q)
+        if x0.shape[0] < 1:
+            raise ScenarioError("leaders.initial_states must list at least one leader")
+        names = tuple(self.names) or tuple(f"L{k + 1}" for k in range(x0.shape[0]))
+        if len(names) != x0.shape[0]:
+            raise ScenarioError(
+                f"leaders.names has {len(names)} entries for {x0.shape[0]} leaders"
+            )
+        object.__setattr__(self, "S", S)
+        object.__setattr__(self, "R", R)
+        object.__setattr__(self, "initial_states", x0)
+        object.__setattr__(self, "names", names)
+
+    @property
+    def count(self) -> int:
+        return self.initial_states.shape[0]
+
+    @property
+    def state_size(self) -> int:
+        return self.S.shape[0]
+
+    @property
+    def output_size(self) -> int:
+        return self.R.shape[0]
+
+
+@dataclass(frozen=True)
+class RampAttack:
+    """Actuation attack χ_i(t) = slope·t + offset (EQ9).
+
+    Unbounded, but its derivative is bounded by ‖slope‖, so it meets Assumption 5
+    with d̄ ≥ ‖slope‖.
+    """
+
+    slope: np.ndarray
+    offset: np.ndarray
+
+    def __post_init__(self):
+        slope = _vector(self.slope, "attack.slope")
+        offset = _vector(self.offset, "attack.offset", size=slope.shape[0])
+        object.__setattr__(self, "slope", slope)
+        object.__setattr__(self, "offset", offset)
+
+    @property
+    def derivative_bound(self) -> float:
+        """sup_t ‖dχ/dt‖, the smallest d̄ of Assumption 5 for this signal."""
+        return float(np.linalg.norm(self.slope))
+
+    def __call__(self, t):
+        return np.asarray(self.slope) * t + np.asarray(self.offset)
+
+
+@dataclass(frozen=True)
+class Follower:
+    """One heterogeneous follower ẋ_i = A_i x_i + B_i(u_i + χ_i), y_i = C_i x_i (EQ2, EQ9).
+
+    **Arguments:**
+
+    - `A`, `B`, `C`: shapes (n_i, n_i), (n_i, m_i), (p, n_i).
+    - `attack`: the actuation attack χ_i (default: none, a zero ramp).
+    - `Q`, `R`: LQR weights of the CARE (EQ 64); identity by default.
+    - `K`: optional override of the feedback gain K_i = −R_i⁻¹B_iᵀP_i (EQ0968).
+    - `initial_state`: optional x_i(0); drawn from the scenario's distribution if absent.
+    - `initial_estimate`: optional ζ_i(0) (state estimator, equation 200).
+    - `name`: a label (default "F1", "F2", ...).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    attack: RampAttack | None = None
+    Q: np.ndarray | None = None
+    R: np.ndarray | None = None
+    K: np.ndarray | None = None
+    initial_state: np.ndarray | None = None
+    initial_estimate: np.ndarray | None = None
+    name: str = ""
+
+    def _validate(self, index: int, p: int, q: int) -> Follower:
+        label = self.name or f"F{index + 1}"
+        where = f"follower {label}"
+        A = _matrix(self.A, f"{where}: A")
+        if A.shape[0] != A.shape[1]:
+            raise ScenarioError(f"{where}: A must be square, got shape {A.shape}")
+        n = A.shape[0]
+        B = _matrix(self.B, f"{where}: B", rows=n)
+        m = B.shape[1]
+        C = _matrix(self.C, f"{where}: C", rows=p, cols=n)
+        attack = self.attack or RampAttack(np.zeros(m), np.zeros(m))
+        if attack.slope.shape[0] != m:
+            raise ScenarioError(
+                f"{where}: the attack has {attack.slope.shape[0]} channels but B has {m} inputs"
+            )
+        Qw = np.eye(n) if self.Q is None else _matrix(self.Q, f"{where}: Q", rows=n, cols=n)
+        Rw = np.eye(m) if self.R is None else _matrix(self.R, f"{where}: R", rows=m, cols=m)
+        for name, W in (("Q", Qw), ("R", Rw)):
+            if not np.allclose(W, W.T):
+                raise ScenarioError(f"{where}: {name} must be symmetric")
+        if np.linalg.eigvalsh(Qw).min() < 0:
+            raise ScenarioError(f"{where}: Q must be positive semidefinite")
+        if np.linalg.eigvalsh(Rw).min() <= 0:
+            raise ScenarioError(f"{where}: R must be positive definite")
+        K = None if self.K is None else _matrix(self.K, f"{where}: K", rows=m, cols=n)
+        x0 = None if self.initial_state is None else _vector(
+            self.initial_state, f"{where}: initial_state", size=n
+        )
+        z0 = None if self.initial_estimate is None else _vector(
+            self.initial_estimate, f"{where}: initial_estimate", size=q
+        )
+        return dataclasses.replace(
+            self, A=A, B=B, C=C, attack=attack, Q=None if self.Q is None else Qw,
+            R=None if self.R is None else Rw, K=K, initial_state=x0, initial_estimate=z0,
+            name=label,
+        )
+
+    @property
+    def state_size(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def input_size(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def state_weight(self) -> np.ndarray:
+        return np.eye(self.state_size) if self.Q is None else self.Q
+
+    @property
+    def input_weight(self) -> np.ndarray:
+        return np.eye(self.input_size) if self.R is None else self.R
+
+
+@dataclass(frozen=True)
+class Graph:
+    """The digraph: follower adjacency a_ij and leader pinning g_ik.
+
+    **Arguments:**
+
+    - `adjacency`: shape (N, N); a_ij > 0 when follower i receives from follower j.
+    - `pinning`: shape (N, M); g_ik > 0 when follower i receives from leader k.
+    """
+
+    adjacency: np.ndarray
+    pinning: np.ndarray
+
+    def _validate(self, n_followers: int, n_leaders: int) -> Graph:
+        adj = _matrix(self.adjacency, "graph.adjacency", rows=n_followers, cols=n_followers)
+        pin = _matrix(self.pinning, "graph.pinning", rows=n_followers, cols=n_leaders)
+        if np.any(adj < 0):
+            i, j = np.argwhere(adj < 0)[0]
+            raise ScenarioError(f"graph.adjacency[{i}][{j}] is negative; edge weights must be >= 0")
+        if np.any(pin < 0):
+            i, k = np.argwhere(pin < 0)[0]
+            raise ScenarioError(f"graph.pinning[{i}][{k}] is negative; edge weights must be >= 0")
+        if np.any(np.diag(adj) != 0):
+            i = int(np.flatnonzero(np.diag(adj))[0])
+            raise ScenarioError(f"graph.adjacency[{i}][{i}] is a self-loop; the diagonal must be 0")
+        return Graph(adj, pin)
+
+
+@dataclass(frozen=True)
+class PeriodicDoS:
+    """DoS attacks on [start + kT, start + kT + duration), k = 0, 1, 2, ..."""
+
+    start: float
+    period: float
+    duration: float
+
+    def __post_init__(self):
+        start = float(self.start)
+        if not math.isfinite(start) or start < 0:
+            raise ScenarioError(f"dos.periodic.start must be finite and >= 0, got {start}")
+        period = _positive(self.period, "dos.periodic.period")
+        duration = _positive(self.duration, "dos.periodic.duration", allow_zero=True)
+        if duration >= period:
+            raise ScenarioError(
+                f"dos.periodic.duration ({duration}) must be shorter than its period ({period}): "
+                "otherwise consecutive attacks overlap and communication never resumes"
+            )
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "period", period)
+        object.__setattr__(self, "duration", duration)
+
+
+@dataclass(frozen=True)
+class DoSSchedule:
+    """The DoS attack intervals A_l = [t_l, T_l) that cut every edge on both layers.
+
+    A schedule is the union of an optional periodic pattern and an explicit list of
+    intervals. Intervals are half-open; explicit intervals must be increasing and
+    must not overlap each other or the periodic pattern.
+    """
+
+    periodic: PeriodicDoS | None = None
+    intervals: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self):
+        cleaned = []
+        for l, interval in enumerate(self.intervals):
+            try:
+                start, end = (float(v) for v in interval)
+            except (TypeError, ValueError):
+                raise ScenarioError(
+                    f"dos.intervals[{l}] must be a pair [start, end], got {interval!r}"
+                ) from None
+            if not (math.isfinite(start) and math.isfinite(end)):
+                raise ScenarioError(f"dos.intervals[{l}] = [{start}, {end}] is not finite")
+            if start < 0:
+                raise ScenarioError(f"dos.intervals[{l}] starts at {start} < 0")
+            if end <= start:
+                raise ScenarioError(
+                    f"dos.intervals[{l}] = [{start}, {end}) has a non-positive duration"
+                )
+            if cleaned and start < cleaned[-1][1]:
+                prev = cleaned[-1]
+                kind = "overlaps" if start >= prev[0] else "is out of order with"
+                raise ScenarioError(
+                    f"dos.intervals[{l}] = [{start}, {end}) {kind} "
+                    f"dos.intervals[{l - 1}] = [{prev[0]}, {prev[1]})"
+                )
+            cleaned.append((start, end))
+        object.__setattr__(self, "intervals", tuple(cleaned))
+
+    def intervals_until(self, t_final: float) -> np.ndarray:
+        """All attack intervals that start before `t_final`, sorted, shape (K, 2)."""
+        pieces = [np.array(self.intervals, dtype=np.float64).reshape(-1, 2)]
+        if self.periodic is not None and self.periodic.duration > 0:
+            p = self.periodic
+            count = max(0, math.ceil((t_final - p.start) / p.period))
+            starts = p.start + p.period * np.arange(count)
+            pieces.append(np.stack([starts, starts + p.duration], axis=1))
+        merged = np.concatenate(pieces, axis=0)
+        merged = merged[merged[:, 0] < t_final]
+        merged = merged[np.argsort(merged[:, 0], kind="stable")]
+        for l in range(1, merged.shape[0]):
+            if merged[l, 0] < merged[l - 1, 1]:
+                raise ScenarioError(
+                    f"dos: the interval [{merged[l, 0]}, {merged[l, 1]}) overlaps "
+                    f"[{merged[l - 1, 0]}, {merged[l - 1, 1]}); explicit intervals must not "
+                    "overlap the periodic pattern"
+                )
+        return merged
+
+    def switch_times(self, t_final: float) -> np.ndarray:
+        """The sorted times at which d_ij(t) switches, t_1 < T_1 < t_2 < ..., in (0, t_final)."""
+        times = self.intervals_until(t_final).reshape(-1)
+        return times[(times > 0) & (times < t_final)]
+
+    def under_attack(self, t) -> np.ndarray:
+        """1.0 where t lies in an attack interval, else 0.0 (numpy, for reference code)."""
+        t = np.asarray(t, dtype=np.float64)
+        intervals = self.intervals_until(float(np.max(t)) + 1.0)
+        inside = (t[..., None] >= intervals[:, 0]) & (t[..., None] < intervals[:, 1])
+        return inside.any(axis=-1).astype(np.float64)
+
+    @property
+    def asymptotic_tau_a(self) -> float:
+        """The largest τ_a of Definition 3 with a finite T_0 as the horizon grows.
+
+        P/d for a periodic pattern; infinite for a finite list of intervals (their total
+        duration is a valid T_0 for any τ_a).
+        """
+        if self.periodic is None or self.periodic.duration == 0:
+            return math.inf
+        return self.periodic.period / self.periodic.duration
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The design gains.
+
+    **Arguments:**
+
+    - `mu1`: observer gain of EQ15 (Theorem 1).
+    - `mu2`: estimator gain of equation 200 (Theorem 2).
+    - `mu3`: regulator-solver gain of EQ48 (Theorem 3).
+    - `omega`: the smoothing constant ω of the compensator χ̂_i and of EQ65 (the paper
+      does not state it; default 0.01).
+    - `dbar`: the bound d̄ of Assumption 5; default max_i ‖dχ_i/dt‖.
+    - `alpha1_tilde`: α̃1 of Theorem 2's Riccati equality, which fixes P̄2.
+    - `G`: optional override of the estimator coupling gain; by default
+      G = μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2).
+    """
+
+    mu1: float
+    mu2: float
+    mu3: float
+    omega: float = 0.01
+    dbar: float | None = None
+    alpha1_tilde: float = 1.0
+    G: np.ndarray | None = None
+
+    def __post_init__(self):
+        for name in ("mu1", "mu2", "mu3", "omega", "alpha1_tilde"):
+            object.__setattr__(self, name, _positive(getattr(self, name), f"gains.{name}"))
+        if self.dbar is not None:
+            object.__setattr__(self, "dbar", _positive(self.dbar, "gains.dbar"))
+        if self.G is not None:
+            object.__setattr__(self, "G", _matrix(self.G, "gains.G"))
+
+
+@dataclass(frozen=True)
+class InitialConditions:
+    """How x_i(0) and ζ_i(0) are drawn when a follower does not give them explicitly.
+
+    Υ̂_i(0), Δ̂_i(0) and ρ̂_i(0) start at zero, as in the paper's Example 2.
+
+    **Arguments:**
+
+    - `seed`: the seed of the draw (numpy's SeedSequence).
+    - `distribution`: "uniform" on [low, high] or "normal" with mean 0 and std `scale`.
+    """
+
+    seed: int = 0
+    distribution: str = "uniform"
+    low: float = -1.0
+    high: float = 1.0
+    scale: float = 1.0
+
+    def __post_init__(self):
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise ScenarioError(f"initial.seed must be an integer, got {self.seed!r}")
+        if int(self.seed) < 0:
+            raise ScenarioError(f"initial.seed must be >= 0, got {self.seed}")
+        if self.distribution not in ("uniform", "normal"):
+            raise ScenarioError(
+                f"initial.distribution must be 'uniform' or 'normal', got {self.distribution!r}"
+            )
+        if not float(self.low) < float(self.high):
+            raise ScenarioError(f"initial.low ({self.low}) must be below initial.high ({self.high})")
+        _positive(self.scale, "initial.scale")
+        object.__setattr__(self, "seed", int(self.seed))
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Horizon, output grid and solver tolerances.
+
+    **Arguments:**
+
+    - `t_final`: the horizon, in seconds.
+    - `dt_output`: spacing of the saved times 0, dt, 2dt, ..., t_final.
+    - `rtol`, `atol`: tolerances of the adaptive Tsit5 solve.
+    - `max_steps`: the solver's step budget; reaching it is reported, never hidden.
+    - `tail_fraction`: the tail window for the measured ultimate bound is the last
+      `tail_fraction` of the horizon (default one third).
+    - `settling_tolerance`: the tolerance on ‖Υ̃‖ for the settling-time metric.
+    """
+
+    t_final: float = 30.0
+    dt_output: float = 0.01
+    rtol: float = 1e-8
+    atol: float = 1e-8
+    max_steps: int = 200_000
+    tail_fraction: float = 1.0 / 3.0
+    settling_tolerance: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("t_final", "dt_output", "rtol", "atol", "settling_tolerance"):
+            object.__setattr__(self, name, _positive(getattr(self, name), f"simulation.{name}"))
+        if isinstance(self.max_steps, bool) or int(self.max_steps) != self.max_steps:
+            raise ScenarioError(f"simulation.max_steps must be an integer, got {self.max_steps!r}")
+        if int(self.max_steps) < 1:
+            raise ScenarioError(f"simulation.max_steps must be >= 1, got {self.max_steps}")
+        object.__setattr__(self, "max_steps", int(self.max_steps))
+        tail = float(self.tail_fraction)
+        if not 0 < tail <= 1:
+            raise ScenarioError(f"simulation.tail_fraction must be in (0, 1], got {tail}")
+        object.__setattr__(self, "tail_fraction", tail)
+        if self.dt_output > self.t_final:
+            raise ScenarioError(
+                f"simulation.dt_output ({self.dt_output}) exceeds t_final ({self.t_final})"
+            )
+
+    @property
+    def output_times(self) -> np.ndarray:
+        count = int(round(self.t_final / self.dt_output))
+        ts = np.linspace(0.0, count * self.dt_output, count + 1)
+        ts = ts[ts <= self.t_final * (1 + 1e-12)]
+        if ts[-1] < self.t_final:
+            ts = np.append(ts, self.t_final)
+        ts[-1] = self.t_final
+        return ts
+
+    @property
+    def tail_start(self) -> float:
+        return self.t_final * (1.0 - self.tail_fraction)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete problem: leaders, followers, digraph, attacks, gains, set-up.
+
+    Construct directly in Python or load from TOML with :func:`load_scenario`.
+    Shapes and signs are validated here; the paper's assumptions by
+    :func:`ccdt_jax.check_assumptions`.
+    """
+
+    leaders: Leaders
+    followers: tuple[Follower, ...]
+    graph: Graph
+    gains: Gains
+    dos: DoSSchedule = field(default_factory=DoSSchedule)
+    initial: InitialConditions = field(default_factory=InitialConditions)
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    name: str = "scenario"
+    description: str = ""
+
+    def __post_init__(self):
+        followers = tuple(self.followers)
+        if not followers:
+            raise ScenarioError("a scenario needs at least one follower")
+        p, q = self.leaders.output_size, self.leaders.state_size
+        followers = tuple(f._validate(i, p, q) for i, f in enumerate(followers))
+        names = [f.name for f in followers]
+        if len(set(names)) != len(names):
+            raise ScenarioError(f"follower names must be unique, got {names}")
+        graph = self.graph._validate(len(followers), self.leaders.count)
+        if self.gains.G is not None and self.gains.G.shape != (q, q):
+            raise ScenarioError(
+                f"gains.G must be {q}x{q} (the leader state size), got {self.gains.G.shape}"
+            )
+        object.__setattr__(self, "followers", followers)
+        object.__setattr__(self, "graph", graph)
+        # Expanding the schedule raises on an overlap of explicit and periodic intervals.
+        self.dos.intervals_until(self.simulation.t_final)
+
+    @property
+    def n_followers(self) -> int:
+        return len(self.followers)
+
+    @property
+    def n_leaders(self) -> int:
+        return self.leaders.count
+
+    @property
+    def dbar(self) -> float:
+        """d̄ of Assumption 5: the given one, else max_i ‖dχ_i/dt‖."""
+        if self.gains.dbar is not None:
+            return self.gains.dbar
+        return max(f.attack.derivative_bound for f in self.followers)

@@ -1,0 +1,290 @@
+"""Scenario files: TOML in and out, strict about keys, and `--set` overrides."""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from .._errors import ScenarioError
+from ._model import (
+    DoSSchedule,
+    Follower,
+    Gains,
+    Graph,
+    InitialConditions,
+    Leaders,
+    PeriodicDoS,
+    RampAttack,
+    Scenario,
+    SimulationSettings,
+)
+
+_TOP_KEYS = {
+    "name", "description", "leaders", "followers", "graph", "dos", "gains", "initial",
+    "simulation",
+}
+_LEADER_KEYS = {"S", "R", "initial_states", "names"}
+_FOLLOWER_KEYS = {"name", "A", "B", "C", "attack", "Q", "R", "K", "initial_state",
+                  "initial_estimate"}
+_ATTACK_KEYS = {"kind", "slope", "offset"}
+_GRAPH_KEYS = {"adjacency", "pinning"}
+_DOS_KEYS = {"periodic", "intervals"}
+_PERIODIC_KEYS = {"start", "period", "duration"}
+_GAIN_KEYS = {"mu1", "mu2", "mu3", "omega", "dbar", "alpha1_tilde", "G"}
+_INITIAL_KEYS = {"seed", "distribution", "low", "high", "scale"}
+_SIMULATION_KEYS = {"t_final", "dt_output", "rtol", "atol", "max_steps", "tail_fraction",
+                    "settling_tolerance"}
+
+# Bare names accepted by `--set`, resolved to their dotted path.
+_SHORTHANDS = {
+    **{key: ("gains", key) for key in _GAIN_KEYS},
+    **{key: ("simulation", key) for key in _SIMULATION_KEYS},
+    **{key: ("initial", key) for key in _INITIAL_KEYS},
+    **{key: ("dos", "periodic", key) for key in _PERIODIC_KEYS},
+}
+
+BUILTIN_SCENARIOS = ("example1", "example2")
+
+
+def _check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, ...] = ()):
+    if not isinstance(table, dict):
+        raise ScenarioError(f"[{where}] must be a table, got {type(table).__name__}")
+    for key in table:
+        if key not in allowed:
+            hint = difflib.get_close_matches(key, sorted(allowed), n=1)
+            suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
+            raise ScenarioError(
+                f"unknown key '{key}' in [{where}]{suggestion}; known keys: "
+                + ", ".join(sorted(allowed))
+            )
+    for key in required:
+        if key not in table:
+            raise ScenarioError(f"missing required key '{key}' in [{where}]")
+
+
+def scenario_from_dict(data: dict) -> Scenario:
+    """Build a :class:`Scenario` from the parsed TOML tables, rejecting unknown keys."""
+    _check_keys(data, _TOP_KEYS, "top level", ("leaders", "followers", "graph", "gains"))
+    leaders = data["leaders"]
+    _check_keys(leaders, _LEADER_KEYS, "leaders", ("S", "R", "initial_states"))
+    followers_data = data["followers"]
+    if not isinstance(followers_data, list):
+        raise ScenarioError("[[followers]] must be an array of tables")
+    followers = []
+    for i, fdata in enumerate(followers_data):
+        where = f"followers.{i}"
+        _check_keys(fdata, _FOLLOWER_KEYS, where, ("A", "B", "C"))
+        attack = None
+        if "attack" in fdata:
+            adata = fdata["attack"]
+            _check_keys(adata, _ATTACK_KEYS, f"{where}.attack", ("slope",))
+            kind = adata.get("kind", "ramp")
+            if kind != "ramp":
+                raise ScenarioError(f"[{where}.attack] kind must be 'ramp', got {kind!r}")
+            slope = adata["slope"]
+            attack = RampAttack(slope, adata.get("offset", [0.0] * len(np.atleast_1d(slope))))
+        followers.append(
+            Follower(
+                A=fdata["A"], B=fdata["B"], C=fdata["C"], attack=attack,
+                Q=fdata.get("Q"), R=fdata.get("R"), K=fdata.get("K"),
+                initial_state=fdata.get("initial_state"),
+                initial_estimate=fdata.get("initial_estimate"),
+                name=str(fdata.get("name", "")),
+            )
+        )
+    graph = data["graph"]
+    _check_keys(graph, _GRAPH_KEYS, "graph", ("adjacency", "pinning"))
+    dos = data.get("dos", {})
+    _check_keys(dos, _DOS_KEYS, "dos")
+    periodic = None
+    if "periodic" in dos:
+        pdata = dos["periodic"]
+        _check_keys(pdata, _PERIODIC_KEYS, "dos.periodic", ("period", "duration"))
+        periodic = PeriodicDoS(pdata.get("start", 0.0), pdata["period"], pdata["duration"])
+    intervals = dos.get("intervals", [])
+    if not isinstance(intervals, list):
+        raise ScenarioError("dos.intervals must be a list of [start, end] pairs")
+    gains = data["gains"]
+    _check_keys(gains, _GAIN_KEYS, "gains", ("mu1", "mu2", "mu3"))
+    initial = data.get("initial", {})
+    _check_keys(initial, _INITIAL_KEYS, "initial")
+    simulation = data.get("simulation", {})
+    _check_keys(simulation, _SIMULATION_KEYS, "simulation")
+    return Scenario(
+        leaders=Leaders(leaders["S"], leaders["R"], leaders["initial_states"],
+                        tuple(leaders.get("names", ()))),
+        followers=tuple(followers),
+        graph=Graph(graph["adjacency"], graph["pinning"]),
+        dos=DoSSchedule(periodic, tuple(tuple(iv) if isinstance(iv, list) else iv
+                                        for iv in intervals)),
+        gains=Gains(**gains),
+        initial=InitialConditions(**initial),
+        simulation=SimulationSettings(**simulation),
+        name=str(data.get("name", "scenario")),
+        description=str(data.get("description", "")),
+    )
+
+
+def _listify(array: np.ndarray) -> list:
+    return np.asarray(array, dtype=np.float64).tolist()
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """The TOML tables of a scenario; :func:`scenario_from_dict` inverts it exactly."""
+    out: dict[str, Any] = {"name": scenario.name}
+    if scenario.description:
+        out["description"] = scenario.description
+    L = scenario.leaders
+    out["leaders"] = {"S": _listify(L.S), "R": _listify(L.R),
+                      "initial_states": _listify(L.initial_states), "names": list(L.names)}
+    followers = []
+    for f in scenario.followers:
+        fd: dict[str, Any] = {"name": f.name, "A": _listify(f.A), "B": _listify(f.B),
+                              "C": _listify(f.C),
+                              "attack": {"kind": "ramp", "slope": _listify(f.attack.slope),
+                                         "offset": _listify(f.attack.offset)}}
+        for key in ("Q", "R", "K", "initial_state", "initial_estimate"):
+            value = getattr(f, key)
+            if value is not None:
+                fd[key] = _listify(value)
+        followers.append(fd)
+    out["followers"] = followers
+    out["graph"] = {"adjacency": _listify(scenario.graph.adjacency),
+                    "pinning": _listify(scenario.graph.pinning)}
+    dos: dict[str, Any] = {}
+    if scenario.dos.periodic is not None:
+        p = scenario.dos.periodic
+        dos["periodic"] = {"start": p.start, "period": p.period, "duration": p.duration}
+    if scenario.dos.intervals:
+        dos["intervals"] = [list(iv) for iv in scenario.dos.intervals]
+    out["dos"] = dos
+    g = scenario.gains
+    gains: dict[str, Any] = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
+                             "alpha1_tilde": g.alpha1_tilde}
+    if g.dbar is not None:
+        gains["dbar"] = g.dbar
+    if g.G is not None:
+        gains["G"] = _listify(g.G)
+    out["gains"] = gains
+    i = scenario.initial
+    out["initial"] = {"seed": i.seed, "distribution": i.distribution, "low": float(i.low),
+                      "high": float(i.high), "scale": float(i.scale)}
+    s = scenario.simulation
+    out["simulation"] = {"t_final": s.t_final, "dt_output": s.dt_output, "rtol": s.rtol,
+                         "atol": s.atol, "max_steps": s.max_steps,
+                         "tail_fraction": s.tail_fraction,
+                         "settling_tolerance": s.settling_tolerance}
+    return out
+
+
+def scenario_to_toml(scenario: Scenario) -> str:
+    """Serialize a scenario to TOML text that :func:`load_scenario` reads back."""
+    return tomli_w.dumps(scenario_to_dict(scenario))
+
+
+def _read_toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where} is not valid TOML: {exc}") from None
+
+
+def _builtin_text(name: str) -> str:
+    return resources.files("ccdt_jax._scenario").joinpath("examples", f"{name}.toml").read_text()
+
+
+def load_scenario_dict(source: str | Path) -> dict:
+    """The raw tables of a built-in scenario name or a TOML file path."""
+    text = str(source)
+    if text in BUILTIN_SCENARIOS:
+        return _read_toml(_builtin_text(text), f"built-in scenario {text}")
+    path = Path(text)
+    if not path.exists():
+        raise ScenarioError(
+            f"no scenario named {text!r}: not a built-in ({', '.join(BUILTIN_SCENARIOS)}) "
+            "and no such file"
+        )
+    return _read_toml(path.read_text(), str(path))
+
+
+def _parse_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
+    """Apply `key=value` overrides to raw scenario tables and return a new dict.
+
+    Keys are dotted paths (``gains.mu1``, ``followers.0.attack.slope``) or the bare
+    names of gains, simulation, initial and periodic-DoS settings (``mu1``,
+    ``t_final``, ``seed``, ``duration``). Values are TOML literals (``3.5``,
+    ``[[1, 0], [0, 1]]``); the word ``default`` removes the key so its default applies.
+    """
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(f"--set expects key=value, got {item!r}")
+        key, raw = (part.strip() for part in item.split("=", 1))
+        if "." in key:
+            path = tuple(key.split("."))
+        elif key in _SHORTHANDS:
+            path = _SHORTHANDS[key]
+        elif key in ("name", "description"):
+            path = (key,)
+        else:
+            hint = difflib.get_close_matches(key, sorted(_SHORTHANDS), n=1)
+            suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
+            raise ScenarioError(
+                f"--set: unknown key '{key}'{suggestion}; use a dotted path such as "
+                "gains.mu1 or one of: " + ", ".join(sorted(_SHORTHANDS))
+            )
+        node: Any = data
+        for depth, part in enumerate(path[:-1]):
+            if isinstance(node, list):
+                try:
+                    node = node[int(part)]
+                except (ValueError, IndexError):
+                    raise ScenarioError(
+                        f"--set {key}: '{part}' is not an index into a list of {len(node)}"
+                    ) from None
+            else:
+                node = node.setdefault(part, {})
+            if not isinstance(node, dict | list):
+                raise ScenarioError(f"--set {key}: '{'.'.join(path[: depth + 1])}' is not a table")
+        leaf = path[-1]
+        value = _parse_value(raw)
+        if isinstance(node, list):
+            raise ScenarioError(f"--set {key}: cannot replace a whole list entry")
+        if value == "default":
+            node.pop(leaf, None)
+        else:
+            node[leaf] = value
+    return data
+
+
+def load_scenario(source: str | Path, overrides: list[str] | tuple[str, ...] = (),
+                  *, seed: int | None = None) -> Scenario:
+    """Load a built-in scenario (``"example1"``, ``"example2"``) or a TOML file.
+
+    **Arguments:**
+
+    - `source`: a built-in name or a path to a ``.toml`` file.
+    - `overrides`: ``key=value`` strings as accepted by ``ccdt run --set``.
+    - `seed`: if given, replaces ``initial.seed``.
+
+    **Returns:** a validated :class:`Scenario`.
+    """
+    data = apply_overrides(load_scenario_dict(source), list(overrides))
+    if seed is not None:
+        data.setdefault("initial", {})["seed"] = int(seed)
+    return scenario_from_dict(data)
+
