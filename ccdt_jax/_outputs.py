@@ -82,7 +82,7 @@ def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Obse
         leader_output=leader_output,
         containment_error=output - target_output,
         tracking_error=tracking,
-        leader_model_error=state.leader_model_estimate - upsilon,
+        leader_model_error=state.leader_model_estimate - upsilon[None],
         state_estimation_error=state.state_estimate - target_state,
         regulator_error=regulator,
         adaptive_gain=rho,

@@ -106,7 +106,7 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
     U_hat = state.leader_model_estimate
     pin_total = pinning.sum(axis=1)
     dU_hat = params.mu1 * _neighbour_disagreement(
-        adjacency, pinning, U_hat, pin_total[:, None, None] * upsilon
+        adjacency, pinning, U_hat, pin_total[:, None, None] * upsilon[None]
     )
     S_hat, R_hat = U_hat[:, :q, :], U_hat[:, q:, :]
 
