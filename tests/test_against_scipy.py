@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
+
 from reference_numpy import ReferenceLoop, reference_state_from_jax
 
 

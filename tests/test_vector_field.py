@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
+
 from helpers import random_scenario, randomize_state
 from reference_numpy import ReferenceLoop, reference_state_from_jax, vec
 

@@ -126,7 +126,7 @@ def regulator_matrices(f: Follower, S: np.ndarray):
 
 
 def _follower_design(f: Follower, S: np.ndarray, R: np.ndarray, dbar: float) -> FollowerDesign:
-    n, m, p, q = f.state_size, f.input_size, R.shape[0], S.shape[0]
+    n, m, q = f.state_size, f.input_size, S.shape[0]
     P, K = care_gain(f.A, f.B, f.state_weight, f.input_weight)
     K_source = "care"
     if f.K is not None:
@@ -170,7 +170,13 @@ def synthesize(scenario: Scenario) -> Design:
     sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
     denominator = lam_min * (1.0 - 1.0 / tau_a)
     mu1_bound = sigma_s / denominator if denominator > 0 else math.inf
-    P2 = estimator_riccati(S, gains.mu2, gains.alpha1_tilde)
+    try:
+        P2 = estimator_riccati(S, gains.mu2, gains.alpha1_tilde)
+    except ScenarioError:
+        if gains.G is None:
+            raise
+        # The override does not need P̄2; report Theorem 2's G as undefined.
+        P2 = np.full_like(S, np.nan)
     G_theorem = gains.mu2 * lam_max_inv * P2
     G, G_source = (G_theorem, "theorem") if gains.G is None else (gains.G, "override")
     dbar = scenario.dbar

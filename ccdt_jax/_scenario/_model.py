@@ -282,27 +282,27 @@ class DoSSchedule:
 
     def __post_init__(self):
         cleaned = []
-        for l, interval in enumerate(self.intervals):
+        for k, interval in enumerate(self.intervals):
             try:
                 start, end = (float(v) for v in interval)
             except (TypeError, ValueError):
                 raise ScenarioError(
-                    f"dos.intervals[{l}] must be a pair [start, end], got {interval!r}"
+                    f"dos.intervals[{k}] must be a pair [start, end], got {interval!r}"
                 ) from None
             if not (math.isfinite(start) and math.isfinite(end)):
-                raise ScenarioError(f"dos.intervals[{l}] = [{start}, {end}] is not finite")
+                raise ScenarioError(f"dos.intervals[{k}] = [{start}, {end}] is not finite")
             if start < 0:
-                raise ScenarioError(f"dos.intervals[{l}] starts at {start} < 0")
+                raise ScenarioError(f"dos.intervals[{k}] starts at {start} < 0")
             if end <= start:
                 raise ScenarioError(
-                    f"dos.intervals[{l}] = [{start}, {end}) has a non-positive duration"
+                    f"dos.intervals[{k}] = [{start}, {end}) has a non-positive duration"
                 )
             if cleaned and start < cleaned[-1][1]:
                 prev = cleaned[-1]
                 kind = "overlaps" if start >= prev[0] else "is out of order with"
                 raise ScenarioError(
-                    f"dos.intervals[{l}] = [{start}, {end}) {kind} "
-                    f"dos.intervals[{l - 1}] = [{prev[0]}, {prev[1]})"
+                    f"dos.intervals[{k}] = [{start}, {end}) {kind} "
+                    f"dos.intervals[{k - 1}] = [{prev[0]}, {prev[1]})"
                 )
             cleaned.append((start, end))
         object.__setattr__(self, "intervals", tuple(cleaned))
@@ -318,11 +318,11 @@ class DoSSchedule:
         merged = np.concatenate(pieces, axis=0)
         merged = merged[merged[:, 0] < t_final]
         merged = merged[np.argsort(merged[:, 0], kind="stable")]
-        for l in range(1, merged.shape[0]):
-            if merged[l, 0] < merged[l - 1, 1]:
+        for k in range(1, merged.shape[0]):
+            if merged[k, 0] < merged[k - 1, 1]:
                 raise ScenarioError(
-                    f"dos: the interval [{merged[l, 0]}, {merged[l, 1]}) overlaps "
-                    f"[{merged[l - 1, 0]}, {merged[l - 1, 1]}); explicit intervals must not "
+                    f"dos: the interval [{merged[k, 0]}, {merged[k, 1]}) overlaps "
+                    f"[{merged[k - 1, 0]}, {merged[k - 1, 1]}); explicit intervals must not "
                     "overlap the periodic pattern"
                 )
         return merged
@@ -413,7 +413,9 @@ class InitialConditions:
                 f"initial.distribution must be 'uniform' or 'normal', got {self.distribution!r}"
             )
         if not float(self.low) < float(self.high):
-            raise ScenarioError(f"initial.low ({self.low}) must be below initial.high ({self.high})")
+            raise ScenarioError(
+                f"initial.low ({self.low}) must be below initial.high ({self.high})"
+            )
         _positive(self.scale, "initial.scale")
         object.__setattr__(self, "seed", int(self.seed))
 

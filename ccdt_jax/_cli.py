@@ -1,0 +1,169 @@
+"""The ``ccdt`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+_DESCRIPTION = """\
+ccdt: simulate resilient output containment of heterogeneous multi-agent systems
+under composite attacks (Cui et al., digital-twin double-layer scheme).
+
+Scenarios are the built-ins example1 and example2 (the paper's Section V) or TOML
+files; `ccdt show example2 > mine.toml` gives a template to edit.
+"""
+
+
+def _log(enabled: bool, message: str) -> None:
+    if enabled:
+        print(f"ccdt: {message}", file=sys.stderr, flush=True)
+
+
+def _enable_compilation_cache() -> None:
+    """Reuse compiled XLA programs across invocations (compile time is the user's wait)."""
+    if os.environ.get("CCDT_NO_CACHE"):
+        return
+    import jax
+
+    cache = os.environ.get("CCDT_CACHE_DIR") or str(Path.home() / ".cache" / "ccdt_jax" / "xla")
+    try:
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    except Exception:  # an unwritable home must never stop a run
+        pass
+
+
+def _print_table(summary: dict) -> None:
+    rows = zip(summary["followers"], summary["measured_ultimate_bound"],
+               summary["theoretical_bound"], summary["epsilon_measured_bound"],
+               summary["epsilon_theoretical_bound"])
+    lo, hi = summary["tail_window"]
+    print(f"scenario {summary['scenario']}  seed {summary['seed']}  status {summary['status']}")
+    print(f"tail window [{lo:.4g}, {hi:.4g}] s")
+    print(f"{'follower':>9} {'max|e_i| tail':>14} {'bound e_i':>11} {'max|eps_i| tail':>16} "
+          f"{'bound eps_i':>12}  within")
+    for name, e, eb, eps, epsb in rows:
+        inside = "yes" if (e is not None and eb is not None and e <= eb) else "no"
+        print(f"{name:>9} {e:14.6g} {eb:11.6g} {eps:16.6g} {epsb:12.6g}  {inside}")
+    mu = summary["mu_bounds"]
+    gains = summary["gains"]
+    mu1_bound = "unbounded" if mu["mu1"] is None else f"{mu['mu1']:.4g}"
+    print(f"mu1 = {gains['mu1']:.4g} (Theorem 1 asks > {mu1_bound}); "
+          f"mu3 = {gains['mu3']:.4g} (Theorem 3 asks > "
+          + ", ".join("inf" if v is None else f"{v:.4g}" for v in mu["mu3"]) + ")")
+    settle = summary["leader_model_settling_time"]
+    print(f"||Upsilon_tilde|| < {summary['settling_tolerance']:g} after "
+          f"{'never' if settle is None else f'{settle:.4g} s'}; "
+          f"control effort {summary['control_effort']:.6g}")
+    stats = summary["solver_stats"]
+    print(f"{stats['num_steps']} steps ({stats['num_rejected_steps']} rejected); compile "
+          f"{stats['compile_s']:.2f} s, solve {stats['solve_s']:.2f} s")
+
+
+def _cmd_run(args) -> int:
+    quiet = args.json
+    from . import _results
+    from ._errors import ScenarioError, SolveError
+    from ._run import run
+    from ._scenario import load_scenario, scenario_to_toml
+
+    try:
+        scenario = load_scenario(args.scenario, args.set, seed=args.seed)
+        from ._design import synthesize
+
+        _log(not quiet, f"{scenario.name}: synthesizing the design")
+        design = synthesize(scenario)
+    except ScenarioError as exc:
+        return _fail(args, f"bad scenario: {exc}", 2)
+    out = Path(args.out) if args.out else Path("runs") / scenario.name
+    _enable_compilation_cache()
+    _log(not quiet, f"{scenario.name}: compiling and solving {scenario.n_followers} followers "
+                    f"over {scenario.simulation.t_final:g} s")
+    start = time.perf_counter()
+    error = None
+    try:
+        result = run(scenario, design=design)
+    except SolveError as exc:
+        result, error = exc.result, str(exc)
+    wall = time.perf_counter() - start
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.toml").write_text(scenario_to_toml(scenario))
+    nc_path = _results.write_netcdf(result.to_dataset(), out / "trajectories.nc")
+    _log(not quiet, f"wrote {nc_path}")
+    figures = []
+    if not args.no_figures:
+        from ._plots import plot_run
+
+        figures = plot_run(result, out / "figures")
+        _log(not quiet, f"wrote {len(figures)} figures to {out / 'figures'}")
+    summary = _results.finite_or_none(result.summary())
+    summary["solver_stats"]["wall_s"] = wall
+    summary["outputs"] = {"dir": str(out), "netcdf": str(nc_path),
+                          "figures": [str(p) for p in figures]}
+    if error:
+        summary["error"] = error
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        _print_table(summary)
+        if error:
+            print(f"ccdt: error: {error}", file=sys.stderr)
+    return 3 if error else 0
+
+
+def _cmd_show(args) -> int:
+    from ._errors import ScenarioError
+    from ._scenario import load_scenario, scenario_to_toml
+
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+    except ScenarioError as exc:
+        return _fail(args, f"bad scenario: {exc}", 2)
+    sys.stdout.write(scenario_to_toml(scenario))
+    return 0
+
+
+def _fail(args, message: str, code: int) -> int:
+    if getattr(args, "json", False):
+        print(json.dumps({"error": message, "status": "error"}))
+    print(f"ccdt: error: {message}", file=sys.stderr)
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ccdt", description=_DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="simulate one scenario and write figures and netCDF")
+    run.add_argument("scenario", metavar="NAME|FILE.toml",
+                     help="example1, example2 or a scenario TOML file")
+    run.add_argument("--out", metavar="DIR", help="output directory (default runs/NAME)")
+    run.add_argument("--seed", type=int, metavar="S", help="seed of the initial-state draw")
+    run.add_argument("--set", action="append", default=[], metavar="key=value",
+                     help="override a scenario field, e.g. --set mu1=3.5 or "
+                          "--set dos.periodic.duration=1.2 (repeatable)")
+    run.add_argument("--json", action="store_true",
+                     help="print one JSON object on stdout and nothing else")
+    run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    run.set_defaults(func=_cmd_run)
+
+    show = sub.add_parser("show", help="print a scenario as TOML (a template to edit)")
+    show.add_argument("scenario", metavar="NAME|FILE.toml")
+    show.add_argument("--set", action="append", default=[], metavar="key=value")
+    show.set_defaults(func=_cmd_show)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,161 @@
+"""Figures in the style of the paper's Figs. 4–9 (Example 1) and 11–16 (Example 2)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+from scipy.spatial import ConvexHull, QhullError  # noqa: E402
+
+
+def _shade_dos(ax, ts, mask, label=True):
+    """Shade the DoS intervals, as the paper's figures do."""
+    mask = np.asarray(mask) > 0.5
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+        ax.axvspan(ts[a], ts[min(b, len(ts) - 1)], color="tab:red", alpha=0.12, lw=0,
+                   label="DoS attack" if (label and k == 0) else None)
+
+
+def _norms(x, axes):
+    return np.sqrt(np.nansum(np.asarray(x) ** 2, axis=axes))
+
+
+def _colors(n):
+    cmap = plt.get_cmap("tab10")
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=False):
+    ts = result.ts
+    obs = result.observation
+    names = [f.name for f in result.scenario.followers]
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
+    _shade_dos(ax, ts, obs.under_attack)
+    if tail:
+        ax.axvspan(result.scenario.simulation.tail_start, ts[-1], color="0.5", alpha=0.08,
+                   lw=0, label="tail window")
+    for i, (name, color) in enumerate(zip(names, _colors(len(names)))):
+        ax.plot(ts, series[:, i], color=color, lw=1.3, label=name)
+        if bounds is not None:
+            ax.axhline(bounds[i], color=color, ls="--", lw=1.0)
+    if bounds is not None:
+        ax.plot([], [], "k--", lw=1.0, label="theoretical bound")
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.set_xlim(ts[0], ts[-1])
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2, loc="best")
+    return fig
+
+
+def _hull_polygon(points):
+    """The leaders' convex hull as an ordered polygon (points, shape (M, d))."""
+    if points.shape[0] <= points.shape[1]:
+        return points  # a segment or a triangle: already its own hull
+    try:
+        hull = ConvexHull(points)
+    except QhullError:
+        return points
+    return points[hull.vertices] if points.shape[1] == 2 else points
+
+
+def _outputs_figure(result):
+    obs, ts = result.observation, result.ts
+    y, yl = obs.output, obs.leader_output
+    p = y.shape[-1]
+    names = [f.name for f in result.scenario.followers]
+    leaders = list(result.scenario.leaders.names)
+    colors = _colors(len(names))
+    snapshots = np.unique(np.linspace(0, len(ts) - 1, 4).astype(int))
+    if p == 2:
+        fig, ax = plt.subplots(figsize=(6.5, 6), constrained_layout=True)
+        for k, s in enumerate(snapshots):
+            poly = _hull_polygon(yl[s])
+            ax.fill(poly[:, 0], poly[:, 1], color="tab:blue", alpha=0.08 + 0.08 * k,
+                    label="leaders' convex hull" if k == len(snapshots) - 1 else None)
+        for k, name in enumerate(leaders):
+            ax.plot(yl[:, k, 0], yl[:, k, 1], "k--", lw=1.0, label="leaders" if k == 0 else None)
+            ax.plot(*yl[-1, k], "ks", ms=6)
+        for i, (name, c) in enumerate(zip(names, colors)):
+            ax.plot(y[:, i, 0], y[:, i, 1], color=c, lw=1.2, label=name)
+            ax.plot(*y[0, i], "s", mfc="none", mec=c, ms=6)
+            ax.plot(*y[-1, i], "s", color=c, ms=6)
+        ax.set_xlabel("$y_1$")
+        ax.set_ylabel("$y_2$")
+        ax.grid(alpha=0.3)
+    elif p == 3:
+        fig = plt.figure(figsize=(7, 6), constrained_layout=True)
+        ax = fig.add_subplot(projection="3d")
+        for k, s in enumerate(snapshots[1:]):
+            ax.add_collection3d(Poly3DCollection([_hull_polygon(yl[s])], alpha=0.15,
+                                                 facecolor="tab:blue", edgecolor="tab:blue"))
+        for k in range(yl.shape[1]):
+            ax.plot(*yl[:, k].T, "k--", lw=1.0, label="leaders" if k == 0 else None)
+            ax.scatter(*yl[-1, k], color="k", marker="s")
+        for i, (name, c) in enumerate(zip(names, colors)):
+            ax.plot(*y[:, i].T, color=c, lw=1.2, label=name)
+            ax.scatter(*y[0, i], facecolors="none", edgecolors=[c], marker="s")
+            ax.scatter(*y[-1, i], color=c, marker="s")
+        ax.set_xlabel("$y_1$")
+        ax.set_ylabel("$y_2$")
+        ax.set_zlabel("$y_3$")
+    else:
+        fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.2 * p), sharex=True, squeeze=False,
+                                 constrained_layout=True)
+        for j, ax in enumerate(axes[:, 0]):
+            ax.fill_between(ts, yl[:, :, j].min(axis=1), yl[:, :, j].max(axis=1),
+                            color="tab:blue", alpha=0.15, label="leaders' range")
+            for i, (name, c) in enumerate(zip(names, colors)):
+                ax.plot(ts, y[:, i, j], color=c, lw=1.1, label=name)
+            ax.set_ylabel(f"$y_{j + 1}$")
+        axes[-1, 0].set_xlabel("t [s]")
+        ax = axes[0, 0]
+    ax.set_title("Outputs: followers (solid), leaders (dashed) and the leaders' convex hull\n"
+                 "hollow squares: start, filled: end", fontsize=9)
+    ax.legend(fontsize=8, loc="best")
+    return fig
+
+
+def plot_run(result, out_dir: str | Path) -> list[Path]:
+    """Write the run's figures as PNG files into `out_dir`; returns their paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    obs, d = result.observation, result.design
+    upsilon = np.vstack([result.scenario.leaders.S, result.scenario.leaders.R])
+    figures = {
+        "leader_model_estimate": _time_figure(
+            result, _norms(obs.leader_model_error + upsilon, (2, 3)),
+            r"$\|\hat\Upsilon_i\|_F$",
+            rf"TL leader-model observers (EQ15); $\|\Upsilon\|_F$ = {np.linalg.norm(upsilon):.3f}"),
+        "state_estimation_error": _time_figure(
+            result, _norms(obs.state_estimation_error, 2), r"$\|\tilde\zeta_i\|$",
+            "TL state estimation error (equation 200)", log=True),
+        "regulator_error": _time_figure(
+            result, _norms(obs.regulator_error, (2, 3)), r"$\|\tilde\Delta_i\|$",
+            "Regulator-equation solver error against the exact solution (EQ48)", log=True),
+        "containment_error": _time_figure(
+            result, _norms(obs.containment_error, 2), r"$\|e_i\|$",
+            r"Containment error (EQ13) against $\bar e_i = \bar d\|C_i\|/\sigma_{min}(P_iB_i)$",
+            log=True, bounds=d.error_bounds, tail=True),
+        "tracking_error": _time_figure(
+            result, _norms(obs.tracking_error, 2), r"$\|\epsilon_i\|$",
+            r"Tracking error between CPL and TL (EQ58) against $\bar\epsilon_i$",
+            log=True, bounds=d.epsilon_bounds, tail=True),
+        "outputs": _outputs_figure(result),
+    }
+    paths = []
+    for name, fig in figures.items():
+        path = out_dir / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,114 @@
+"""Run results as xarray Datasets, written to netCDF."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ._scenario import scenario_to_toml
+
+
+def run_dataset(result) -> xr.Dataset:
+    """The trajectories, metrics and bounds of one :class:`RunResult`.
+
+    Dimensions: ``time``, ``follower``, ``leader``, ``output`` (p), ``leader_state`` (q),
+    ``upsilon_row`` (p+q), ``state`` (max n_i), ``input`` (max m_i) and
+    ``regulator_row`` (max n_i + m_i). Followers with fewer states or inputs are
+    padded with NaN. The scenario's TOML is stored in the ``scenario_toml`` attribute,
+    so a file is enough to reproduce its run.
+    """
+    obs, m, d, sc = result.observation, result.metrics, result.design, result.scenario
+    followers = [f.name for f in sc.followers]
+    coords = {
+        "time": ("time", result.ts, {"units": "s"}),
+        "follower": ("follower", followers),
+        "leader": ("leader", list(sc.leaders.names)),
+        "state_size": ("follower", [f.state_size for f in sc.followers]),
+        "input_size": ("follower", [f.input_size for f in sc.followers]),
+    }
+    tf, to = ("time", "follower"), ("time", "follower", "output")
+    data = {
+        "output": (to, obs.output, {"long_name": "follower output y_i (EQ2)"}),
+        "leader_output": (("time", "leader", "output"), obs.leader_output,
+                          {"long_name": "leader output y_k (EQ1)"}),
+        "containment_error": (to, obs.containment_error,
+                              {"long_name": "containment error e_i (EQ13)"}),
+        "tracking_error": (("time", "follower", "state"), obs.tracking_error,
+                           {"long_name": "state tracking error epsilon_i (EQ58)"}),
+        "leader_model_error": (("time", "follower", "upsilon_row", "leader_state"),
+                               obs.leader_model_error,
+                               {"long_name": "TL modelling error Upsilon_hat_i - Upsilon"}),
+        "state_estimation_error": (("time", "follower", "leader_state"),
+                                   obs.state_estimation_error,
+                                   {"long_name": "TL estimation error zeta_tilde_i"}),
+        "regulator_error": (("time", "follower", "regulator_row", "leader_state"),
+                            obs.regulator_error,
+                            {"long_name": "regulator solution error Y_hat_i - [Pi_i; Gamma_i]"}),
+        "adaptive_gain": (tf, obs.adaptive_gain, {"long_name": "adaptive gain rho_hat_i (EQ65)"}),
+        "compensation": (("time", "follower", "input"), obs.compensation,
+                         {"long_name": "adaptive compensation chi_hat_i"}),
+        "control_input": (("time", "follower", "input"), obs.control_input,
+                          {"long_name": "control input u_i"}),
+        "attack": (("time", "follower", "input"), obs.attack,
+                   {"long_name": "actuation attack chi_i (EQ9)"}),
+        "plant_state": (("time", "follower", "state"), obs.plant_state,
+                        {"long_name": "follower state x_i"}),
+        "control_energy": (tf, obs.control_energy,
+                           {"long_name": "running integral of ||u_i||^2"}),
+        "under_attack": ("time", obs.under_attack, {"long_name": "DoS mask (1 = denied)"}),
+        "measured_ultimate_bound": ("follower", m.measured_ultimate_bound,
+                                    {"long_name": "max ||e_i|| over the tail window"}),
+        "theoretical_bound": ("follower", d.error_bounds,
+                              {"long_name": "e_bar_i = dbar ||C_i|| / sigma_min(P_i B_i)"}),
+        "epsilon_measured_bound": ("follower", m.epsilon_measured_bound),
+        "epsilon_theoretical_bound": ("follower", d.epsilon_bounds),
+        "max_containment_error": ("follower", m.max_containment_error),
+        "control_effort": ("follower", m.control_effort,
+                           {"long_name": "integral of ||u_i||^2 over the horizon"}),
+        "mu3_lower_bound": ("follower", d.mu3_lower_bounds),
+    }
+    attrs = {
+        "scenario": sc.name,
+        "seed": result.seed,
+        "status": result.status,
+        "tail_start": sc.simulation.tail_start,
+        "leader_model_settling_time": float(m.leader_model_settling_time),
+        "settling_tolerance": sc.simulation.settling_tolerance,
+        "mu1_lower_bound": float(d.mu1_lower_bound),
+        "G_source": d.G_source,
+        "solver_stats": json.dumps(result.solver_stats),
+        "scenario_toml": scenario_to_toml(sc),
+        "created_by": "ccdt_jax",
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def write_netcdf(dataset: xr.Dataset, path: str | Path) -> Path:
+    """Write a dataset to netCDF4 atomically: a partial file never replaces a good one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    dataset.to_netcdf(tmp, engine="netcdf4")
+    tmp.replace(path)
+    return path
+
+
+def load_run(path: str | Path) -> xr.Dataset:
+    """Open a netCDF file written by ``ccdt run``."""
+    return xr.load_dataset(path, engine="netcdf4")
+
+
+def finite_or_none(value):
+    """JSON has no inf or NaN: map them to null, recursively."""
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_none(v) for v in value]
+    if isinstance(value, float | np.floating):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value

@@ -1,0 +1,131 @@
+"""The vector field is one pure, traceable function whose cost does not unroll per agent."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ccdt_jax as cj
+from ccdt_jax._simulate import step_size_controller
+
+from helpers import random_scenario
+
+
+def _subjaxprs(eqn):
+    for param in eqn.params.values():
+        for item in param if isinstance(param, tuple | list) else (param,):
+            inner = getattr(item, "jaxpr", None)
+            if inner is not None:
+                yield getattr(inner, "jaxpr", inner)
+
+
+def _primitives(jaxpr):
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for sub in _subjaxprs(eqn):
+            names |= _primitives(sub)
+    return names
+
+
+def _count_eqns(jaxpr):
+    return sum(1 + sum(_count_eqns(sub) for sub in _subjaxprs(eqn)) for eqn in jaxpr.eqns)
+
+
+def _setup(scenario):
+    design = cj.synthesize(scenario)
+    params = cj.build_params(scenario, design)
+    return params, cj.build_initial_state(scenario, params)
+
+
+def _callbacks_by_path(jaxpr, path=()):
+    """(enclosing primitives, callback name) for every host callback in a jaxpr."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if "callback" in eqn.primitive.name:
+            found.append((path, eqn.primitive.name))
+        for sub in _subjaxprs(eqn):
+            found += _callbacks_by_path(sub, path + (eqn.primitive.name,))
+    return found
+
+
+def test_no_host_callbacks_in_the_vector_field_or_the_step_loop():
+    scenario = cj.load_scenario("example1", ["t_final=1.0"])
+    params, y0 = _setup(scenario)
+    vf = jax.make_jaxpr(cj.vector_field)(0.3, y0, params).jaxpr
+    assert _callbacks_by_path(vf) == []
+    ts = jnp.linspace(0.0, 1.0, 11)
+    whole = jax.make_jaxpr(lambda p, y: cj.solve(p, y, ts, max_steps=1000).ys)(params, y0).jaxpr
+    assert "while" in _primitives(whole)
+    # equinox's input checks on `ts` run once, before the loop; nothing runs per step.
+    in_loop = [c for c in _callbacks_by_path(whole) if "while" in c[0]]
+    assert in_loop == []
+
+
+def _same_shape_scenario(n_followers):
+    return random_scenario(3, n_followers=n_followers, sizes=(3,), p=2, q=2)
+
+
+def test_vector_field_size_is_flat_in_the_number_of_followers():
+    counts = []
+    # Groups of one member trace a few extra size-1 reshapes, so start at two per group.
+    for n in (4, 8, 32):
+        scenario = _same_shape_scenario(n)
+        params, y0 = _setup(scenario)
+        assert len(params.groups) == 2  # two input sizes (m = p and m = p + 1), any N
+        counts.append(_count_eqns(jax.make_jaxpr(cj.vector_field)(0.3, y0, params).jaxpr))
+    assert counts[0] == counts[1] == counts[2], counts
+
+
+def test_gains_slopes_and_states_are_traced_leaves_no_recompile():
+    scenario = cj.load_scenario("example2")
+    params, y0 = _setup(scenario)
+    traces = []
+
+    @jax.jit
+    def rate(params, y0):
+        traces.append(1)
+        return cj.vector_field(0.5, y0, params).state_estimate
+
+    rate(params, y0)
+    changed = eqx.tree_at(lambda p: (p.mu1, p.mu2, p.mu3, p.omega), params,
+                          (jnp.asarray(3.0), jnp.asarray(2.0), jnp.asarray(9.0),
+                           jnp.asarray(0.05)))
+    changed = eqx.tree_at(lambda p: p.groups[0].attack_slope, changed,
+                          2 * params.groups[0].attack_slope)
+    y1 = eqx.tree_at(lambda s: s.state_estimate, y0, y0.state_estimate + 1.0)
+    rate(changed, y1)
+    assert len(traces) == 1
+
+
+def test_vmap_and_grad_over_the_gains():
+    scenario = cj.load_scenario("example1")
+    params, y0 = _setup(scenario)
+
+    def dzeta(mu2):
+        p = eqx.tree_at(lambda p: p.mu2, params, mu2)
+        return jnp.sum(cj.vector_field(0.1, y0, p).state_estimate)
+
+    batch = jax.vmap(dzeta)(jnp.array([0.5, 1.0, 2.0]))
+    assert batch.shape == (3,) and np.all(np.isfinite(batch))
+    # d(dζ/dt)/dμ2 is linear in μ2 at t = 0.1 (no DoS): the finite difference is exact.
+    g = jax.grad(dzeta)(jnp.asarray(0.7))
+    np.testing.assert_allclose(g, (dzeta(1.7) - dzeta(0.7)), rtol=1e-10)
+
+
+def test_dos_switch_times_are_declared_to_the_solver():
+    scenario = cj.load_scenario("example2")
+    params, _ = _setup(scenario)
+    controller = step_size_controller(params, 1e-8, 1e-8)
+    np.testing.assert_array_equal(np.asarray(controller.jump_ts),
+                                  scenario.dos.switch_times(30.0))
+    no_dos = cj.load_scenario("example2", ["dos.periodic.duration=0.0"])
+    params, _ = _setup(no_dos)
+    assert step_size_controller(params, 1e-8, 1e-8).jump_ts is None
+
+
+def test_dos_mask_is_half_open():
+    switches = jnp.array([0.5, 1.53, 2.5, 3.53, jnp.inf, jnp.inf])
+    ts = jnp.array([0.0, 0.5, 1.0, 1.53, 2.0, 2.5, 3.6, 100.0])
+    np.testing.assert_array_equal(jax.vmap(lambda t: cj.under_attack(t, switches))(ts),
+                                  [0, 1, 1, 0, 0, 1, 0, 0])
