@@ -58,14 +58,23 @@ def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=
 
 
 def _hull_polygon(points):
-    """The leaders' convex hull as an ordered polygon (points, shape (M, d))."""
-    if points.shape[0] <= points.shape[1]:
-        return points  # a segment or a triangle: already its own hull
-    try:
-        hull = ConvexHull(points)
-    except QhullError:
+    """The leaders' planar convex hull as an ordered polygon (points, shape (M, 2))."""
+    if points.shape[0] <= 2:
         return points
-    return points[hull.vertices] if points.shape[1] == 2 else points
+    try:
+        return points[ConvexHull(points).vertices]
+    except QhullError:  # collinear leaders
+        return points
+
+
+def _hull_faces(points):
+    """The leaders' convex hull in 3-D as a list of triangles (points, shape (M, 3))."""
+    if points.shape[0] <= 3:
+        return [points]  # a segment or a triangle is its own hull
+    try:
+        return [points[simplex] for simplex in ConvexHull(points).simplices]
+    except QhullError:  # coplanar leaders
+        return [points]
 
 
 def _outputs_figure(result):
@@ -96,7 +105,7 @@ def _outputs_figure(result):
         fig = plt.figure(figsize=(7, 6), constrained_layout=True)
         ax = fig.add_subplot(projection="3d")
         for k, s in enumerate(snapshots[1:]):
-            ax.add_collection3d(Poly3DCollection([_hull_polygon(yl[s])], alpha=0.15,
+            ax.add_collection3d(Poly3DCollection(_hull_faces(yl[s]), alpha=0.15,
                                                  facecolor="tab:blue", edgecolor="tab:blue"))
         for k in range(yl.shape[1]):
             ax.plot(*yl[:, k].T, "k--", lw=1.0, label="leaders" if k == 0 else None)

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import diffrax
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ._design import Design, synthesize
@@ -66,6 +67,32 @@ def _status(sol: diffrax.Solution, observation: Observation) -> str:
     return "ok" if finite else "diverged"
 
 
+_COMPILED: dict = {}
+
+
+def _tolerances(sim):
+    # Arrays, not Python floats: filter_jit would bake floats in as static values.
+    return jnp.asarray(sim.rtol), jnp.asarray(sim.atol)
+
+
+def _compiled_solve(params, y0, ts, sim):
+    """The compiled solve for these shapes, and the seconds spent compiling it now.
+
+    Compiling ahead of time separates compile time from solve time in the stats; the
+    cache makes repeated runs of one scenario shape (other seeds, other gains) free.
+    """
+    leaves, treedef = jax.tree_util.tree_flatten((params, y0))
+    key = (treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves), ts.shape,
+           sim.max_steps)
+    if key in _COMPILED:
+        return _COMPILED[key], 0.0
+    start = time.perf_counter()
+    lowered = solve.lower(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps)
+    compiled = lowered.compile()
+    _COMPILED[key] = compiled
+    return compiled, time.perf_counter() - start
+
+
 def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = None,
         check: bool = True) -> RunResult:
     """Simulate one scenario and measure it.
@@ -87,12 +114,9 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
 
+    compiled, compile_s = _compiled_solve(params, y0, ts, sim)
     start = time.perf_counter()
-    compiled = solve.lower(params, y0, ts, sim.rtol, sim.atol, max_steps=sim.max_steps)
-    compiled = compiled.compile()
-    compile_s = time.perf_counter() - start
-    start = time.perf_counter()
-    sol = compiled(params, y0, ts, sim.rtol, sim.atol, max_steps=sim.max_steps)
+    sol = compiled(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps)
     jax.block_until_ready(sol.ys)
     solve_s = time.perf_counter() - start
 

@@ -79,3 +79,13 @@ def test_show_prints_loadable_toml(capsys):
 
     data = tomllib.loads(capsys.readouterr().out)
     assert data["gains"]["mu1"] == 5.0
+
+
+def test_hull_helpers_handle_degenerate_and_general_leader_sets():
+    from ccdt_jax._plots import _hull_faces, _hull_polygon
+
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], dtype=float)
+    assert len(_hull_polygon(square)) == 4  # the interior point is not a vertex
+    tetra = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0.1, 0.1, 0.1]], float)
+    assert len(_hull_faces(tetra)) == 4
+    assert len(_hull_faces(tetra[:3])) == 1

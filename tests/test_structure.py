@@ -129,3 +129,13 @@ def test_dos_mask_is_half_open():
     ts = jnp.array([0.0, 0.5, 1.0, 1.53, 2.0, 2.5, 3.6, 100.0])
     np.testing.assert_array_equal(jax.vmap(lambda t: cj.under_attack(t, switches))(ts),
                                   [0, 1, 1, 0, 0, 1, 0, 0])
+
+
+def test_repeated_runs_of_one_shape_reuse_the_compiled_solve():
+    scenario = cj.load_scenario("example1", ["t_final=2.0"])
+    first = cj.run(scenario, seed=1)
+    again = cj.run(cj.load_scenario("example1", ["t_final=2.0", "mu1=3.0", "rtol=1e-6"]),
+                   seed=2)
+    assert again.solver_stats["compile_s"] == 0.0
+    # ...and the new gains and tolerance did take effect.
+    assert again.solver_stats["num_steps"] != first.solver_stats["num_steps"]
