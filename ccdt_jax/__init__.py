@@ -27,6 +27,7 @@ from ._scenario import (
     SimulationSettings as SimulationSettings,
     apply_overrides as apply_overrides,
     load_scenario as load_scenario,
+    random_scenario as random_scenario,
     scenario_from_dict as scenario_from_dict,
     scenario_to_dict as scenario_to_dict,
     scenario_to_toml as scenario_to_toml,

@@ -1,4 +1,4 @@
-"""Random small heterogeneous scenarios for the tests."""
+"""Test fixtures built on ccdt_jax.random_scenario."""
 
 from __future__ import annotations
 
@@ -9,43 +9,11 @@ import ccdt_jax as cj
 
 def random_scenario(seed: int, *, n_followers: int = 4, n_leaders: int = 2, p: int = 2,
                     q: int = 3, sizes=(2, 3, 4), dos=True) -> cj.Scenario:
-    """A random scenario that meets Assumptions 1–5, with mixed follower sizes."""
-    rng = np.random.default_rng(seed)
-    # Leader dynamics with eigenvalues on or right of the imaginary axis (Assumption 2).
-    W = rng.normal(size=(q, q))
-    S = 0.6 * (W - W.T) + 0.05 * np.eye(q)
-    R = rng.normal(size=(p, q))
-    leaders = cj.Leaders(S, R, rng.normal(size=(n_leaders, q)))
-    followers = []
-    for i in range(n_followers):
-        n = int(sizes[i % len(sizes)])
-        m = p + (i % 2 if n > p else 0)
-        followers.append(
-            cj.Follower(
-                A=rng.normal(size=(n, n)) * 0.7,
-                B=rng.normal(size=(n, m)),
-                C=rng.normal(size=(p, n)),
-                attack=cj.RampAttack(rng.normal(size=m) * 0.02, rng.normal(size=m) * 0.1),
-                name=f"F{i + 1}",
-            )
-        )
-    adjacency = (rng.uniform(size=(n_followers, n_followers)) < 0.4) * rng.uniform(
-        0.5, 1.5, size=(n_followers, n_followers))
-    np.fill_diagonal(adjacency, 0.0)
-    # A chain F1 -> F2 -> ... guarantees every follower is reachable from leader 1.
-    for i in range(1, n_followers):
-        adjacency[i, i - 1] = max(adjacency[i, i - 1], 1.0)
-    pinning = (rng.uniform(size=(n_followers, n_leaders)) < 0.4) * 1.0
-    pinning[0, :] = 1.0
-    schedule = cj.DoSSchedule(cj.PeriodicDoS(0.3, 1.0, 0.4)) if dos else cj.DoSSchedule()
-    return cj.Scenario(
-        leaders=leaders,
-        followers=tuple(followers),
-        graph=cj.Graph(adjacency, pinning),
-        gains=cj.Gains(mu1=3.0, mu2=1.0, mu3=5.0, omega=0.05),
-        dos=schedule,
-        simulation=cj.SimulationSettings(t_final=3.0, dt_output=0.05),
-        name=f"random{seed}",
+    """Small, mixed sizes and input counts (m_i = p or p + 1), DoS on [0.3 + k, 0.7 + k)."""
+    return cj.random_scenario(
+        n_followers, seed=seed, n_leaders=n_leaders, output_size=p, leader_state_size=q,
+        state_sizes=sizes, extra_inputs=(0, 1), edges_per_follower=1,
+        dos=None if dos else cj.DoSSchedule(),
     )
 
 

@@ -1,16 +1,22 @@
-from ._assumptions import StableLeaderWarning as StableLeaderWarning
-from ._assumptions import check_assumptions as check_assumptions
-from ._assumptions import detectable as detectable
-from ._assumptions import stabilizable as stabilizable
-from ._graph import containment_weights as containment_weights
-from ._graph import laplacian as laplacian
-from ._graph import psi_bar as psi_bar
-from ._graph import psi_matrices as psi_matrices
-from ._graph import theta_omega as theta_omega
-from ._graph import unreachable_followers as unreachable_followers
-from ._synthesis import Design as Design
-from ._synthesis import FollowerDesign as FollowerDesign
-from ._synthesis import care_gain as care_gain
-from ._synthesis import estimator_riccati as estimator_riccati
-from ._synthesis import regulator_matrices as regulator_matrices
-from ._synthesis import synthesize as synthesize
+from ._assumptions import (
+    StableLeaderWarning as StableLeaderWarning,
+    check_assumptions as check_assumptions,
+    detectable as detectable,
+    stabilizable as stabilizable,
+)
+from ._graph import (
+    containment_weights as containment_weights,
+    laplacian as laplacian,
+    psi_bar as psi_bar,
+    psi_matrices as psi_matrices,
+    theta_omega as theta_omega,
+    unreachable_followers as unreachable_followers,
+)
+from ._synthesis import (
+    Design as Design,
+    FollowerDesign as FollowerDesign,
+    care_gain as care_gain,
+    estimator_riccati as estimator_riccati,
+    regulator_matrices as regulator_matrices,
+    synthesize as synthesize,
+)

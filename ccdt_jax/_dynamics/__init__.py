@@ -1,14 +1,18 @@
 from ._dos import under_attack as under_attack
-from ._params import ClosedLoopParams as ClosedLoopParams
-from ._params import ClosedLoopState as ClosedLoopState
-from ._params import FollowerGroup as FollowerGroup
-from ._params import FollowerGroupState as FollowerGroupState
-from ._params import build_initial_state as build_initial_state
-from ._params import build_params as build_params
-from ._params import draw_initial_conditions as draw_initial_conditions
-from ._params import group_followers as group_followers
-from ._vector_field import ControlSignals as ControlSignals
-from ._vector_field import adaptive_gain_rate as adaptive_gain_rate
-from ._vector_field import control_signals as control_signals
-from ._vector_field import regulator_solver_rate as regulator_solver_rate
-from ._vector_field import vector_field as vector_field
+from ._params import (
+    ClosedLoopParams as ClosedLoopParams,
+    ClosedLoopState as ClosedLoopState,
+    FollowerGroup as FollowerGroup,
+    FollowerGroupState as FollowerGroupState,
+    build_initial_state as build_initial_state,
+    build_params as build_params,
+    draw_initial_conditions as draw_initial_conditions,
+    group_followers as group_followers,
+)
+from ._vector_field import (
+    ControlSignals as ControlSignals,
+    adaptive_gain_rate as adaptive_gain_rate,
+    control_signals as control_signals,
+    regulator_solver_rate as regulator_solver_rate,
+    vector_field as vector_field,
+)

@@ -1,17 +1,22 @@
-from ._model import DoSSchedule as DoSSchedule
-from ._model import Follower as Follower
-from ._model import Gains as Gains
-from ._model import Graph as Graph
-from ._model import InitialConditions as InitialConditions
-from ._model import Leaders as Leaders
-from ._model import PeriodicDoS as PeriodicDoS
-from ._model import RampAttack as RampAttack
-from ._model import Scenario as Scenario
-from ._model import SimulationSettings as SimulationSettings
-from ._toml import BUILTIN_SCENARIOS as BUILTIN_SCENARIOS
-from ._toml import apply_overrides as apply_overrides
-from ._toml import load_scenario as load_scenario
-from ._toml import load_scenario_dict as load_scenario_dict
-from ._toml import scenario_from_dict as scenario_from_dict
-from ._toml import scenario_to_dict as scenario_to_dict
-from ._toml import scenario_to_toml as scenario_to_toml
+from ._model import (
+    DoSSchedule as DoSSchedule,
+    Follower as Follower,
+    Gains as Gains,
+    Graph as Graph,
+    InitialConditions as InitialConditions,
+    Leaders as Leaders,
+    PeriodicDoS as PeriodicDoS,
+    RampAttack as RampAttack,
+    Scenario as Scenario,
+    SimulationSettings as SimulationSettings,
+)
+from ._random import random_scenario as random_scenario
+from ._toml import (
+    BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
+    apply_overrides as apply_overrides,
+    load_scenario as load_scenario,
+    load_scenario_dict as load_scenario_dict,
+    scenario_from_dict as scenario_from_dict,
+    scenario_to_dict as scenario_to_dict,
+    scenario_to_toml as scenario_to_toml,
+)

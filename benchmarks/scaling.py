@@ -1,0 +1,82 @@
+"""How the single-run closed loop scales with the number of followers.
+
+For N = 5, 50, 500 followers of three mixed shapes (n = 2, 3, 4 with m = 2; so three
+groups at any N) on a random sparse digraph (a chain plus two random in-edges per
+follower), it measures, in one process:
+
+- the size of the traced vector field (jaxpr equations, nested ones included);
+- the compile time of the full diffrax solve;
+- the time of one jitted vector-field evaluation, and that time per follower.
+
+Run:  python benchmarks/scaling.py [--sizes 5 50 500] [--repeats 200]
+Absolute times depend on the machine; compare the columns within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import ccdt_jax as cj
+
+
+def count_eqns(jaxpr) -> int:
+    total = 0
+    for eqn in jaxpr.eqns:
+        total += 1
+        for param in eqn.params.values():
+            for item in param if isinstance(param, tuple | list) else (param,):
+                inner = getattr(item, "jaxpr", None)
+                if inner is not None:
+                    total += count_eqns(getattr(inner, "jaxpr", inner))
+    return total
+
+
+def measure(n_followers: int, repeats: int) -> dict:
+    scenario = cj.random_scenario(n_followers, seed=11, state_sizes=(2, 3, 4),
+                                  leader_state_size=2, edges_per_follower=2)
+    design = cj.synthesize(scenario)
+    params = cj.build_params(scenario, design)
+    y0 = cj.build_initial_state(scenario, params)
+    eqns = count_eqns(jax.make_jaxpr(cj.vector_field)(0.1, y0, params).jaxpr)
+    ts = jnp.linspace(0.0, 1.0, 11)
+    start = time.perf_counter()
+    cj.solve.lower(params, y0, ts, jnp.asarray(1e-6), jnp.asarray(1e-6),
+                   max_steps=10_000).compile()
+    compile_s = time.perf_counter() - start
+    rate = jax.jit(cj.vector_field)
+    jax.block_until_ready(rate(0.1, y0, params))
+    start = time.perf_counter()
+    for _ in range(repeats):
+        out = rate(0.1, y0, params)
+    jax.block_until_ready(out)
+    eval_s = (time.perf_counter() - start) / repeats
+    edges = int(np.count_nonzero(scenario.graph.adjacency) + np.count_nonzero(
+        scenario.graph.pinning))
+    return {"N": n_followers, "groups": len(params.groups), "edges": edges, "eqns": eqns,
+            "compile_s": compile_s, "eval_us": eval_s * 1e6,
+            "eval_us_per_follower": eval_s * 1e6 / n_followers}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500])
+    parser.add_argument("--repeats", type=int, default=200)
+    args = parser.parse_args()
+    rows = [measure(n, args.repeats) for n in args.sizes]
+    base = rows[0]
+    print(f"{'N':>5} {'groups':>6} {'edges':>7} {'jaxpr eqns':>10} {'compile s':>10} "
+          f"{'x':>6} {'eval us':>9} {'us/follower':>12} {'x':>6}")
+    for r in rows:
+        print(f"{r['N']:>5} {r['groups']:>6} {r['edges']:>7} {r['eqns']:>10} "
+              f"{r['compile_s']:>10.2f} {r['compile_s'] / base['compile_s']:>6.2f} "
+              f"{r['eval_us']:>9.1f} {r['eval_us_per_follower']:>12.2f} "
+              f"{r['eval_us_per_follower'] / base['eval_us_per_follower']:>6.2f}")
+
+
+if __name__ == "__main__":
+    main()
