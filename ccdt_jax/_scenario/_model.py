@@ -18,35 +18,36 @@ import numpy as np
 from .._errors import ScenarioError
 
 
-def _matrix(value, where: str, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+def _numbers(value, where: str, ndim: int) -> np.ndarray:
+    """A read-only float64 array of `ndim` dimensions, all finite, or a ScenarioError."""
+    kind = "matrix" if ndim == 2 else "vector"
     try:
         array = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{where} must be a matrix of numbers ({exc})") from None
-    if array.ndim != 2:
-        raise ScenarioError(f"{where} must be a 2-D matrix, got an array of shape {array.shape}")
-    if rows is not None and array.shape[0] != rows:
-        raise ScenarioError(f"{where} must have {rows} rows, got shape {array.shape}")
-    if cols is not None and array.shape[1] != cols:
-        raise ScenarioError(f"{where} must have {cols} columns, got shape {array.shape}")
+        raise ScenarioError(f"{where} must be a {kind} of numbers ({exc})") from None
+    if array.ndim != ndim:
+        raise ScenarioError(
+            f"{where} must be a {ndim}-D {kind}, got an array of shape {array.shape}"
+        )
     if not np.all(np.isfinite(array)):
         raise ScenarioError(f"{where} contains non-finite entries")
     array.setflags(write=False)
     return array
 
 
+def _matrix(value, where: str, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+    array = _numbers(value, where, 2)
+    if rows is not None and array.shape[0] != rows:
+        raise ScenarioError(f"{where} must have {rows} rows, got shape {array.shape}")
+    if cols is not None and array.shape[1] != cols:
+        raise ScenarioError(f"{where} must have {cols} columns, got shape {array.shape}")
+    return array
+
+
 def _vector(value, where: str, *, size: int | None = None) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{where} must be a vector of numbers ({exc})") from None
-    if array.ndim != 1:
-        raise ScenarioError(f"{where} must be a 1-D vector, got an array of shape {array.shape}")
+    array = _numbers(value, where, 1)
     if size is not None and array.shape[0] != size:
         raise ScenarioError(f"{where} must have {size} entries, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
-        raise ScenarioError(f"{where} contains non-finite entries")
-    array.setflags(write=False)
     return array
 
 
