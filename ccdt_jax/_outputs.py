@@ -9,6 +9,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._custom_types import Array, Float, Scalar
 from ._dynamics import ClosedLoopParams, ClosedLoopState, control_signals, under_attack
@@ -64,7 +65,7 @@ def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Obse
     regulator = jnp.full((N, n_max + m_max, q), jnp.nan)
     rho, energy = jnp.zeros(N), jnp.zeros(N)
     for group, gs in zip(params.groups, state.groups):
-        idx, n, m = group.index, group.state_size, group.input_size
+        idx, n, m = np.asarray(group.index), group.state_size, group.input_size
         sig = control_signals(t, group, gs, state.state_estimate[idx], params.omega)
         output = output.at[idx].set(jnp.einsum("gpn,gn->gp", group.C, gs.plant_state))
         tracking = tracking.at[idx, :n].set(sig.tracking_error)

@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import Array, Float, Int, Scalar
+from .._custom_types import Array, Float, Scalar
 from .._design import Design
 from .._scenario import Scenario
 
@@ -20,7 +20,8 @@ from .._scenario import Scenario
 class FollowerGroup(eqx.Module):
     """Parameters of the followers that share one shape (n, m), stacked on axis 0.
 
-    - `index`: the members' positions in the scenario's follower order.
+    - `index`: the members' positions in the scenario's follower order (static
+      structure, not a leaf: it never varies across a batch).
     - `A`, `B`, `C`: plant matrices (EQ2).
     - `K`: feedback gains K_i (EQ0968).
     - `PB`: P_i B_i, the only way P_i enters the compensator (EQ65).
@@ -28,7 +29,7 @@ class FollowerGroup(eqx.Module):
     - `regulator_solution`: the exact [Π_i; Γ_i] of EQ10, for outputs only.
     """
 
-    index: Int[Array, " g"]
+    index: tuple[int, ...] = eqx.field(static=True)
     A: Float[Array, "g n n"]
     B: Float[Array, "g n m"]
     C: Float[Array, "g p n"]
@@ -125,7 +126,7 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
         ds = [design.followers[i] for i in members]
         groups.append(
             FollowerGroup(
-                index=jnp.asarray(members, dtype=jnp.int32),
+                index=tuple(int(i) for i in members),
                 A=jnp.asarray(np.stack([f.A for f in fs])),
                 B=jnp.asarray(np.stack([f.B for f in fs])),
                 C=jnp.asarray(np.stack([f.C for f in fs])),

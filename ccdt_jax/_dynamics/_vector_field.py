@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Array, Float, Scalar
 from ._dos import under_attack
@@ -116,7 +117,7 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
 
     d_groups = []
     for group, group_state in zip(params.groups, state.groups):
-        members = group.index
+        members = np.asarray(group.index)
         z = zeta[members]
         signals = control_signals(t, group, group_state, z, params.omega)
         d_x = (jnp.einsum("gab,gb->ga", group.A, group_state.plant_state)
