@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 _DESCRIPTION = """\
 ccdt: simulate resilient output containment of heterogeneous multi-agent systems
 under composite attacks (Cui et al., digital-twin double-layer scheme).
@@ -116,6 +118,55 @@ def _cmd_run(args) -> int:
     return 3 if error else 0
 
 
+def _cmd_sweep(args) -> int:
+    quiet = args.json
+    from ._batch import load_sweep_spec, run_sweep
+    from ._errors import ScenarioError
+
+    try:
+        spec = load_sweep_spec(args.spec, runs=args.runs)
+        if args.block_size or args.chunk_size:
+            import dataclasses
+
+            block = args.block_size or spec.block_size
+            chunk = args.chunk_size or max(spec.chunk_size // block, 1) * block
+            spec = dataclasses.replace(spec, block_size=block, chunk_size=chunk)
+    except ScenarioError as exc:
+        return _fail(args, f"bad sweep: {exc}", 2)
+    out = Path(args.out) if args.out else Path("sweeps_out") / spec.name
+    _enable_compilation_cache()
+    _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
+                    f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
+    try:
+        result = run_sweep(spec, out, resume=args.resume, force=args.yes, progress=not quiet)
+    except ScenarioError as exc:
+        return _fail(args, f"bad sweep: {exc}", 2)
+    figures = []
+    if not args.no_figures:
+        from ._plots import plot_sweep
+
+        figures = plot_sweep(result.dataset, out / "figures")
+    from ._results import finite_or_none
+
+    stats = finite_or_none(dict(result.stats, figures=[str(p) for p in figures]))
+    (out / "summary.json").write_text(json.dumps(stats, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(stats))
+    else:
+        rate = stats["trajectories_per_s"]
+        print(f"{stats['runs']} runs ({stats['computed_runs']} computed now, "
+              f"{stats['resumed_chunks']} chunks resumed) on {stats['devices']} device(s)")
+        print("status: " + ", ".join(f"{k} {v}" for k, v in stats["status_counts"].items()))
+        print(f"wall {stats['wall_s']:.1f} s, compile {stats['compile_s']:.1f} s, "
+              + (f"{rate:.2f} runs/s steady" if rate else "nothing new computed"))
+        ratio = result.dataset["bound_ratio"].values
+        inside = np.mean(ratio <= 1.0) * 100
+        print(f"measured/theoretical bound: median {np.nanmedian(ratio):.3f}, max "
+              f"{np.nanmax(ratio):.3f}; {inside:.1f} % of runs inside every bound")
+        print(f"results: {stats['output']}")
+    return 0
+
+
 def _cmd_show(args) -> int:
     from ._errors import ScenarioError
     from ._scenario import load_scenario, scenario_to_toml
@@ -153,6 +204,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=_cmd_run)
 
+    sweep = sub.add_parser("sweep", help="Monte Carlo and gain sweeps, chunked to disk")
+    sweep.add_argument("spec", metavar="NAME|SPEC.toml",
+                       help="a sweep spec, or a scenario for the quick Monte Carlo form")
+    sweep.add_argument("--runs", type=int, metavar="N",
+                       help="quick form: N random initial states of the scenario")
+    sweep.add_argument("--out", metavar="DIR", help="output directory (default sweeps_out/NAME)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="continue an interrupted sweep in --out, keeping finished chunks")
+    sweep.add_argument("--json", action="store_true",
+                       help="print one JSON object on stdout and nothing else")
+    sweep.add_argument("--yes", action="store_true",
+                       help="run a sweep larger than its engine.max_runs")
+    sweep.add_argument("--devices", type=int, metavar="D",
+                       help="CPU devices to shard blocks over (default: one per core)")
+    sweep.add_argument("--block-size", type=int, metavar="B",
+                       help="runs integrated together (changes the numbers slightly)")
+    sweep.add_argument("--chunk-size", type=int, metavar="C",
+                       help="runs per stored chunk (a multiple of the block size)")
+    sweep.add_argument("--no-figures", action="store_true", help="skip the summary plots")
+    sweep.set_defaults(func=_cmd_sweep)
+
     show = sub.add_parser("show", help="print a scenario as TOML (a template to edit)")
     show.add_argument("scenario", metavar="NAME|FILE.toml")
     show.add_argument("--set", action="append", default=[], metavar="key=value")
@@ -160,8 +232,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _set_cpu_devices(count: int | None) -> None:
+    """Expose `count` CPU devices (default one per core); only before JAX starts."""
+    import jax
+
+    count = count or os.cpu_count() or 1
+    try:
+        jax.config.update("jax_num_cpu_devices", int(count))
+    except Exception:  # the backend is already up (in-process callers): keep its devices
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "sweep":
+        _set_cpu_devices(args.devices)
     return args.func(args)
 
 

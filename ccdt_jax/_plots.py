@@ -168,3 +168,64 @@ def plot_run(result, out_dir: str | Path) -> list[Path]:
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
+    """Summary figures of a sweep: the bound-ratio histogram and gain heatmaps.
+
+    The heatmaps show, for every pair of swept axes other than the seed, the worst
+    measured/theoretical ratio over the other axes and the followers.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    ratio = np.asarray(dataset["measured_ultimate_bound"] / dataset["theoretical_bound"])
+    ok = np.asarray(dataset["status"]).astype(str) == "ok"
+    values = ratio[ok].ravel()
+    values = values[np.isfinite(values)]
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    if values.size:
+        ax.hist(values, bins=min(60, max(10, values.size // 20)), color="tab:blue", alpha=0.8)
+    ax.axvline(1.0, color="tab:red", ls="--", label="theoretical bound")
+    inside = np.mean(values <= 1.0) * 100 if values.size else float("nan")
+    ax.set_xlabel(r"measured / theoretical ultimate bound, $\max_{tail}\|e_i\| / \bar e_i$")
+    ax.set_ylabel("followers × runs")
+    ax.set_title(f"{dataset.attrs.get('sweep', 'sweep')}: {ok.sum()} ok runs, "
+                 f"{inside:.1f} % of followers inside their bound")
+    ax.legend()
+    path = out_dir / "ratio_histogram.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+
+    grid = [a for a in str(dataset.attrs.get("grid_axes", "")).split(",") if a and a != "seed"]
+    worst = np.where(ok, np.asarray(dataset["bound_ratio"]), np.nan)
+    for i, a in enumerate(grid):
+        for b in grid[i + 1:]:
+            xa, xb = np.asarray(dataset[a]), np.asarray(dataset[b])
+            ua, ub = np.unique(xa), np.unique(xb)
+            table = np.full((ub.size, ua.size), np.nan)
+            for ia, va in enumerate(ua):
+                for ib, vb in enumerate(ub):
+                    sel = (xa == va) & (xb == vb)
+                    if np.any(np.isfinite(worst[sel])):
+                        table[ib, ia] = np.nanmax(worst[sel])
+            fig, ax = plt.subplots(figsize=(6, 4.8), constrained_layout=True)
+            mesh = ax.imshow(table, origin="lower", aspect="auto", cmap="viridis",
+                             extent=(-0.5, ua.size - 0.5, -0.5, ub.size - 0.5))
+            ax.set_xticks(range(ua.size), [f"{v:.3g}" for v in ua])
+            ax.set_yticks(range(ub.size), [f"{v:.3g}" for v in ub])
+            for ia in range(ua.size):
+                for ib in range(ub.size):
+                    if np.isfinite(table[ib, ia]):
+                        ax.text(ia, ib, f"{table[ib, ia]:.2f}", ha="center", va="center",
+                                color="w", fontsize=8)
+            ax.set_xlabel(a)
+            ax.set_ylabel(b)
+            ax.set_title("worst measured/theoretical bound over the other axes")
+            fig.colorbar(mesh, ax=ax)
+            path = out_dir / f"heatmap_{a}_{b}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            paths.append(path)
+    return paths

@@ -1,4 +1,14 @@
 from ._dos import under_attack as under_attack
+from ._lanes import (
+    LaneGroup as LaneGroup,
+    LaneParams as LaneParams,
+    from_lanes as from_lanes,
+    lane_control as lane_control,
+    lane_params as lane_params,
+    lane_vector_field as lane_vector_field,
+    lane_vector_field_t as lane_vector_field_t,
+    to_lanes as to_lanes,
+)
 from ._params import (
     ClosedLoopParams as ClosedLoopParams,
     ClosedLoopState as ClosedLoopState,

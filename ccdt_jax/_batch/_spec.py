@@ -1,0 +1,267 @@
+"""Sweep specifications: a scenario and the axes to vary, from TOML or Python.
+
+A spec names a scenario and varies, over a Cartesian grid and/or random draws:
+μ1, μ2, μ3, ω, a scale on every actuation-attack slope, the periodic DoS pattern
+(period, duration, start) and the Monte Carlo seed of the initial states.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import ScenarioError
+from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario
+
+#: The quantities a sweep can vary, with what each one means.
+AXES = {
+    "mu1": "observer gain of EQ15",
+    "mu2": "estimator gain of equation 200",
+    "mu3": "regulator-solver gain of EQ48",
+    "omega": "compensator smoothing constant",
+    "attack_scale": "factor on every actuation-attack slope (d̄ scales with it)",
+    "dos_period": "period T of the periodic DoS",
+    "dos_duration": "duration d of each DoS attack",
+    "dos_start": "start t0 of the periodic DoS",
+    "seed": "seed of the initial-state draw",
+}
+_POSITIVE = {"mu1", "mu2", "mu3", "omega", "dos_period"}
+_DOS_AXES = ("dos_period", "dos_duration", "dos_start")
+_SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine"}
+_ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs"}
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What to sweep.
+
+    **Arguments:**
+
+    - `scenario`: a built-in name or a TOML path; `overrides`: ``key=value`` strings.
+    - `grid`: axis name → values; the runs are their Cartesian product.
+    - `random_runs`, `random`: that many extra random draws per grid point, each axis
+      in `random` drawn as ("uniform" | "loguniform", low, high); seeds count up.
+    - `block_size`: runs integrated together with shared steps (fixed per spec, so
+      results do not depend on `chunk_size` or on the number of devices).
+    - `chunk_size`: runs per stored chunk (a multiple of `block_size`).
+    - `save_trajectories`: run indices whose full trajectories are also written.
+    - `max_runs`: refuse specs with more runs than this unless forced.
+    """
+
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    grid: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    random_runs: int = 0
+    random: dict[str, tuple[str, float, float]] = field(default_factory=dict)
+    random_seed: int = 0
+    block_size: int = 128
+    chunk_size: int = 512
+    save_trajectories: tuple[int, ...] = ()
+    max_runs: int = 1_000_000
+    name: str = "sweep"
+
+    def __post_init__(self):
+        for key in list(self.grid) + list(self.random):
+            if key not in AXES:
+                hint = difflib.get_close_matches(key, sorted(AXES), n=1)
+                suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
+                raise ScenarioError(f"unknown sweep axis '{key}'{suggestion}; known axes: "
+                                    + ", ".join(sorted(AXES)))
+        both = set(self.grid) & set(self.random)
+        if both:
+            raise ScenarioError(f"axis {sorted(both)[0]!r} is both a grid axis and random")
+        for key, values in self.grid.items():
+            values = tuple(float(v) for v in values)
+            if not values:
+                raise ScenarioError(f"sweep axis '{key}' has an empty range")
+            _check_values(key, values)
+            self.grid[key] = values
+        for key, (kind, low, high) in self.random.items():
+            if kind not in ("uniform", "loguniform"):
+                raise ScenarioError(f"random axis '{key}': kind must be uniform or "
+                                    f"loguniform, got {kind!r}")
+            if not low < high:
+                raise ScenarioError(f"random axis '{key}' has an empty range [{low}, {high}]")
+            if kind == "loguniform" and low <= 0:
+                raise ScenarioError(f"random axis '{key}': loguniform needs low > 0")
+            _check_values(key, (low, high))
+        if self.random and self.random_runs < 1:
+            raise ScenarioError("[random] axes need runs >= 1")
+        if self.block_size < 1 or self.chunk_size < 1:
+            raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
+        if self.chunk_size % self.block_size:
+            raise ScenarioError(
+                f"engine.chunk_size ({self.chunk_size}) must be a multiple of "
+                f"engine.block_size ({self.block_size})"
+            )
+
+    @property
+    def n_runs(self) -> int:
+        grid = int(np.prod([len(v) for v in self.grid.values()])) if self.grid else 1
+        return grid * max(1, self.random_runs)
+
+    def load_scenario(self) -> Scenario:
+        return load_scenario(self.scenario, list(self.overrides))
+
+    def fingerprint(self) -> str:
+        """A hash of everything that changes the numbers (used to guard --resume)."""
+        text = json.dumps({
+            "scenario": _scenario_identity(self.scenario), "overrides": list(self.overrides),
+            "grid": self.grid, "random_runs": self.random_runs, "random": self.random,
+            "random_seed": self.random_seed, "block_size": self.block_size,
+        }, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def run_table(self) -> dict[str, np.ndarray]:
+        """One array per axis, one entry per run, in run order.
+
+        Grid axes vary slowest in the order given, with the DoS axes outermost so that
+        consecutive runs (one block) share their DoS schedule; random draws vary
+        fastest. Axes not swept are absent; `seed` is always present.
+        """
+        names = sorted(self.grid, key=lambda k: (k not in _DOS_AXES, list(self.grid).index(k)))
+        combos = list(itertools.product(*(self.grid[k] for k in names))) or [()]
+        draws = max(1, self.random_runs)
+        table = {k: np.repeat([c[i] for c in combos], draws) for i, k in enumerate(names)}
+        rng = np.random.default_rng(self.random_seed)
+        n = len(combos) * draws
+        for key, (kind, low, high) in self.random.items():
+            if kind == "uniform":
+                table[key] = rng.uniform(low, high, n)
+            else:
+                table[key] = np.exp(rng.uniform(np.log(low), np.log(high), n))
+        if "seed" not in table:
+            table["seed"] = np.arange(n, dtype=np.float64)
+        table["seed"] = table["seed"].astype(np.int64)
+        return table
+
+
+def _check_values(key: str, values) -> None:
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(f"sweep axis '{key}' has non-finite values")
+    if key in _POSITIVE and np.any(arr <= 0):
+        raise ScenarioError(f"sweep axis '{key}' must be > 0, got {arr.min():g}")
+    if key in ("attack_scale", "dos_duration", "dos_start") and np.any(arr < 0):
+        raise ScenarioError(f"sweep axis '{key}' must be >= 0, got {arr.min():g}")
+    if key == "seed" and np.any((arr < 0) | (arr != np.round(arr))):
+        raise ScenarioError("sweep axis 'seed' must hold non-negative integers")
+
+
+def _scenario_identity(source: str) -> str:
+    if source in BUILTIN_SCENARIOS:
+        return source
+    path = Path(source)
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else source
+
+
+def _axis_values(key: str, spec) -> tuple[float, ...]:
+    if isinstance(spec, list):
+        return tuple(spec)
+    if not isinstance(spec, dict):
+        raise ScenarioError(f"[axes] {key} must be a list or a table, got {spec!r}")
+    known = {"values", "linspace", "logspace", "count", "start"}
+    for k in spec:
+        if k not in known:
+            raise ScenarioError(f"unknown key '{k}' in [axes.{key}]; known keys: "
+                                + ", ".join(sorted(known)))
+    if "values" in spec:
+        return tuple(spec["values"])
+    if "linspace" in spec:
+        low, high, num = spec["linspace"]
+        return tuple(np.linspace(low, high, int(num)))
+    if "logspace" in spec:
+        low, high, num = spec["logspace"]
+        if low <= 0 or high <= 0:
+            raise ScenarioError(f"[axes.{key}] logspace needs positive bounds")
+        return tuple(np.geomspace(low, high, int(num)))
+    if "count" in spec:
+        start = int(spec.get("start", 0))
+        return tuple(range(start, start + int(spec["count"])))
+    raise ScenarioError(f"[axes.{key}] needs values, linspace, logspace or count")
+
+
+def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
+    """Build a :class:`SweepSpec` from the tables of a sweep TOML file."""
+    for key in data:
+        if key not in _SPEC_KEYS:
+            raise ScenarioError(f"unknown key '{key}' in the sweep spec; known keys: "
+                                + ", ".join(sorted(_SPEC_KEYS)))
+    if "scenario" not in data:
+        raise ScenarioError("a sweep spec needs a 'scenario' (a built-in name or a file)")
+    scenario = str(data["scenario"])
+    if scenario not in BUILTIN_SCENARIOS and base_dir is not None:
+        candidate = base_dir / scenario
+        if candidate.exists():
+            scenario = str(candidate)
+    grid = {k: _axis_values(k, v) for k, v in data.get("axes", {}).items()}
+    random = dict(data.get("random", {}))
+    runs = int(random.pop("runs", 0))
+    seed = int(random.pop("seed", 0))
+    random_axes = {}
+    for key, value in random.items():
+        if not isinstance(value, dict) or len(value) != 1:
+            raise ScenarioError(f"[random] {key} must be {{ uniform = [low, high] }} or "
+                                "{ loguniform = [low, high] }")
+        (kind, bounds), = value.items()
+        random_axes[key] = (kind, float(bounds[0]), float(bounds[1]))
+    engine = data.get("engine", {})
+    for key in engine:
+        if key not in _ENGINE_KEYS:
+            raise ScenarioError(f"unknown key '{key}' in [engine]; known keys: "
+                                + ", ".join(sorted(_ENGINE_KEYS)))
+    overrides = data.get("set", [])
+    if isinstance(overrides, str) or not all(isinstance(o, str) for o in overrides):
+        raise ScenarioError("'set' must be a list of \"key=value\" strings")
+    return SweepSpec(
+        scenario=scenario, overrides=tuple(overrides), grid=grid, random_runs=runs,
+        random=random_axes, random_seed=seed,
+        block_size=int(engine.get("block_size", 128)),
+        chunk_size=int(engine.get("chunk_size", 512)),
+        save_trajectories=tuple(int(i) for i in engine.get("save_trajectories", ())),
+        max_runs=int(engine.get("max_runs", 1_000_000)),
+        name=str(data.get("name", Path(scenario).stem)),
+    )
+
+
+def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec:
+    """A sweep spec from a TOML file, or the quick form for a scenario name.
+
+    ``load_sweep_spec("example2", runs=1000)`` is 1,000 Monte Carlo initial states of
+    the built-in scenario (what ``ccdt sweep example2 --runs 1000`` runs).
+    """
+    text = str(source)
+    path = Path(text)
+    if text in BUILTIN_SCENARIOS or (path.suffix == ".toml" and path.exists()
+                                     and "scenario" not in _peek(path)):
+        n = 100 if runs is None else runs
+        if n < 1:
+            raise ScenarioError(f"--runs must be >= 1, got {n}")
+        name = text if text in BUILTIN_SCENARIOS else path.stem
+        return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}",
+                         chunk_size=max(128, min(512, -(-n // 128) * 128)))
+    if not path.exists():
+        raise ScenarioError(f"no sweep spec or scenario named {text!r}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path} is not valid TOML: {exc}") from None
+    spec = spec_from_dict(data, base_dir=path.parent)
+    if runs is not None:
+        raise ScenarioError("--runs applies to a scenario, not to a sweep spec "
+                            "(set the axes in the spec instead)")
+    return spec
+
+
+def _peek(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError:
+        return {}

@@ -1,0 +1,184 @@
+"""The sweep driver: chunks of blocks over every local device, streamed to disk."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from .._results import write_netcdf
+from .._run import run
+from .._scenario import load_scenario
+from ._engine import STATUS_NAMES, SweepContext, block_inputs, prepare, run_values, solve_block
+from ._spec import SweepSpec
+from ._store import combine, open_store, status_counts, write_chunk
+
+
+@dataclass
+class SweepResult:
+    """A finished (or resumed) sweep: the dataset and how it was computed."""
+
+    dataset: xr.Dataset
+    out: Path
+    stats: dict = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+
+
+def scenario_for_run(ctx: SweepContext, index: int):
+    """The single-run scenario of sweep run `index` (``ccdt run`` reproduces it)."""
+    values = run_values(ctx, index)
+    overrides = list(ctx.spec.overrides)
+    for key in ("mu1", "mu2", "mu3", "omega"):
+        if key in ctx.table:
+            overrides.append(f"gains.{key}={values[key]!r}")
+    if "attack_scale" in ctx.table:
+        for i, f in enumerate(ctx.scenario.followers):
+            slope = (values["attack_scale"] * f.attack.slope).tolist()
+            overrides.append(f"followers.{i}.attack.slope={slope!r}")
+    p = values["dos"].periodic
+    if p is not None and any(k in ctx.table for k in ("dos_period", "dos_duration", "dos_start")):
+        overrides += [f"dos.periodic.start={p.start!r}", f"dos.periodic.period={p.period!r}",
+                      f"dos.periodic.duration={p.duration!r}"]
+    return load_scenario(ctx.spec.scenario, overrides, seed=values["seed"]), overrides
+
+
+def _compile_for_devices(ctx: SweepContext, devices, sample):
+    """One executable per device, compiled up front so compile time is measured apart."""
+    sim = ctx.scenario.simulation
+    compiled, start = [], time.perf_counter()
+    args = sample + (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
+                     jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+    for device in devices:
+        placed = jax.device_put(args, device)
+        compiled.append(solve_block.lower(*placed, max_steps=sim.max_steps).compile())
+    return compiled, time.perf_counter() - start, args[3:]
+
+
+def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
+    d = ctx.design
+    followers = [f.name for f in ctx.scenario.followers]
+    values = [run_values(ctx, int(i)) for i in indices]
+    scale = np.array([v["dbar"] for v in values]) / d.dbar if d.dbar > 0 else np.ones(len(values))
+    theory = scale[:, None] * d.error_bounds[None, :]
+    eps_theory = scale[:, None] * d.epsilon_bounds[None, :]
+    mub = metrics["measured_ultimate_bound"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.max(mub / theory, axis=1)
+    rf = ("run", "follower")
+    data = {
+        "measured_ultimate_bound": (rf, mub),
+        "theoretical_bound": (rf, theory),
+        "epsilon_measured_bound": (rf, metrics["epsilon_measured_bound"]),
+        "epsilon_theoretical_bound": (rf, eps_theory),
+        "max_containment_error": (rf, metrics["max_containment_error"]),
+        "control_effort": (rf, metrics["control_effort"]),
+        "leader_model_settling_time": ("run", metrics["leader_model_settling_time"]),
+        "bound_ratio": ("run", ratio, {"long_name": "max_i measured / theoretical bound"}),
+        "status": ("run", np.array([STATUS_NAMES[s] for s in status], dtype=object)),
+        "num_steps": ("run", steps),
+        "dbar": ("run", np.array([v["dbar"] for v in values])),
+    }
+    coords = {"run": ("run", np.asarray(indices)), "follower": ("follower", followers)}
+    for key in ctx.table:
+        coords[key] = ("run", np.asarray(ctx.table[key])[np.asarray(indices)])
+    return xr.Dataset(data, coords=coords)
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: bool = False,
+              progress: bool = True, devices: int | None = None) -> SweepResult:
+    """Run (or resume) a sweep, writing each finished chunk to `out` as it completes.
+
+    **Arguments:**
+
+    - `spec`: a :class:`SweepSpec`.
+    - `out`: the output directory; it receives ``chunks/``, ``results.nc``,
+      ``figures/`` and, for `spec.save_trajectories`, ``trajectories/``.
+    - `resume`: continue an interrupted sweep in `out` (finished chunks are kept).
+    - `force`: allow more runs than `spec.max_runs`.
+    - `progress`: a progress bar with rate and ETA on stderr.
+    - `devices`: use only the first `devices` local devices (default: all). Blocks
+      are spread over them round-robin, each device running its own solve loop.
+
+    **Returns:** a :class:`SweepResult`.
+    """
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    ctx = prepare(spec, force=force)
+    out = Path(out)
+    n_runs, block, chunk = ctx.n_runs, spec.block_size, spec.chunk_size
+    n_chunks = math.ceil(n_runs / chunk)
+    done = set(open_store(out, spec.fingerprint(), n_chunks, resume=resume))
+    todo = [c for c in range(n_chunks) if c not in done]
+    devices = jax.local_devices()[: devices or None]
+    compile_s, computed = 0.0, 0
+    bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
+               desc=f"sweep {spec.name}", dynamic_ncols=True)
+    bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
+    if todo:
+        first = np.arange(todo[0] * chunk, min(todo[0] * chunk + block, n_runs))
+        compiled, compile_s, tail = _compile_for_devices(ctx, devices, block_inputs(ctx, first))
+        steady_start = time.perf_counter()
+        for c in todo:
+            indices = np.arange(c * chunk, min((c + 1) * chunk, n_runs))
+            blocks = [indices[i:i + block] for i in range(0, len(indices), block)]
+            pending = []
+            for k, members in enumerate(blocks):
+                device_index = (members[0] // block) % len(devices)
+                inputs = jax.device_put(block_inputs(ctx, members) + tail, devices[device_index])
+                pending.append((members, compiled[device_index](
+                    *inputs, max_steps=ctx.scenario.simulation.max_steps)))
+            parts = []
+            for members, (metrics, status, steps) in pending:
+                n = len(members)
+                metrics = {k: np.asarray(v)[..., :n].T if np.ndim(v) == 2 else np.asarray(v)[:n]
+                           for k, v in metrics.items()}
+                parts.append((members, metrics, np.asarray(status)[:n],
+                              np.full(n, int(steps))))
+                bar.update(n)
+            merged = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+            write_chunk(out, c, _chunk_dataset(
+                ctx, indices, merged, np.concatenate([p[2] for p in parts]),
+                np.concatenate([p[3] for p in parts])))
+            computed += len(indices)
+        steady_s = time.perf_counter() - steady_start
+    else:
+        steady_s = 0.0
+    bar.close()
+    grid_axes = [k for k in spec.grid] if not spec.random_runs else []
+    attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
+             "sweep": spec.name, "block_size": block, "chunk_size": chunk,
+             "grid_axes": ",".join(grid_axes), "created_by": "ccdt_jax"}
+    dataset = combine(out, attrs)
+    write_netcdf(dataset, out / "results.nc")
+    trajectories = []
+    for index in spec.save_trajectories:
+        if 0 <= index < n_runs:
+            scenario, _ = scenario_for_run(ctx, index)
+            result = run(scenario, check=False)
+            trajectories.append(str(write_netcdf(result.to_dataset(),
+                                                 out / "trajectories" / f"run_{index:06d}.nc")))
+    wall = time.perf_counter() - start
+    stats = {
+        "runs": n_runs,
+        "computed_runs": computed,
+        "wall_s": wall,
+        "compile_s": compile_s,
+        "trajectories_per_s": computed / steady_s if steady_s > 0 else None,
+        "status_counts": status_counts(dataset),
+        "output": str(out / "results.nc"),
+        "devices": len(devices),
+        "block_size": block,
+        "chunk_size": chunk,
+        "chunks": n_chunks,
+        "resumed_chunks": len(done),
+        "trajectories": trajectories,
+    }
+    return SweepResult(dataset=dataset, out=out, stats=stats)

@@ -1,0 +1,157 @@
+"""The batch engine: sweeps agree with single runs, are reproducible, resume, and fail clearly."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import ccdt_jax as cj
+from ccdt_jax._batch import (
+    SweepSpec,
+    load_sweep_spec,
+    prepare,
+    run_sweep,
+    scenario_for_run,
+    spec_from_dict,
+    to_grid,
+)
+from ccdt_jax._cli import main
+
+SHORT = ("t_final=2.0", "dt_output=0.02")
+
+
+def _spec(**kwargs):
+    base = dict(scenario="example1", overrides=SHORT, grid={"seed": tuple(range(24))},
+                block_size=8, chunk_size=8, name="test")
+    base.update(kwargs)
+    return SweepSpec(**base)
+
+
+def _numbers(ds):
+    return {k: ds[k].values for k in ("measured_ultimate_bound", "epsilon_measured_bound",
+                                      "max_containment_error", "control_effort",
+                                      "leader_model_settling_time")}
+
+
+def test_same_numbers_whatever_the_chunk_size_and_device_count(tmp_path):
+    a = run_sweep(_spec(chunk_size=8), tmp_path / "a", progress=False, devices=2)
+    b = run_sweep(_spec(chunk_size=24), tmp_path / "b", progress=False, devices=1)
+    assert a.stats["devices"] == 2 and b.stats["devices"] == 1
+    for key, value in _numbers(a.dataset).items():
+        np.testing.assert_array_equal(value, _numbers(b.dataset)[key], err_msg=key)
+    assert set(a.dataset["status"].values) == {"ok"}
+
+
+def test_sweep_runs_agree_with_single_runs(tmp_path):
+    spec = _spec(grid={"mu1": (1.5, 3.0), "attack_scale": (0.5, 2.0), "seed": (0, 1)},
+                 block_size=4, chunk_size=8)
+    result = run_sweep(spec, tmp_path / "s", progress=False)
+    ds = result.dataset
+    ctx = prepare(spec)
+    for index in (0, 3, 6):
+        scenario, overrides = scenario_for_run(ctx, index)
+        single = cj.run(scenario)
+        row = ds.sel(run=index)
+        assert float(row["mu1"]) == scenario.gains.mu1
+        np.testing.assert_allclose(row["measured_ultimate_bound"],
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+        np.testing.assert_allclose(row["control_effort"], single.metrics.control_effort, rtol=1e-5)
+        np.testing.assert_allclose(row["theoretical_bound"], single.design.error_bounds, rtol=1e-12)
+
+
+def test_dos_sweep_axes_change_the_schedule(tmp_path):
+    spec = _spec(grid={"dos_duration": (0.2, 1.5), "seed": (0, 1, 2, 3)}, block_size=4,
+                 chunk_size=8)
+    ds = run_sweep(spec, tmp_path / "d", progress=False).dataset
+    ctx = prepare(spec)
+    scenario, _ = scenario_for_run(ctx, 5)
+    assert scenario.dos.periodic.duration == 1.5
+    single = cj.run(scenario)
+    np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=5),
+                               single.metrics.measured_ultimate_bound, rtol=1e-4)
+    grid = to_grid(ds, ["dos_duration", "seed"])
+    assert grid["measured_ultimate_bound"].dims == ("follower", "dos_duration", "seed")
+
+
+def test_resume_redoes_only_missing_chunks_and_equals_an_uninterrupted_run(tmp_path):
+    out = tmp_path / "r"
+    full = run_sweep(_spec(), out, progress=False)
+    (out / "chunks" / "chunk_000001.nc").unlink()  # as if killed before chunk 1 landed
+    (out / "chunks" / "chunk_000002.nc.partial").write_text("half-written")
+    with pytest.raises(cj.ScenarioError, match="pass --resume"):
+        run_sweep(_spec(), out, progress=False)
+    resumed = run_sweep(_spec(), out, progress=False, resume=True)
+    assert resumed.stats["computed_runs"] == 8 and resumed.stats["resumed_chunks"] == 2
+    xr.testing.assert_identical(full.dataset.drop_attrs(), resumed.dataset.drop_attrs())
+    with pytest.raises(cj.ScenarioError, match="different sweep"):
+        run_sweep(_spec(grid={"seed": (0, 1)}), out, progress=False, resume=True)
+
+
+def test_runs_that_fail_are_flagged_and_the_sweep_goes_on(tmp_path):
+    spec = _spec(overrides=SHORT + ("max_steps=30",), grid={"seed": (0, 1, 2)}, block_size=4,
+                 chunk_size=4)
+    ds = run_sweep(spec, tmp_path / "f", progress=False).dataset
+    assert list(ds["status"].values) == ["max_steps_reached"] * 3
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"scenario": "example1", "axes": {"mu4": [1.0]}}, "unknown sweep axis 'mu4'"),
+    ({"scenario": "example1", "axes": {"mu1": []}}, "'mu1' has an empty range"),
+    ({"scenario": "example1", "axes": {"mu2": [1.0, -0.5]}}, "'mu2' must be > 0"),
+    ({"scenario": "example1", "axes": {"seed": {"count": 3}}, "engine": {"chunk_size": 10,
+                                                                         "block_size": 4}},
+     "must be a multiple"),
+    ({"scenario": "example1", "bogus": 1}, "unknown key 'bogus'"),
+    ({"axes": {}}, "needs a 'scenario'"),
+])
+def test_bad_sweep_specs(data, message):
+    with pytest.raises(cj.ScenarioError, match=message):
+        spec_from_dict(data)
+
+
+def test_bad_dos_axis_value_fails_before_compute():
+    spec = _spec(grid={"dos_duration": (0.5, 2.5)})  # example1's period is 2 s
+    with pytest.raises(cj.ScenarioError, match="must be shorter than its period"):
+        prepare(spec)
+
+
+def test_grid_larger_than_the_limit_needs_yes(tmp_path, capsys):
+    path = tmp_path / "big.toml"
+    path.write_text('scenario = "example1"\nset = ["t_final=2.0"]\n[axes]\n'
+                    'mu1 = { linspace = [1, 3, 100] }\nmu3 = { linspace = [4, 8, 100] }\n'
+                    '[engine]\nmax_runs = 5000\n')
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--json"]) == 2
+    assert "pass --yes" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_cli_sweep_json_and_files(tmp_path, capsys):
+    path = tmp_path / "spec.toml"
+    path.write_text('name = "cli"\nscenario = "example1"\nset = ["t_final=2.0", '
+                    '"dt_output=0.02"]\n[axes]\nmu1 = [1.5, 3.0]\nmu3 = [5.0, 8.0]\n'
+                    'seed = { count = 2 }\n[engine]\nblock_size = 4\nchunk_size = 4\n'
+                    'save_trajectories = [1]\n')
+    code = main(["sweep", str(path), "--out", str(tmp_path / "o"), "--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 0 and len(out) == 1
+    stats = json.loads(out[0])
+    for key in ("runs", "wall_s", "compile_s", "trajectories_per_s", "status_counts", "output"):
+        assert key in stats
+    assert stats["runs"] == 8 and stats["status_counts"] == {"ok": 8}
+    ds = xr.load_dataset(stats["output"])
+    assert ds.sizes == {"run": 8, "follower": 4}
+    assert (tmp_path / "o" / "trajectories" / "run_000001.nc").exists()
+    assert (tmp_path / "o" / "figures" / "heatmap_mu1_mu3.png").exists()
+    assert (tmp_path / "o" / "figures" / "ratio_histogram.png").exists()
+
+
+def test_quick_form_and_shipped_specs_parse():
+    spec = load_sweep_spec("example2", runs=10)
+    assert spec.n_runs == 10 and spec.grid["seed"] == tuple(range(10))
+    from pathlib import Path
+
+    for path in sorted(Path(__file__).resolve().parents[1].glob("sweeps/*.toml")):
+        spec = load_sweep_spec(path)
+        assert spec.n_runs >= 100, path
+        prepare(dataclasses.replace(spec, overrides=spec.overrides + SHORT))
