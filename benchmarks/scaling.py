@@ -6,9 +6,11 @@ follower), it measures, in one process:
 
 - the size of the traced vector field (jaxpr equations, nested ones included);
 - the compile time of the full diffrax solve;
-- the time of one jitted vector-field evaluation, and that time per follower.
+- the time of one jitted vector-field evaluation, and that time per follower;
+- for the batch engine (a block of `--block` runs over a 1 s horizon): its compile
+  time and its time per run-step, against the number of edges plus agents.
 
-Run:  python benchmarks/scaling.py [--sizes 5 50 500] [--repeats 200]
+Run:  python benchmarks/scaling.py [--sizes 5 50 500] [--repeats 200] [--block 16]
 Absolute times depend on the machine; compare the columns within one run.
 """
 
@@ -62,10 +64,45 @@ def measure(n_followers: int, repeats: int) -> dict:
             "eval_us_per_follower": eval_s * 1e6 / n_followers}
 
 
+def measure_engine(n_followers: int, block: int) -> dict:
+    from ccdt_jax._batch import SweepSpec, block_inputs, solve_block
+    from ccdt_jax._batch._engine import SweepContext
+
+    scenario = cj.random_scenario(n_followers, seed=11, state_sizes=(2, 3, 4),
+                                  leader_state_size=2, edges_per_follower=2,
+                                  simulation=cj.SimulationSettings(t_final=1.0, dt_output=0.05))
+    design = cj.synthesize(scenario)
+    spec = SweepSpec(scenario="(in memory)", grid={"seed": tuple(range(block))},
+                     block_size=block, chunk_size=block)
+    ctx = SweepContext(spec, scenario, design, cj.build_params(scenario, design),
+                       spec.run_table(), scenario.simulation.output_times,
+                       scenario.dos.switch_times(1.0).shape[0])
+    sim = scenario.simulation
+    args = block_inputs(ctx, np.arange(block)) + (
+        jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
+        jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+    start = time.perf_counter()
+    compiled = solve_block.lower(*args, max_steps=100_000).compile()
+    compile_s = time.perf_counter() - start
+    out = compiled(*args, max_steps=100_000)
+    jax.block_until_ready(out)
+    start = time.perf_counter()
+    out = compiled(*args, max_steps=100_000)
+    jax.block_until_ready(out)
+    elapsed = time.perf_counter() - start
+    steps = int(out[2])
+    edges = int(np.count_nonzero(scenario.graph.adjacency)
+                + np.count_nonzero(scenario.graph.pinning))
+    return {"N": n_followers, "edges_plus_agents": edges + n_followers,
+            "compile_s": compile_s, "steps": steps,
+            "us_per_run_step": elapsed / (steps * block) * 1e6}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500])
     parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--block", type=int, default=16)
     args = parser.parse_args()
     rows = [measure(n, args.repeats) for n in args.sizes]
     base = rows[0]
@@ -76,6 +113,18 @@ def main() -> None:
               f"{r['compile_s']:>10.2f} {r['compile_s'] / base['compile_s']:>6.2f} "
               f"{r['eval_us']:>9.1f} {r['eval_us_per_follower']:>12.2f} "
               f"{r['eval_us_per_follower'] / base['eval_us_per_follower']:>6.2f}")
+
+    print()
+    engine = [measure_engine(n, args.block) for n in args.sizes]
+    e0 = engine[0]
+    print(f"batch engine, a block of {args.block} runs over 1 s:")
+    print(f"{'N':>5} {'edges+agents':>13} {'x':>7} {'compile s':>10} {'x':>6} {'steps':>6} "
+          f"{'us/run-step':>12} {'x':>7}")
+    for r in engine:
+        print(f"{r['N']:>5} {r['edges_plus_agents']:>13} "
+              f"{r['edges_plus_agents'] / e0['edges_plus_agents']:>7.1f} {r['compile_s']:>10.2f} "
+              f"{r['compile_s'] / e0['compile_s']:>6.2f} {r['steps']:>6} "
+              f"{r['us_per_run_step']:>12.1f} {r['us_per_run_step'] / e0['us_per_run_step']:>7.1f}")
 
 
 if __name__ == "__main__":

@@ -246,6 +246,7 @@ def solve_block(params, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolera
         "measured_ultimate_bound": jnp.max(jnp.where(in_tail, e, -jnp.inf), axis=0),
         "epsilon_measured_bound": jnp.max(jnp.where(in_tail, eps, -jnp.inf), axis=0),
         "max_containment_error": jnp.max(e, axis=0),
+        "final_containment_error": e[-1],
         "leader_model_settling_time": settle,
         "control_effort": obs["energy"][-1],
     }

@@ -78,6 +78,7 @@ def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dat
         "epsilon_measured_bound": (rf, metrics["epsilon_measured_bound"]),
         "epsilon_theoretical_bound": (rf, eps_theory),
         "max_containment_error": (rf, metrics["max_containment_error"]),
+        "final_containment_error": (rf, metrics["final_containment_error"]),
         "control_effort": (rf, metrics["control_effort"]),
         "leader_model_settling_time": ("run", metrics["leader_model_settling_time"]),
         "bound_ratio": ("run", ratio, {"long_name": "max_i measured / theoretical bound"}),
@@ -92,7 +93,8 @@ def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dat
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: bool = False,
-              progress: bool = True, devices: int | None = None) -> SweepResult:
+              progress: bool = True, devices: int | None = None,
+              on_chunk=None) -> SweepResult:
     """Run (or resume) a sweep, writing each finished chunk to `out` as it completes.
 
     **Arguments:**
@@ -105,6 +107,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     - `progress`: a progress bar with rate and ETA on stderr.
     - `devices`: use only the first `devices` local devices (default: all). Blocks
       are spread over them round-robin, each device running its own solve loop.
+    - `on_chunk`: called as ``on_chunk(chunk_index, path)`` after each chunk is on disk.
 
     **Returns:** a :class:`SweepResult`.
     """
@@ -144,9 +147,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
                               np.full(n, int(steps))))
                 bar.update(n)
             merged = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
-            write_chunk(out, c, _chunk_dataset(
+            path = write_chunk(out, c, _chunk_dataset(
                 ctx, indices, merged, np.concatenate([p[2] for p in parts]),
                 np.concatenate([p[3] for p in parts])))
+            if on_chunk is not None:
+                on_chunk(c, path)
             computed += len(indices)
         steady_s = time.perf_counter() - steady_start
     else:

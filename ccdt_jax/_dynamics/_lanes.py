@@ -22,10 +22,6 @@ from .._custom_types import Array, Float
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState
 
-# Leaves of the params that vary across a batch; everything else is shared.
-PER_RUN_FIELDS = ("mu1", "mu2", "mu3", "omega", "dbar", "G")
-PER_RUN_GROUP_FIELDS = ("attack_slope", "attack_offset")
-
 
 class LaneGroup(eqx.Module):
     """A follower group's parameters: shared plant matrices, per-run attack (g, m, B)."""
@@ -76,8 +72,8 @@ def _lanes(x):
 def lane_params(batch: ClosedLoopParams) -> LaneParams:
     """Lane layout of params whose per-run leaves carry a leading batch axis.
 
-    `batch` is a :class:`ClosedLoopParams` whose :data:`PER_RUN_FIELDS` and group
-    attack leaves have a leading batch axis, and whose other leaves are shared; its
+    `batch` is a :class:`ClosedLoopParams` whose gains (μ1, μ2, μ3, ω, d̄), G and
+    group attack leaves have a leading batch axis, and whose other leaves are shared; its
     DoS switch times are either shared (switches,) or per run (B, switches).
     """
     def regulator_matrix(g):  # M_i = [[A_i, B_i], [C_i, 0]] of EQ48, stacked

@@ -1,0 +1,64 @@
+"""Memory of a long sweep stays flat: resident memory sampled after every chunk.
+
+Runs `--runs` Monte Carlo runs of a scenario (default Example 1 over a 1 s horizon,
+so that 10^5 runs fit in minutes) through the same driver as `ccdt sweep`, and prints
+the peak resident memory after the first chunk, halfway, and at the end.
+
+Run:  python benchmarks/sweep_memory.py [--runs 100000] [--scenario example1] [--t-final 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import shutil
+import tempfile
+import time
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", 2)
+
+from ccdt_jax._batch import SweepSpec, run_sweep  # noqa: E402
+
+
+def rss_mib() -> float:
+    with open("/proc/self/status") as handle:
+        for line in handle:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=100_000)
+    parser.add_argument("--scenario", default="example1")
+    parser.add_argument("--t-final", type=float, default=1.0)
+    parser.add_argument("--block-size", type=int, default=256)
+    parser.add_argument("--chunk-size", type=int, default=2048)
+    args = parser.parse_args()
+    spec = SweepSpec(scenario=args.scenario, overrides=(f"t_final={args.t_final}",),
+                     grid={"seed": tuple(range(args.runs))}, block_size=args.block_size,
+                     chunk_size=args.chunk_size, name="memory")
+    samples = []
+    out = tempfile.mkdtemp(prefix="ccdt-memory-")
+    try:
+        start = time.perf_counter()
+        result = run_sweep(spec, out, progress=False,
+                           on_chunk=lambda index, path: samples.append((index, rss_mib())))
+        wall = time.perf_counter() - start
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    first, middle, last = samples[0], samples[len(samples) // 2], samples[-1]
+    print(f"{args.runs} runs of {args.scenario} over {args.t_final:g} s in "
+          f"{len(samples)} chunks of {args.chunk_size}: {wall:.0f} s, "
+          f"{result.stats['trajectories_per_s']:.1f} runs/s, "
+          f"status {result.stats['status_counts']}")
+    print(f"resident memory after chunk {first[0]}: {first[1]:.0f} MiB; after chunk "
+          f"{middle[0]}: {middle[1]:.0f} MiB; after chunk {last[0]}: {last[1]:.0f} MiB")
+    print(f"after combining results.nc: {rss_mib():.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
