@@ -59,3 +59,10 @@ from ._simulate import solve as solve
 from ._outputs import Observation as Observation, observe as observe
 from ._metrics import RunMetrics as RunMetrics, run_metrics as run_metrics
 from ._run import RunResult as RunResult, run as run
+
+# The paper's conditions: DoS measures (Definitions 2, 3), Assumptions 1–5, Theorems 1–3
+from ._check import (
+    check_scenario as check_scenario,
+    least_T0 as least_T0,
+    schedule_measures as schedule_measures,
+)

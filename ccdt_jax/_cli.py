@@ -167,6 +167,41 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _fmt(value) -> str:
+    if value is None:
+        return "undefined"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    if isinstance(value, float):
+        return "inf" if value == float("inf") else f"{value:.6g}"
+    return str(value)
+
+
+def _cmd_check(args) -> int:
+    from ._check import check_scenario
+    from ._errors import ScenarioError
+    from ._results import finite_or_none
+    from ._scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+    except ScenarioError as exc:
+        return _fail(args, f"bad scenario: {exc}", 2)
+    report = check_scenario(scenario)
+    if args.json:
+        print(json.dumps(finite_or_none(report)))
+        return 0
+    dos = report["dos"]
+    print(f"scenario {scenario.name}: DoS over [0, {dos['horizon']:g}] s, {dos['attacks']} attacks")
+    print(f"  frequency {dos['frequency']:.4g} /s, duty {dos['duty']:.4g}, "
+          f"tau_a {_fmt(dos['tau_a'])} with least T0 {_fmt(dos['T0'])} (Definition 3)")
+    print(f"{'condition':>24}  {'value':>12}  {'bound':>12}  holds")
+    for c in report["conditions"]:
+        print(f"{c['name']:>24}  {_fmt(c['value']):>12}  {_fmt(c['bound']):>12}  "
+              f"{'yes' if c['holds'] else 'NO'}   {c['note']}")
+    return 0
+
+
 def _cmd_show(args) -> int:
     from ._errors import ScenarioError
     from ._scenario import load_scenario, scenario_to_toml
@@ -224,6 +259,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="runs per stored chunk (a multiple of the block size)")
     sweep.add_argument("--no-figures", action="store_true", help="skip the summary plots")
     sweep.set_defaults(func=_cmd_sweep)
+
+    check = sub.add_parser("check", help="the paper's assumptions, DoS measures and theorem "
+                                         "conditions for a scenario")
+    check.add_argument("scenario", metavar="NAME|FILE.toml")
+    check.add_argument("--set", action="append", default=[], metavar="key=value")
+    check.add_argument("--json", action="store_true",
+                       help="print one JSON object on stdout and nothing else")
+    check.set_defaults(func=_cmd_check)
 
     show = sub.add_parser("show", help="print a scenario as TOML (a template to edit)")
     show.add_argument("scenario", metavar="NAME|FILE.toml")
