@@ -81,3 +81,19 @@ def test_regulator_solution_is_a_fixed_point_of_eq48():
             np.vstack([np.zeros((scenario.followers[i].state_size, scenario.leaders.state_size)),
                        scenario.leaders.R]))
         assert np.abs(residual).max() < 1e-10
+
+
+def test_an_attack_that_starts_at_time_zero_is_handled():
+    """[0, 0.2) then communication: the mask, and a short solve against DOP853."""
+    scenario = cj.load_scenario("example1", ["dos.periodic.start=0.0",
+                                             "dos.periodic.duration=0.2", "t_final=2.5"])
+    params = cj.build_params(scenario, cj.synthesize(scenario))
+    for t, attacked in ((0.0, 1.0), (0.1, 1.0), (0.2, 0.0), (1.5, 0.0), (2.1, 1.0)):
+        assert float(cj.under_attack(t, params.dos_switch_times)) == attacked, t
+    result = cj.run(scenario)
+    ref = ReferenceLoop(scenario, result.design)
+    y0 = ref.pack(reference_state_from_jax(ref, cj.build_initial_state(scenario, params),
+                                           params))
+    ys = ref.solve(y0, result.ts, rtol=1e-10, atol=1e-12)
+    want = ref.containment_error(ref.unpack(ys[-1]))
+    np.testing.assert_allclose(result.observation.containment_error[-1], want, atol=1e-6)

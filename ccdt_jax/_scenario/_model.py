@@ -329,9 +329,15 @@ class DoSSchedule:
         return merged
 
     def switch_times(self, t_final: float) -> np.ndarray:
-        """The sorted times at which d_ij(t) switches, t_1 < T_1 < t_2 < ..., in (0, t_final)."""
+        """The sorted switch times t_1 < T_1 < t_2 < ... of d_ij(t) before `t_final`.
+
+        Whether t is under attack is the parity of the number of switch times at or
+        before it (:func:`ccdt_jax.under_attack`), so an attack that starts at t = 0 is
+        kept, as −inf: it counts for every t and is never a step the solver must hit.
+        """
         times = self.intervals_until(t_final).reshape(-1)
-        return times[(times > 0) & (times < t_final)]
+        times = times[times < t_final]
+        return np.where(times <= 0.0, -np.inf, times)
 
     def under_attack(self, t) -> np.ndarray:
         """1.0 where t lies in an attack interval, else 0.0 (numpy, for reference code)."""
