@@ -21,6 +21,7 @@ import numpy as np
 from .._custom_types import Array, Float
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState
+from ._vector_field import _neighbour_disagreement
 
 
 class LaneGroup(eqx.Module):
@@ -132,13 +133,6 @@ def _per_run_matmul_transposed(X, Y):
 def _per_run_matvec(X, v):
     """Σ_k X[g, i, k, B] v[g, k, B]."""
     return sum(X[:, :, k, :] * v[:, None, k, :] for k in range(X.shape[2]))
-
-
-def _neighbour_disagreement(adjacency, pinning, values, pinned_leader_values):
-    in_degree = adjacency.sum(axis=1) + pinning.sum(axis=1)
-    shape = (-1,) + (1,) * (values.ndim - 1)
-    return (jnp.tensordot(adjacency, values, axes=1) + pinned_leader_values
-            - in_degree.reshape(shape) * values)
 
 
 def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):
