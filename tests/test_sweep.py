@@ -155,3 +155,15 @@ def test_quick_form_and_shipped_specs_parse():
         spec = load_sweep_spec(path)
         assert spec.n_runs >= 100, path
         prepare(dataclasses.replace(spec, overrides=spec.overrides + SHORT))
+
+
+def test_a_diverging_run_is_frozen_and_flagged_while_its_block_finishes(tmp_path):
+    spec = _spec(grid={"mu3": (6.0, 1e200), "seed": (0, 1)}, block_size=4, chunk_size=4)
+    ds = run_sweep(spec, tmp_path / "v", progress=False).dataset
+    status = dict(zip(ds["mu3"].values.tolist(), ds["status"].values.tolist()))
+    assert status[6.0] == "ok" and status[1e200] == "diverged"
+    good = ds.where(ds["mu3"] == 6.0, drop=True)
+    alone = run_sweep(_spec(grid={"mu3": (6.0,), "seed": (0, 1)}, block_size=4, chunk_size=4),
+                      tmp_path / "w", progress=False).dataset
+    np.testing.assert_allclose(good["measured_ultimate_bound"], alone["measured_ultimate_bound"],
+                               rtol=1e-4)

@@ -33,7 +33,8 @@ from .._scenario import DoSSchedule, PeriodicDoS, Scenario
 from ._spec import SweepSpec
 
 STATUS_NAMES = ("ok", "max_steps_reached", "diverged", "solver_failed")
-_DIVERGED_ABOVE = 1e10
+_DIVERGED_ABOVE = 1e100
+_STIFFER_THAN = 1e12
 
 
 @dataclass
@@ -174,18 +175,25 @@ def _per_lane_sq(tree):
                for x in jax.tree_util.tree_leaves(tree))
 
 
-def _alive(y):
-    big = sum(jnp.sum(jnp.reshape(~(jnp.abs(x) < _DIVERGED_ABOVE), (-1, x.shape[-1])), axis=0)
-              for x in jax.tree_util.tree_leaves(y))
-    return big == 0
+def _per_lane_max_abs(tree):
+    return jnp.max(jnp.stack([jnp.max(jnp.abs(jnp.reshape(x, (-1, x.shape[-1]))), axis=0)
+                              for x in jax.tree_util.tree_leaves(tree)]), axis=0)
+
+
+def _lane_rates(t, y, params):
+    """The vector field, and which runs are still sane: finite, not astronomically large,
+    and not so stiff that they would drag the block's shared step to nothing."""
+    d = lane_vector_field_t(jnp.broadcast_to(t, (params.batch_size,)), y, params)
+    size, rate = _per_lane_max_abs(y), _per_lane_max_abs(d)
+    sane = (size < _DIVERGED_ABOVE) & (rate < _STIFFER_THAN * (1.0 + size))
+    return d, sane
 
 
 def _frozen_vector_field(t, y, params):
-    # A run that diverges is frozen, so that it cannot drag the block's shared step down.
-    alive = _alive(y)
-    tl = jnp.broadcast_to(t, (params.batch_size,))
-    d = lane_vector_field_t(tl, y, params)
-    return jax.tree_util.tree_map(lambda x: jnp.where(alive, x, 0.0), d)
+    # A run that diverges, or turns absurdly stiff, is frozen (its rates set to zero) and
+    # flagged, so that it cannot stall the other runs of its block.
+    d, sane = _lane_rates(t, y, params)
+    return jax.tree_util.tree_map(lambda x: jnp.where(sane, x, 0.0), d)
 
 
 def _block_norm(error):
@@ -230,7 +238,8 @@ def solve_block(params, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolera
         diffrax.ODETerm(_frozen_vector_field), diffrax.Tsit5(), t0=ts[0], t1=ts[-1],
         dt0=None, y0=y0, args=params,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_observables),
-                                    diffrax.SubSaveAt(t1=True, fn=lambda t, y, a: _alive(y))]),
+                                    diffrax.SubSaveAt(t1=True,
+                                                      fn=lambda t, y, a: _lane_rates(t, y, a)[1])]),
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     obs, alive_at_end = sol.ys
