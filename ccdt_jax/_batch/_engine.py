@@ -34,7 +34,7 @@ from ._spec import SweepSpec
 
 STATUS_NAMES = ("ok", "max_steps_reached", "diverged", "solver_failed")
 _DIVERGED_ABOVE = 1e100
-_STIFFER_THAN = 1e12
+_STIFFER_THAN = 1e12  # runs whose gains imply faster rates are flagged, not integrated
 
 
 @dataclass
@@ -120,7 +120,7 @@ def run_values(ctx: SweepContext, index: int) -> dict:
 
 
 def block_inputs(ctx: SweepContext, indices: np.ndarray):
-    """LaneParams, lane initial state and jump times for the runs `indices`.
+    """LaneParams, active-run mask, lane initial state and jump times for `indices`.
 
     A short last block is padded with copies of its first run: a copy leaves the
     block's largest per-run error, and so its steps, unchanged.
@@ -167,7 +167,8 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray):
     )
     states = [build_initial_state(ctx.scenario, base, r["seed"]) for r in rows]
     y0 = to_lanes(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states))
-    return lane_params(batch), y0, jnp.asarray(jump_ts)
+    active = jnp.asarray([stiffness_estimate(ctx, r) < _STIFFER_THAN for r in rows])
+    return lane_params(batch), active, y0, jnp.asarray(jump_ts)
 
 
 def _per_lane_sq(tree):
@@ -175,25 +176,29 @@ def _per_lane_sq(tree):
                for x in jax.tree_util.tree_leaves(tree))
 
 
-def _per_lane_max_abs(tree):
-    return jnp.max(jnp.stack([jnp.max(jnp.abs(jnp.reshape(x, (-1, x.shape[-1]))), axis=0)
-                              for x in jax.tree_util.tree_leaves(tree)]), axis=0)
+def _sane(y, active):
+    """Runs still worth integrating: active from the start (gains not absurdly stiff) and
+    finite and below 1e100 now."""
+    huge = sum(jnp.sum(jnp.reshape(~(jnp.abs(x) < _DIVERGED_ABOVE), (-1, x.shape[-1])), axis=0)
+               for x in jax.tree_util.tree_leaves(y))
+    return active & (huge == 0)
 
 
-def _lane_rates(t, y, params):
-    """The vector field, and which runs are still sane: finite, not astronomically large,
-    and not so stiff that they would drag the block's shared step to nothing."""
+def _frozen_vector_field(t, y, args):
+    # A run that diverges, or whose gains make it absurdly stiff, is frozen (its rates set
+    # to zero) and flagged, so that it cannot stall the other runs of its block.
+    params, active = args
+    sane = _sane(y, active)
     d = lane_vector_field_t(jnp.broadcast_to(t, (params.batch_size,)), y, params)
-    size, rate = _per_lane_max_abs(y), _per_lane_max_abs(d)
-    sane = (size < _DIVERGED_ABOVE) & (rate < _STIFFER_THAN * (1.0 + size))
-    return d, sane
-
-
-def _frozen_vector_field(t, y, params):
-    # A run that diverges, or turns absurdly stiff, is frozen (its rates set to zero) and
-    # flagged, so that it cannot stall the other runs of its block.
-    d, sane = _lane_rates(t, y, params)
     return jax.tree_util.tree_map(lambda x: jnp.where(sane, x, 0.0), d)
+
+
+def stiffness_estimate(ctx: SweepContext, row: dict) -> float:
+    """A cheap upper estimate of the fastest rate of a run's linear parts, from its gains."""
+    d = ctx.design
+    psi = float(np.linalg.norm(d.psi_bar, 2))
+    phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in d.followers)
+    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi * float(np.linalg.norm(d.G, 2)))
 
 
 def _block_norm(error):
@@ -229,17 +234,18 @@ def _observables(t, y, params):
 
 
 @eqx.filter_jit
-def solve_block(params, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolerance, *,
-                max_steps: int):
+def solve_block(params, active, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolerance,
+                *, max_steps: int):
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,))."""
     controller = diffrax.ClipStepSizeController(
         diffrax.PIDController(rtol=rtol, atol=atol, norm=_block_norm), jump_ts=jump_ts)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_frozen_vector_field), diffrax.Tsit5(), t0=ts[0], t1=ts[-1],
-        dt0=None, y0=y0, args=params,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_observables),
+        dt0=None, y0=y0, args=(params, active),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts,
+                                                      fn=lambda t, y, a: _observables(t, y, a[0])),
                                     diffrax.SubSaveAt(t1=True,
-                                                      fn=lambda t, y, a: _lane_rates(t, y, a)[1])]),
+                                                      fn=lambda t, y, a: _sane(y, a[1]))]),
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
     obs, alive_at_end = sol.ys

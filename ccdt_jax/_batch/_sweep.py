@@ -58,7 +58,7 @@ def _compile_for_devices(ctx: SweepContext, devices, sample):
     for device in devices:
         placed = jax.device_put(args, device)
         compiled.append(solve_block.lower(*placed, max_steps=sim.max_steps).compile())
-    return compiled, time.perf_counter() - start, args[3:]
+    return compiled, time.perf_counter() - start, args[len(sample):]
 
 
 def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
