@@ -28,6 +28,7 @@ from .._dynamics import (
     lane_vector_field_t,
     to_lanes,
 )
+from .._dynamics._lanes import _per_run_matvec
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario
 from ._spec import SweepSpec
@@ -48,6 +49,7 @@ class SweepContext:
     table: dict[str, np.ndarray]
     ts: np.ndarray
     jump_count: int
+    rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def n_runs(self) -> int:
@@ -93,8 +95,11 @@ def prepare(spec: SweepSpec, *, force: bool = False) -> SweepContext:
                 raise ScenarioError(f"sweep DoS axes {dict(zip(dos_keys, combo))}: {exc}") from None
             jump_count = max(jump_count, count)
     jump_count *= 2 if dos_keys else 1  # a block may mix two schedules at a boundary
+    psi = float(np.linalg.norm(design.psi_bar, 2))
+    phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in design.followers)
+    rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
     return SweepContext(spec, scenario, design, build_params(scenario, design), table,
-                        scenario.simulation.output_times, jump_count)
+                        scenario.simulation.output_times, jump_count, rate_factors)
 
 
 def _theorem_G(ctx: SweepContext, mu2: float) -> np.ndarray:
@@ -194,11 +199,10 @@ def _frozen_vector_field(t, y, args):
 
 
 def stiffness_estimate(ctx: SweepContext, row: dict) -> float:
-    """A cheap upper estimate of the fastest rate of a run's linear parts, from its gains."""
-    d = ctx.design
-    psi = float(np.linalg.norm(d.psi_bar, 2))
-    phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in d.followers)
-    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi * float(np.linalg.norm(d.G, 2)))
+    """A cheap upper estimate of the fastest rate of a run's linear parts, from its gains:
+    μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in :func:`prepare`)."""
+    psi, phi, psi_g = ctx.rate_factors
+    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi_g)
 
 
 def _block_norm(error):
@@ -211,7 +215,6 @@ def _observables(t, y, params):
     """Per-lane norms saved at every output time: ‖e_i‖, ‖ε_i‖, ‖Υ̃‖ and ∫‖u_i‖²."""
     N = params.adjacency.shape[0]
     B = params.batch_size
-    q = params.S.shape[0]
     leader_out = jnp.einsum("pq,kqb->kpb", params.R, y.leader_states)
     target = jnp.einsum("ik,kpb->ipb", params.containment_weights, leader_out)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
@@ -225,8 +228,7 @@ def _observables(t, y, params):
         out = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state)
         e_norm = e_norm.at[idx].set(jnp.sqrt(jnp.sum((out - target[idx]) ** 2, axis=1)))
         Pi = gs.regulator_solution_estimate[:, :n]
-        eps = gs.plant_state - sum(Pi[:, :, k, :] * y.state_estimate[idx][:, None, k, :]
-                                   for k in range(q))
+        eps = gs.plant_state - _per_run_matvec(Pi, y.state_estimate[idx])
         eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
         energy = energy.at[idx].set(gs.control_energy)
     return {"e": e_norm, "eps": eps_norm,

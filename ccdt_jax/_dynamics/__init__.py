@@ -5,7 +5,6 @@ from ._lanes import (
     from_lanes as from_lanes,
     lane_control as lane_control,
     lane_params as lane_params,
-    lane_vector_field as lane_vector_field,
     lane_vector_field_t as lane_vector_field_t,
     to_lanes as to_lanes,
 )

@@ -148,13 +148,9 @@ def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):
     return eps, s_norm, chi_hat, u, attack
 
 
-def lane_vector_field(t, state: ClosedLoopState, params: LaneParams) -> ClosedLoopState:
-    """:func:`vector_field` for a batch of runs in lane layout (batch on the last axis)."""
-    return lane_vector_field_t(jnp.broadcast_to(t, (params.batch_size,)), state, params)
-
-
 def lane_vector_field_t(t, state: ClosedLoopState, params: LaneParams) -> ClosedLoopState:
-    """As :func:`lane_vector_field`, with one time per run, t of shape (B,)."""
+    """:func:`vector_field` for a batch of runs in lane layout (batch on the last axis),
+    with one time per run, t of shape (B,)."""
     q = params.S.shape[0]
     link = 1.0 - jax.vmap(under_attack, in_axes=(0, 1))(t, params.dos_switch_times)
     adjacency = params.adjacency
