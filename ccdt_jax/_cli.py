@@ -167,6 +167,66 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    quiet = args.json
+    import dataclasses
+
+    from ._errors import ScenarioError, SolveError
+    from ._results import finite_or_none
+    from ._scenario import scenario_to_toml
+    from ._tune import load_tune_spec, tune
+
+    try:
+        spec = load_tune_spec(args.spec)
+        changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size))
+                   if v is not None}
+        if args.set:
+            changes["overrides"] = spec.overrides + tuple(args.set)
+        spec = dataclasses.replace(spec, **changes) if changes else spec
+    except ScenarioError as exc:
+        return _fail(args, f"bad tuning spec: {exc}", 2)
+    out = Path(args.out) if args.out else Path("tune_out") / spec.name
+    _enable_compilation_cache()
+    _log(not quiet, f"{spec.name}: tuning {spec.scenario} over a batch of {spec.batch_size} "
+                    f"runs, at most {spec.steps} steps or {spec.max_wall_s:g} s; held-out "
+                    f"seeds {list(spec.heldout_seeds)}")
+    try:
+        result = tune(spec, progress=not quiet)
+    except ScenarioError as exc:
+        return _fail(args, f"bad tuning spec: {exc}", 2)
+    except SolveError as exc:
+        return _fail(args, str(exc), 3)
+    out.mkdir(parents=True, exist_ok=True)
+    tuned_toml = out / "tuned_scenario.toml"
+    tuned_toml.write_text(scenario_to_toml(result.tuned))
+    figures = []
+    if not args.no_figures:
+        from ._tune._figures import plot_tune
+
+        figures = plot_tune(result, out / "figures")
+    summary = finite_or_none(result.summary(tuned_toml=str(tuned_toml)))
+    summary["outputs"] = {"dir": str(out), "report": str(out / "tune.json"),
+                          "tuned_scenario": str(tuned_toml),
+                          "figures": [str(p) for p in figures]}
+    (out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    verdict = summary["verdict"]
+    print(f"{spec.name}: {len(result.history) - 1} steps, stop: {result.stop_reason}")
+    print(f"{'':>14} {'mu1':>9} {'mu2':>9} {'mu3':>9} {'held-out bound':>15} {'effort':>10}")
+    for label in ("paper", "tuned"):
+        g = summary[f"{label}_gains"]
+        print(f"{label + ' gains':>14} {g['mu1']:9.4g} {g['mu2']:9.4g} {g['mu3']:9.4g} "
+              f"{summary['heldout_measured_bound_' + label]:15.5g} "
+              f"{summary['control_effort_' + label]:10.5g}")
+    print(f"bound {-100 * verdict['bound_reduction']:+.1f} %, effort "
+          f"{100 * verdict['effort_increase']:+.1f} %: {verdict['explanation']}")
+    print(f"reproduce: {summary['reproduce'][0]}")
+    print(f"report: {out / 'tune.json'}")
+    return 0
+
+
 def _fmt(value) -> str:
     if value is None:
         return "undefined"
@@ -260,6 +320,22 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--no-figures", action="store_true", help="skip the summary plots")
     sweep.set_defaults(func=_cmd_sweep)
 
+    tune = sub.add_parser("tune", help="tune mu1, mu2, mu3 by gradient against the measured "
+                                       "ultimate bound, and check them on held-out seeds")
+    tune.add_argument("spec", metavar="NAME|SPEC.toml",
+                      help="a tuning spec, or a scenario to tune with the default settings")
+    tune.add_argument("--out", metavar="DIR", help="output directory (default tune_out/NAME)")
+    tune.add_argument("--steps", type=int, metavar="N", help="the most gradient steps")
+    tune.add_argument("--batch-size", type=int, metavar="B", help="training runs per step")
+    tune.add_argument("--set", action="append", default=[], metavar="key=value",
+                      help="override a scenario field (repeatable)")
+    tune.add_argument("--devices", type=int, metavar="D",
+                      help="CPU devices to split the batch over (default: one per core)")
+    tune.add_argument("--json", action="store_true",
+                      help="print one JSON object on stdout and nothing else")
+    tune.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    tune.set_defaults(func=_cmd_tune)
+
     check = sub.add_parser("check", help="the paper's assumptions, DoS measures and theorem "
                                          "conditions for a scenario")
     check.add_argument("scenario", metavar="NAME|FILE.toml")
@@ -288,7 +364,7 @@ def _set_cpu_devices(count: int | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "sweep":
+    if args.command in ("sweep", "tune"):
         _set_cpu_devices(args.devices)
     return args.func(args)
 

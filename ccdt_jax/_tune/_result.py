@@ -1,0 +1,173 @@
+"""``tune``: the whole job, from a spec to a report of the tuned gains.
+
+spec → :func:`build_problem` → :func:`train` (optax over the jitted objective) →
+:func:`heldout_evaluation` at the scenario's gains and at the tuned ones → a
+:class:`TuneResult` with the JSON summary of ``ccdt tune --json``.
+"""
+
+from __future__ import annotations
+
+import shlex
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import optax
+
+from .._run import RunResult
+from .._scenario import Scenario
+from ._heldout import heldout_evaluation
+from ._loss import GAIN_NAMES
+from ._spec import TuneSpec
+from ._tuner import build_problem, train, tuned_scenario
+
+#: The acceptance test of the tuned gains on the held-out seeds.
+TARGET_BOUND_REDUCTION = 0.20
+TARGET_EFFORT_INCREASE = 0.10
+
+
+@dataclass
+class TuneResult:
+    """What ``tune`` found, on the host.
+
+    - `scenario`, `tuned`: the scenario at its own gains and at the tuned ones.
+    - `history`: one dict per gradient step (loss, largest soft bound, mean effort,
+      gains, gradient norm, seconds).
+    - `heldout_paper`, `heldout_tuned`: see :func:`heldout_evaluation`.
+    - `example_runs`: the first held-out seed's runs, {"paper": ..., "tuned": ...}.
+    """
+
+    spec: TuneSpec
+    scenario: Scenario
+    tuned: Scenario
+    history: list
+    stop_reason: str
+    timings: dict
+    heldout_paper: dict
+    heldout_tuned: dict
+    notes: list = field(default_factory=list)
+    example_runs: dict = field(default_factory=dict)
+
+    def gains(self, which: str) -> dict:
+        scenario = self.scenario if which == "paper" else self.tuned
+        return {name: float(getattr(scenario.gains, name)) for name in GAIN_NAMES}
+
+    def reproduce_commands(self, tuned_toml: str | None = None) -> list[str]:
+        """``ccdt run`` commands that reproduce the tuned held-out figure, one per seed."""
+        source = self.spec.scenario
+        sets = list(self.spec.overrides)
+        if self.spec.tune_lqr_weights and tuned_toml is not None:
+            source, sets = tuned_toml, []
+        else:
+            sets += [f"{name}={value!r}" for name, value in self.gains("tuned").items()]
+            if self.spec.tune_omega:
+                sets.append(f"omega={float(self.tuned.gains.omega)!r}")
+        flags = " ".join(f"--set {shlex.quote(s)}" for s in sets)
+        return [f"ccdt run {shlex.quote(source)} {flags} --seed {seed}".replace("  ", " ")
+                for seed in self.spec.heldout_seeds]
+
+    def verdict(self) -> dict:
+        """Did the tuned gains meet the targets on the held-out seeds? And if not, why."""
+        paper, tuned = self.heldout_paper, self.heldout_tuned
+        reduction = 1.0 - tuned["largest_measured_bound"] / paper["largest_measured_bound"]
+        increase = tuned["mean_control_effort"] / paper["mean_control_effort"] - 1.0
+        met = reduction >= TARGET_BOUND_REDUCTION and increase <= TARGET_EFFORT_INCREASE
+        reasons = []
+        if reduction < TARGET_BOUND_REDUCTION:
+            first, last = self.history[0], self.history[-1]
+            train_drop = 1.0 - last["largest_soft_bound"] / first["largest_soft_bound"]
+            reasons.append(
+                f"the held-out bound fell by {100 * reduction:.1f} %, short of "
+                f"{100 * TARGET_BOUND_REDUCTION:.0f} %; on the training batch the soft bound "
+                f"fell by {100 * train_drop:.1f} % before the tuner stopped ({self.stop_reason})"
+                + ("; a training drop that does not carry over means the batch is too small "
+                   "or too unlike the held-out seeds" if train_drop >= TARGET_BOUND_REDUCTION
+                   else "; the effort price or the budget held the gains back"))
+        if increase > TARGET_EFFORT_INCREASE:
+            reasons.append(f"the held-out control effort rose by {100 * increase:.1f} %, more "
+                           f"than {100 * TARGET_EFFORT_INCREASE:.0f} %; raise "
+                           "tune.effort_weight or lower tune.effort_budget")
+        return {"bound_reduction": reduction, "effort_increase": increase, "met": met,
+                "bound_reduction_at_least": TARGET_BOUND_REDUCTION,
+                "effort_increase_at_most": TARGET_EFFORT_INCREASE,
+                "explanation": "both targets met" if met else "; ".join(reasons)}
+
+    def summary(self, *, tuned_toml: str | None = None) -> dict:
+        """The JSON object of ``ccdt tune --json``."""
+        out = {
+            "scenario": self.scenario.name,
+            "paper_gains": self.gains("paper"),
+            "tuned_gains": self.gains("tuned"),
+            "heldout_seeds": list(self.spec.heldout_seeds),
+            "heldout_measured_bound_paper": self.heldout_paper["largest_measured_bound"],
+            "heldout_measured_bound_tuned": self.heldout_tuned["largest_measured_bound"],
+            "control_effort_paper": self.heldout_paper["mean_control_effort"],
+            "control_effort_tuned": self.heldout_tuned["mean_control_effort"],
+            "theoretical_bound_paper": self.heldout_paper["theoretical_bound"],
+            "theoretical_bound_tuned": self.heldout_tuned["theoretical_bound"],
+            "verdict": self.verdict(),
+            "history": self.history,
+            "stop_reason": self.stop_reason,
+            "timings": self.timings,
+            "heldout": {"paper": self.heldout_paper, "tuned": self.heldout_tuned},
+            "reproduce": self.reproduce_commands(tuned_toml),
+            "notes": self.notes,
+            "settings": {
+                "batch_size": self.spec.batch_size, "train_seed": self.spec.train_seed,
+                "attack_scale": list(self.spec.attack_scale), "sharpness": self.spec.sharpness,
+                "effort_weight": self.spec.effort_weight,
+                "effort_budget": self.spec.effort_budget,
+                "budget_penalty": self.spec.budget_penalty, "optimizer": self.spec.optimizer,
+                "learning_rate": self.spec.learning_rate, "schedule": self.spec.schedule,
+                "steps": self.spec.steps, "rtol": self.spec.rtol, "atol": self.spec.atol,
+                "checkpoints": self.spec.checkpoints,
+                "tune_omega": self.spec.tune_omega,
+                "tune_lqr_weights": self.spec.tune_lqr_weights,
+                "enforce_theorem_bounds": self.spec.enforce_theorem_bounds,
+            },
+        }
+        if self.spec.tune_omega:
+            out["tuned_omega"] = float(self.tuned.gains.omega)
+        if self.spec.tune_lqr_weights:
+            out["tuned_lqr_weights"] = {
+                f.name: {"Q": np.diag(f.state_weight).tolist(),
+                         "R": np.diag(f.input_weight).tolist()}
+                for f in self.tuned.followers}
+        return out
+
+
+def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
+         optimizer: optax.GradientTransformation | None = None, progress: bool = True,
+         on_step=None) -> TuneResult:
+    """Tune μ1, μ2, μ3 (and optionally ω, Q_i, R_i) by gradient, then check held out.
+
+    **Arguments:**
+
+    - `spec`: a :class:`TuneSpec`.
+    - `scenario`: use this scenario instead of loading `spec.scenario`.
+    - `optimizer`: any optax ``GradientTransformation``; default from the spec
+      (Adam with a cosine-decayed learning rate).
+    - `progress`: a progress bar on stderr; `on_step`: called with each history record.
+
+    **Returns:** a :class:`TuneResult`. Bad input raises :class:`ScenarioError`
+    before any compute starts.
+    """
+    from ._tuner import make_optimizer
+
+    optimizer = optimizer if optimizer is not None else make_optimizer(spec)
+    start = time.perf_counter()
+    problem = build_problem(spec, scenario)
+    variables, history, stop_reason, timings = train(problem, spec, optimizer=optimizer,
+                                                     progress=progress, on_step=on_step)
+    tuned = tuned_scenario(problem, variables)
+    held_start = time.perf_counter()
+    heldout_paper, run_paper = heldout_evaluation(problem.scenario, spec.heldout_seeds,
+                                                  progress=progress, label="paper gains")
+    heldout_tuned, run_tuned = heldout_evaluation(tuned, spec.heldout_seeds,
+                                                  progress=progress, label="tuned gains")
+    timings = dict(timings, heldout_s=time.perf_counter() - held_start,
+                   wall_s=time.perf_counter() - start)
+    examples: dict[str, RunResult] = {"paper": run_paper, "tuned": run_tuned}
+    return TuneResult(spec=spec, scenario=problem.scenario, tuned=tuned, history=history,
+                      stop_reason=stop_reason, timings=timings, heldout_paper=heldout_paper,
+                      heldout_tuned=heldout_tuned, notes=problem.notes, example_runs=examples)

@@ -1,0 +1,321 @@
+"""The tuning driver: set-up in numpy, optax steps over the jitted objective, held-out check.
+
+Data flows one way: spec → scenario and design (numpy/scipy) → :class:`TuningSetup`
+and the training batch → optax loop over ``value_and_grad`` of the objective →
+held-out runs of the plain single-run path (:func:`ccdt_jax.run`) at the paper's and
+at the tuned gains. The held-out numbers are therefore exactly what
+``ccdt run NAME --set mu1=… --seed S`` prints.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .._design import Design, synthesize
+from .._dynamics import build_initial_state, build_params
+from .._errors import ScenarioError, SolveError
+from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
+from ._loss import (
+    GAIN_NAMES,
+    Objective,
+    RunTerms,
+    TuningSetup,
+    TuningVariables,
+    apply_variables,
+    gains_of,
+    run_losses,
+    run_terms,
+    with_attack_slopes,
+)
+from ._spec import TuneSpec
+
+
+def make_optimizer(spec: TuneSpec) -> optax.GradientTransformation:
+    """optax.<spec.optimizer>(learning_rate=<schedule>, **spec.optimizer_options)."""
+    lr = spec.learning_rate
+    if spec.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(spec.learning_rate, decay_steps=spec.steps, alpha=0.1)
+    elif spec.schedule == "exponential":
+        lr = optax.exponential_decay(spec.learning_rate, transition_steps=spec.steps,
+                                     decay_rate=0.1)
+    try:
+        optimizer = getattr(optax, spec.optimizer)(learning_rate=lr, **spec.optimizer_options)
+    except TypeError as exc:
+        raise ScenarioError(f"optimizer {spec.optimizer!r} rejected its options "
+                            f"{spec.optimizer_options}: {exc}") from None
+    if not isinstance(optimizer, optax.GradientTransformation):
+        raise ScenarioError(f"optax.{spec.optimizer} is not an optimizer (it returned "
+                            f"{type(optimizer).__name__})")
+    return optimizer
+
+
+def _gain_floor(design: Design, enforce: bool) -> np.ndarray:
+    if not enforce:
+        return np.zeros(3)
+    mu1 = design.mu1_lower_bound
+    mu3 = float(np.max(design.mu3_lower_bounds))
+    if not (np.isfinite(mu1) and np.isfinite(mu3)):
+        raise ScenarioError("tune.enforce_theorem_bounds: the theorems give no finite lower "
+                            f"bound here (mu1 > {mu1}, mu3 > {mu3}); switch it off")
+    return np.array([mu1, 0.0, mu3])
+
+
+@dataclass
+class TrainingProblem:
+    """Everything the optax loop needs, built once (numpy/scipy, then device arrays)."""
+
+    scenario: Scenario
+    design: Design
+    setup: TuningSetup
+    variables: TuningVariables
+    y0: object  # ClosedLoopState, batch axis 0
+    slopes: tuple  # per group, (batch, g, m)
+    devices: list
+    notes: list = field(default_factory=list)
+
+
+def _devices_for(batch: int):
+    devices = jax.local_devices()
+    count = max(d for d in range(1, len(devices) + 1) if batch % d == 0)
+    return devices[:count]
+
+
+def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingProblem:
+    """Validate and set up a tuning problem (no gradient is taken yet)."""
+    scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
+    design = synthesize(scenario)
+    params = build_params(scenario, design)
+    notes = []
+    floor = _gain_floor(design, spec.enforce_theorem_bounds)
+    mu0 = np.array([getattr(scenario.gains, k) for k in GAIN_NAMES])
+    start = np.maximum(mu0, 1.1 * floor)
+    for k, name in enumerate(GAIN_NAMES):
+        if start[k] != mu0[k]:
+            notes.append(f"{name} = {mu0[k]:g} is below its theorem bound {floor[k]:.4g}; "
+                         f"the tuner starts from {start[k]:.4g}")
+    sim = scenario.simulation
+    ts = np.asarray(sim.output_times)
+    setup = TuningSetup(
+        params=params, mu_floor=jnp.asarray(floor), mu2_reference=jnp.asarray(mu0[1]),
+        tail_times=jnp.asarray(ts[ts >= sim.tail_start]), rtol=jnp.asarray(spec.rtol),
+        atol=jnp.asarray(spec.atol), sharpness=float(spec.sharpness),
+        G_scales_with_mu2=design.G_source == "theorem", max_steps=spec.max_steps,
+        checkpoints=spec.checkpoints,
+    )
+    log_q = log_r = None
+    if spec.tune_lqr_weights:
+        log_q, log_r = [], []
+        for group in params.groups:
+            members = [scenario.followers[i] for i in group.index]
+            for f in members:
+                for name, W in (("Q", f.state_weight), ("R", f.input_weight)):
+                    if np.any(W != np.diag(np.diag(W))):
+                        raise ScenarioError(f"tune.tune_lqr_weights tunes diagonal weights, "
+                                            f"but follower {f.name}'s {name} is not diagonal")
+                    if name == "Q" and np.any(np.diag(W) <= 0):
+                        raise ScenarioError(f"tune.tune_lqr_weights needs a positive "
+                                            f"diagonal Q; follower {f.name}'s has zeros")
+            log_q.append(jnp.log(jnp.asarray(np.stack([np.diag(f.state_weight) for f in members]))))
+            log_r.append(jnp.log(jnp.asarray(np.stack([np.diag(f.input_weight) for f in members]))))
+        log_q, log_r = tuple(log_q), tuple(log_r)
+    variables = TuningVariables(
+        log_mu=jnp.log(jnp.asarray(start - floor)),
+        log_omega=jnp.log(jnp.asarray(scenario.gains.omega)) if spec.tune_omega else None,
+        log_state_weight=log_q, log_input_weight=log_r,
+    )
+    seeds = range(spec.train_seed, spec.train_seed + spec.batch_size)
+    states = [build_initial_state(scenario, params, seed) for seed in seeds]
+    y0 = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *states)
+    rng = np.random.default_rng([spec.train_seed, 5])
+    low, high = spec.attack_scale
+    slopes = tuple(
+        jnp.asarray(np.asarray(group.attack_slope)[None]
+                    * rng.uniform(low, high, (spec.batch_size,) + group.attack_slope.shape))
+        for group in params.groups
+    )
+    return TrainingProblem(scenario, design, setup, variables, y0, slopes,
+                           _devices_for(spec.batch_size), notes)
+
+
+def _shard_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> RunTerms:
+    params = apply_variables(variables, setup)
+    return jax.vmap(lambda y, s: run_terms(with_attack_slopes(params, s), y, setup))(y0, slopes)
+
+
+@eqx.filter_jit
+def shard_terms(variables, setup, y0, slopes) -> RunTerms:
+    """:class:`RunTerms` of a shard of training runs (batch axis 0), no gradient."""
+    return _shard_terms(variables, setup, y0, slopes)
+
+
+@eqx.filter_jit
+def shard_value_and_grad(variables, setup, y0, slopes, objective: Objective):
+    """Σ_b loss_b over a shard, its parts, and its gradient through the diffrax solves."""
+
+    def total(variables):
+        terms = _shard_terms(variables, setup, y0, slopes)
+        return jnp.sum(run_losses(terms, objective)), terms
+
+    return jax.value_and_grad(total, has_aux=True)(variables)
+
+
+class ShardedBatch:
+    """The training batch split into one shard per device, placed there once.
+
+    Each device integrates its own runs in its own while loop; the loss is a mean of
+    per-run terms, so the devices never talk inside a solve and the gradient is the
+    host-side sum of the per-device gradients.
+    """
+
+    def __init__(self, problem: TrainingProblem, devices):
+        self.devices = list(devices)
+        n = len(self.devices)
+
+        def part(tree, k):
+            return jax.tree_util.tree_map(lambda a: a.reshape((n, -1) + a.shape[1:])[k], tree)
+
+        self.shards = [jax.device_put((problem.setup, part(problem.y0, k),
+                                       part(problem.slopes, k)), d)
+                       for k, d in enumerate(self.devices)]
+        self._part = part
+
+    def terms(self, variables) -> RunTerms:
+        outs = [shard_terms(jax.device_put(variables, d), *shard)
+                for d, shard in zip(self.devices, self.shards)]
+        return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
+                                      *outs)
+
+    def value_and_grad(self, variables, objective: Objective):
+        """(mean loss, RunTerms of every run, mean gradient)."""
+        n = len(self.devices)
+        outs = []
+        for k, (d, shard) in enumerate(zip(self.devices, self.shards)):
+            local = self._objective_shard(objective, k)
+            outs.append(shard_value_and_grad(jax.device_put(variables, d), *shard,
+                                             jax.device_put(local, d)))
+        batch = sum(int(np.asarray(o[0][1].effort).shape[0]) for o in outs)
+        loss = sum(float(o[0][0]) for o in outs) / batch
+        terms = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
+                                       *[o[0][1] for o in outs])
+        grads = jax.tree_util.tree_map(lambda *g: sum(np.asarray(x) for x in g) / batch,
+                                       *[o[1] for o in outs])
+        del n
+        return loss, terms, jax.tree_util.tree_map(jnp.asarray, grads)
+
+    def _objective_shard(self, objective: Objective, k: int) -> Objective:
+        n = len(self.devices)
+        split = lambda a: a.reshape(n, -1)[k]  # noqa: E731
+        return eqx.tree_at(lambda o: (o.reference_bound, o.reference_effort), objective,
+                           (split(objective.reference_bound), split(objective.reference_effort)))
+
+
+def _gains_dict(problem: TrainingProblem, variables: TuningVariables) -> dict:
+    mu = np.asarray(gains_of(variables, problem.setup))
+    return {name: float(v) for name, v in zip(GAIN_NAMES, mu)}
+
+
+def tuned_scenario(problem: TrainingProblem, variables: TuningVariables) -> Scenario:
+    """The scenario with the tuned gains (and ω, Q_i, R_i when they were tuned)."""
+    data = scenario_to_dict(problem.scenario)
+    data["gains"].update(_gains_dict(problem, variables))
+    if variables.log_omega is not None:
+        data["gains"]["omega"] = float(np.exp(variables.log_omega))
+    if variables.log_state_weight is not None:
+        for group, log_q, log_r in zip(problem.setup.params.groups, variables.log_state_weight,
+                                       variables.log_input_weight):
+            for row, i in enumerate(group.index):
+                data["followers"][i]["Q"] = np.diag(np.exp(np.asarray(log_q[row]))).tolist()
+                data["followers"][i]["R"] = np.diag(np.exp(np.asarray(log_r[row]))).tolist()
+    data["name"] = problem.scenario.name
+    return scenario_from_dict(data)
+
+
+def _progress(enabled: bool, total: int):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="tuning", unit="step", file=sys.stderr, leave=True)
+
+
+def train(problem: TrainingProblem, spec: TuneSpec, *,
+          optimizer: optax.GradientTransformation | None = None, progress: bool = True,
+          on_step=None):
+    """The optax loop. Returns (best variables, history, stop reason, timings).
+
+    The best variables by training loss are kept, so a step that turns the loss
+    non-finite (a diverged solve) never costs what was already found.
+    """
+    optimizer = optimizer if optimizer is not None else make_optimizer(spec)
+    batch = ShardedBatch(problem, problem.devices)
+    start = time.perf_counter()
+    terms = batch.terms(problem.variables)
+    forward_s = time.perf_counter() - start
+    if not np.all(np.isfinite(terms.soft_bound)):
+        raise SolveError("the training solve at the starting gains did not finish "
+                         f"(steps per run {np.asarray(terms.num_steps).tolist()}, max_steps "
+                         f"{spec.max_steps}); loosen tune.rtol or raise tune.max_steps")
+    objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
+                          *(jnp.asarray(float(v)) for v in (spec.effort_weight,
+                                                            spec.effort_budget,
+                                                            spec.budget_penalty)))
+    variables = problem.variables
+    opt_state = optimizer.init(variables)
+    history, best = [], (math.inf, variables)
+    bar = _progress(progress, spec.steps)
+    stop_reason, quiet_steps, first_gradient_s = "budget: steps", 0, None
+    train_start = time.perf_counter()
+    for step in range(spec.steps + 1):
+        t0 = time.perf_counter()
+        loss, terms, grads = batch.value_and_grad(variables, objective)
+        step_s = time.perf_counter() - t0
+        if first_gradient_s is None:
+            first_gradient_s = step_s
+        grad_norm = float(optax.tree.norm(grads))
+        record = {"step": step, "loss": loss,
+                  "largest_soft_bound": float(np.max(terms.soft_bound)),
+                  "mean_effort": float(np.mean(terms.effort)), **_gains_dict(problem, variables),
+                  "grad_norm": grad_norm, "num_steps": int(np.max(terms.num_steps)),
+                  "step_s": step_s}
+        if variables.log_omega is not None:
+            record["omega"] = float(np.exp(variables.log_omega))
+        history.append(record)
+        if on_step is not None:
+            on_step(record)
+        if bar is not None and step:
+            bar.update(1)
+        if bar is not None:
+            bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{record[k]:.3g}" for k in GAIN_NAMES})
+        if not (np.isfinite(loss) and np.isfinite(grad_norm)):
+            stop_reason = "stopped: non-finite loss or gradient (a training solve failed)"
+            break
+        if loss < best[0]:
+            best = (loss, variables)
+        if step and abs(loss - history[-2]["loss"]) < spec.convergence_tol:
+            quiet_steps += 1
+            if quiet_steps >= spec.patience:
+                stop_reason = "converged"
+                break
+        else:
+            quiet_steps = 0
+        if step == spec.steps:
+            break
+        if time.perf_counter() - train_start > spec.max_wall_s:
+            stop_reason = "budget: max_wall_s"
+            break
+        updates, opt_state = optimizer.update(grads, opt_state, variables)
+        variables = optax.apply_updates(variables, updates)
+    if bar is not None:
+        bar.close()
+    timings = {"forward_s": forward_s, "first_gradient_s": first_gradient_s,
+               "train_s": time.perf_counter() - train_start, "devices": len(problem.devices)}
+    return best[1], history, stop_reason, timings
