@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import equinox as eqx
@@ -188,27 +189,39 @@ class ShardedBatch:
                        for k, d in enumerate(self.devices)]
         self._part = part
 
+    def _each_device(self, fn, *per_device_args):
+        """fn(device, shard, *args) on every device at once, results in device order.
+
+        A call of a jitted solve returns only when it is done here (measured: two
+        devices dispatched in turn take twice as long), so each device gets a thread;
+        XLA drops the GIL while it computes.
+        """
+        calls = [(d, shard) + tuple(a[k] for a in per_device_args)
+                 for k, (d, shard) in enumerate(zip(self.devices, self.shards))]
+        if len(calls) == 1:
+            return [fn(*calls[0])]
+        with ThreadPoolExecutor(max_workers=len(calls)) as pool:
+            return list(pool.map(lambda c: fn(*c), calls))
+
     def terms(self, variables) -> RunTerms:
-        outs = [shard_terms(jax.device_put(variables, d), *shard)
-                for d, shard in zip(self.devices, self.shards)]
+        outs = self._each_device(
+            lambda d, shard: jax.block_until_ready(
+                shard_terms(jax.device_put(variables, d), *shard)))
         return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
                                       *outs)
 
     def value_and_grad(self, variables, objective: Objective):
         """(mean loss, RunTerms of every run, mean gradient)."""
-        n = len(self.devices)
-        outs = []
-        for k, (d, shard) in enumerate(zip(self.devices, self.shards)):
-            local = self._objective_shard(objective, k)
-            outs.append(shard_value_and_grad(jax.device_put(variables, d), *shard,
-                                             jax.device_put(local, d)))
+        locals_ = [self._objective_shard(objective, k) for k in range(len(self.devices))]
+        outs = self._each_device(
+            lambda d, shard, local: jax.block_until_ready(shard_value_and_grad(
+                jax.device_put(variables, d), *shard, jax.device_put(local, d))), locals_)
         batch = sum(int(np.asarray(o[0][1].effort).shape[0]) for o in outs)
         loss = sum(float(o[0][0]) for o in outs) / batch
         terms = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
                                        *[o[0][1] for o in outs])
         grads = jax.tree_util.tree_map(lambda *g: sum(np.asarray(x) for x in g) / batch,
                                        *[o[1] for o in outs])
-        del n
         return loss, terms, jax.tree_util.tree_map(jnp.asarray, grads)
 
     def _objective_shard(self, objective: Objective, k: int) -> Objective:
