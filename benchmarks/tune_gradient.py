@@ -65,7 +65,7 @@ def worker(batch: int, checkpoints: int | None, scenario: str, repeats: int) -> 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 2, 4, 8])
-    parser.add_argument("--checkpoints", type=int, nargs="+", default=[512],
+    parser.add_argument("--checkpoints", type=int, nargs="+", default=[4096, 512],
                         help="adjoint checkpoint counts to compare (0 means diffrax's default)")
     parser.add_argument("--scenario", default="example2")
     parser.add_argument("--repeats", type=int, default=2)

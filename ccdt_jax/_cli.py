@@ -227,6 +227,53 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    quiet = args.json
+    from ._compare import compare, with_attack
+    from ._errors import ScenarioError
+    from ._results import finite_or_none
+    from ._scenario import load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario, args.set, seed=args.seed)
+        with_attack(scenario, args.attack)  # a bad attack name fails before any compute
+        from ._design import synthesize
+
+        synthesize(scenario)
+    except ScenarioError as exc:
+        return _fail(args, f"bad scenario: {exc}", 2)
+    out = Path(args.out) if args.out else Path("compare_out") / f"{scenario.name}-{args.attack}"
+    _enable_compilation_cache()
+    _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
+                    f"'{args.attack}'")
+    result = compare(scenario, args.attack)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = []
+    if not args.no_figures:
+        from ._compare._figures import plot_compare
+
+        figures = plot_compare(result, out / "figures")
+    summary = finite_or_none(result.summary())
+    summary["outputs"] = {"dir": str(out), "figures": [str(p) for p in figures]}
+    (out / "compare.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{scenario.name}, seed {summary['seed']}, attack '{args.attack}': "
+          f"{summary['attack']['description']}")
+    print(f"{'follower':>9} {'twin layer':>12} {'single layer':>13} {'bound e_i':>11}")
+    twin, single = summary["twin_layer"], summary["single_layer"]
+    for k, name in enumerate(summary["followers"]):
+        eb = summary["theoretical_bound"][k]
+        print(f"{name:>9} {_fmt(twin['measured_ultimate_bound'][k]):>12} "
+              f"{_fmt(single['measured_ultimate_bound'][k]):>13} {_fmt(eb):>11}")
+    print(f"largest tail bound: twin {_fmt(twin['largest_measured_bound'])} "
+          f"({twin['status']}), single {_fmt(single['largest_measured_bound'])} "
+          f"({single['status']}): {_fmt(summary['bound_ratio_single_to_twin'])}x")
+    print(f"report: {out / 'compare.json'}")
+    return 0
+
+
 def _fmt(value) -> str:
     if value is None:
         return "undefined"
@@ -335,6 +382,23 @@ def build_parser() -> argparse.ArgumentParser:
                       help="print one JSON object on stdout and nothing else")
     tune.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     tune.set_defaults(func=_cmd_tune)
+
+    from ._compare import ATTACKS
+
+    compare = sub.add_parser("compare", help="the twin-layer scheme against a single-layer "
+                                             "baseline under the same CPL attack")
+    compare.add_argument("scenario", metavar="NAME|FILE.toml")
+    compare.add_argument("--attack", default="composite", metavar="NAME",
+                         help="; ".join(f"{k}: {v}" for k, v in ATTACKS.items())
+                         + " (default composite)")
+    compare.add_argument("--out", metavar="DIR",
+                         help="output directory (default compare_out/NAME-ATTACK)")
+    compare.add_argument("--seed", type=int, metavar="S", help="seed of the initial states")
+    compare.add_argument("--set", action="append", default=[], metavar="key=value")
+    compare.add_argument("--json", action="store_true",
+                         help="print one JSON object on stdout and nothing else")
+    compare.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    compare.set_defaults(func=_cmd_compare)
 
     check = sub.add_parser("check", help="the paper's assumptions, DoS measures and theorem "
                                          "conditions for a scenario")

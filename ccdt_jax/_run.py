@@ -14,7 +14,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._design import Design, synthesize
-from ._dynamics import ClosedLoopParams, ClosedLoopState, build_initial_state, build_params
+from ._dynamics import (
+    ClosedLoopParams,
+    ClosedLoopState,
+    SingleLayerParams,
+    SingleLayerState,
+    build_cpl_attacks,
+    build_initial_state,
+    build_params,
+    single_layer_vector_field,
+    vector_field,
+)
 from ._errors import SolveError
 from ._metrics import RunMetrics, run_metrics
 from ._outputs import Observation, observe_trajectory
@@ -41,6 +51,7 @@ class RunResult:
     metrics: RunMetrics
     solver_stats: dict = field(default_factory=dict)
     final_state: ClosedLoopState | None = None
+    layer: str = "twin"
 
     @property
     def ok(self) -> bool:
@@ -75,7 +86,7 @@ def _tolerances(sim):
     return jnp.asarray(sim.rtol), jnp.asarray(sim.atol)
 
 
-def _compiled_solve(params, y0, ts, sim):
+def _compiled_solve(params, y0, ts, sim, field=vector_field):
     """The compiled solve for these shapes, and the seconds spent compiling it now.
 
     Compiling ahead of time separates compile time from solve time in the stats; the
@@ -83,18 +94,22 @@ def _compiled_solve(params, y0, ts, sim):
     """
     leaves, treedef = jax.tree_util.tree_flatten((params, y0))
     key = (treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves), ts.shape,
-           sim.max_steps)
+           sim.max_steps, field)
     if key in _COMPILED:
         return _COMPILED[key], 0.0
     start = time.perf_counter()
-    lowered = solve.lower(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps)
+    lowered = solve.lower(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps,
+                          field=field)
     compiled = lowered.compile()
     _COMPILED[key] = compiled
     return compiled, time.perf_counter() - start
 
 
+LAYERS = ("twin", "single")
+
+
 def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = None,
-        check: bool = True) -> RunResult:
+        check: bool = True, layer: str = "twin") -> RunResult:
     """Simulate one scenario and measure it.
 
     **Arguments:**
@@ -104,23 +119,36 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     - `design`: a precomputed :func:`synthesize` result (default: computed here).
     - `check`: raise :class:`SolveError` if the solve did not finish cleanly. The error
       carries the partial result as `error.result`, so nothing computed is lost.
+    - `layer`: "twin", the paper's double-layer scheme (the scenario's FDI and
+      camouflage attacks cannot reach it), or "single", the baseline whose observers and
+      estimators use CPL data, so those attacks do (see ``_dynamics/_single_layer.py``).
 
     **Returns:** a :class:`RunResult`.
     """
+    if layer not in LAYERS:
+        raise ValueError(f"layer must be one of {LAYERS}, got {layer!r}")
     design = design if design is not None else synthesize(scenario)
     seed = scenario.initial.seed if seed is None else int(seed)
     params: ClosedLoopParams = build_params(scenario, design)
     y0 = build_initial_state(scenario, params, seed)
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
+    field_, solve_params, solve_y0 = vector_field, params, y0
+    if layer == "single":
+        attacks, attacker_x0 = build_cpl_attacks(scenario)
+        field_ = single_layer_vector_field
+        solve_params = SingleLayerParams(params, attacks)
+        solve_y0 = SingleLayerState(y0, jnp.asarray(attacker_x0))
 
-    compiled, compile_s = _compiled_solve(params, y0, ts, sim)
+    compiled, compile_s = _compiled_solve(solve_params, solve_y0, ts, sim, field_)
     start = time.perf_counter()
-    sol = compiled(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps)
+    sol = compiled(solve_params, solve_y0, ts, *_tolerances(sim), max_steps=sim.max_steps,
+                   field=field_)
     jax.block_until_ready(sol.ys)
     solve_s = time.perf_counter() - start
+    ys = sol.ys.loop if layer == "single" else sol.ys
 
-    observation = observe_trajectory(sol.ts, sol.ys, params)
+    observation = observe_trajectory(sol.ts, ys, params)
     metrics = run_metrics(sol.ts, observation, sim.tail_start, sim.settling_tolerance)
     observation, metrics = jax.tree_util.tree_map(np.asarray, (observation, metrics))
     status = _status(sol, observation)
@@ -132,6 +160,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "rtol": sim.rtol,
         "atol": sim.atol,
         "solver": "Tsit5 + PIDController, DoS switches as jump_ts",
+        "layer": layer,
         "result": status,
         "compile_s": compile_s,
         "solve_s": solve_s,
@@ -139,7 +168,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     result = RunResult(
         scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
         observation=observation, metrics=metrics, solver_stats=stats,
-        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), sol.ys),
+        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), ys), layer=layer,
     )
     if check and status != "ok":
         reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
@@ -166,6 +195,7 @@ def run_summary(result: RunResult) -> dict:
     return {
         "scenario": result.scenario.name,
         "seed": result.seed,
+        "layer": result.layer,
         "status": result.status,
         "t_final": sim.t_final,
         "tail_window": [sim.tail_start, sim.t_final],

@@ -10,7 +10,7 @@ from ._custom_types import Array, Float, ScalarLike
 from ._dynamics import ClosedLoopParams, ClosedLoopState, vector_field
 
 
-def step_size_controller(params: ClosedLoopParams, rtol: ScalarLike, atol: ScalarLike):
+def step_size_controller(params, rtol: ScalarLike, atol: ScalarLike):
     """Adaptive PID control, clipped so that no step straddles a DoS switch.
 
     The vector field is discontinuous at every switch time; declaring them as
@@ -32,6 +32,7 @@ def solve(
     atol: ScalarLike = 1e-8,
     *,
     max_steps: int = 200_000,
+    field=vector_field,
 ) -> diffrax.Solution:
     """Integrate the closed loop from ts[0] to ts[-1], saving the state at every ts.
 
@@ -41,13 +42,15 @@ def solve(
     - `ts`: the saved times (increasing).
     - `rtol`, `atol`: tolerances of the adaptive Tsit5 steps (arrays or floats: no recompile).
     - `max_steps`: the step budget (static).
+    - `field`: the vector field (static): :func:`vector_field`, the twin-layer scheme,
+      or :func:`single_layer_vector_field` with its own params and state.
 
     **Returns:** a `diffrax.Solution`; `result` and `stats` say how the solve ended.
     It never throws under jit: read `sol.result`.
     """
     ts = jnp.asarray(ts)
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
+        diffrax.ODETerm(field),
         diffrax.Tsit5(),
         t0=ts[0],
         t1=ts[-1],

@@ -18,9 +18,17 @@ from ._params import (
     draw_initial_conditions as draw_initial_conditions,
     group_followers as group_followers,
 )
+from ._single_layer import (
+    CPLAttackParams as CPLAttackParams,
+    SingleLayerParams as SingleLayerParams,
+    SingleLayerState as SingleLayerState,
+    build_cpl_attacks as build_cpl_attacks,
+    single_layer_vector_field as single_layer_vector_field,
+)
 from ._vector_field import (
     ControlSignals as ControlSignals,
     adaptive_gain_rate as adaptive_gain_rate,
+    closed_loop_rates as closed_loop_rates,
     control_signals as control_signals,
     regulator_solver_rate as regulator_solver_rate,
     vector_field as vector_field,

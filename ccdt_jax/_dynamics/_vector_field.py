@@ -95,6 +95,20 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
     (equation 200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
     controllers (EQ58–EQ65) and plants under actuation attack (EQ2, EQ9).
     """
+    return closed_loop_rates(t, state, params)
+
+
+def closed_loop_rates(
+    t: Scalar,
+    state: ClosedLoopState,
+    params: ClosedLoopParams,
+    observer_injection: Float[Array, "N p+q q"] | None = None,
+    estimator_injection: Float[Array, "N q"] | None = None,
+) -> ClosedLoopState:
+    """:func:`vector_field`, with optional terms added to the observers' and estimators'
+    neighbour couplings: what attacks on CPL data add when the observers and estimators
+    run on the CPL instead of the twin layer (see :func:`single_layer_vector_field`).
+    """
     q = params.S.shape[0]
     link = 1.0 - under_attack(t, params.dos_switch_times)
     adjacency = link * params.adjacency
@@ -106,15 +120,19 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
 
     U_hat = state.leader_model_estimate
     pin_total = pinning.sum(axis=1)
-    dU_hat = params.mu1 * _neighbour_disagreement(
+    U_coupling = _neighbour_disagreement(
         adjacency, pinning, U_hat, pin_total[:, None, None] * upsilon[None]
     )
+    if observer_injection is not None:
+        U_coupling = U_coupling + observer_injection
+    dU_hat = params.mu1 * U_coupling
     S_hat, R_hat = U_hat[:, :q, :], U_hat[:, q:, :]
 
     zeta = state.state_estimate
     zeta_coupling = _neighbour_disagreement(adjacency, pinning, zeta, pinning @ x_leaders)
+    if estimator_injection is not None:
+        zeta_coupling = zeta_coupling + estimator_injection
     d_zeta = jnp.einsum("iab,ib->ia", S_hat, zeta) + params.mu2 * zeta_coupling @ params.G.T
-
     d_groups = []
     for group, group_state in zip(params.groups, state.groups):
         members = np.asarray(group.index)

@@ -1,3 +1,4 @@
+from ._cpl_attacks import CamouflageAttacker as CamouflageAttacker, FDIAttack as FDIAttack
 from ._model import (
     DoSSchedule as DoSSchedule,
     Follower as Follower,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import ScenarioError
+from ._cpl_attacks import CamouflageAttacker, FDIAttack
 
 
 def _numbers(value, where: str, ndim: int) -> np.ndarray:
@@ -500,6 +501,8 @@ class Scenario:
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     name: str = "scenario"
     description: str = ""
+    fdi: tuple[FDIAttack, ...] = ()
+    camouflage: tuple[CamouflageAttacker, ...] = ()
 
     def __post_init__(self):
         followers = tuple(self.followers)
@@ -519,6 +522,16 @@ class Scenario:
         object.__setattr__(self, "graph", graph)
         # Expanding the schedule raises on an overlap of explicit and periodic intervals.
         self.dos.intervals_until(self.simulation.t_final)
+        object.__setattr__(self, "fdi", tuple(self.fdi))
+        object.__setattr__(self, "camouflage", tuple(self.camouflage))
+        leader_names = list(self.leaders.names)
+        for k, attack in enumerate(self.fdi):
+            attack.resolve(names, leader_names, q, f"fdi.{k}")
+        attacker_names = [a.name for a in self.camouflage]
+        if len(set(attacker_names)) != len(attacker_names):
+            raise ScenarioError(f"camouflage attacker names must be unique, got {attacker_names}")
+        for k, attacker in enumerate(self.camouflage):
+            attacker.resolve(names, self.leaders.S, f"camouflage.{k}")
 
     @property
     def n_followers(self) -> int:

@@ -13,6 +13,7 @@ import numpy as np
 import tomli_w
 
 from .._errors import ScenarioError
+from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import (
     DoSSchedule,
     Follower,
@@ -28,8 +29,10 @@ from ._model import (
 
 _TOP_KEYS = {
     "name", "description", "leaders", "followers", "graph", "dos", "gains", "initial",
-    "simulation",
+    "simulation", "fdi", "camouflage",
 }
+_FDI_KEYS = {"sender", "receiver", "bias", "slope"}
+_CAMOUFLAGE_KEYS = {"name", "targets", "initial_state", "weights", "S"}
 _LEADER_KEYS = {"S", "R", "initial_states", "names"}
 _FOLLOWER_KEYS = {"name", "A", "B", "C", "attack", "Q", "R", "K", "initial_state",
                   "initial_estimate"}
@@ -117,6 +120,23 @@ def scenario_from_dict(data: dict) -> Scenario:
     _check_keys(initial, _INITIAL_KEYS, "initial")
     simulation = data.get("simulation", {})
     _check_keys(simulation, _SIMULATION_KEYS, "simulation")
+    fdi, camouflage = [], []
+    for key, keys, required, cls, out in (
+        ("fdi", _FDI_KEYS, ("sender", "receiver"), FDIAttack, fdi),
+        ("camouflage", _CAMOUFLAGE_KEYS, ("name", "targets", "initial_state"),
+         CamouflageAttacker, camouflage),
+    ):
+        tables = data.get(key, [])
+        if not isinstance(tables, list):
+            raise ScenarioError(f"[[{key}]] must be an array of tables")
+        for k, table in enumerate(tables):
+            _check_keys(table, keys, f"{key}.{k}", required)
+            table = dict(table)
+            if "targets" in table:
+                if isinstance(table["targets"], str):
+                    raise ScenarioError(f"[{key}.{k}] targets must be a list of follower names")
+                table["targets"] = tuple(table["targets"])
+            out.append(cls(**table))
     return Scenario(
         leaders=Leaders(leaders["S"], leaders["R"], leaders["initial_states"],
                         tuple(leaders.get("names", ()))),
@@ -129,11 +149,17 @@ def scenario_from_dict(data: dict) -> Scenario:
         simulation=SimulationSettings(**simulation),
         name=str(data.get("name", "scenario")),
         description=str(data.get("description", "")),
+        fdi=tuple(fdi),
+        camouflage=tuple(camouflage),
     )
 
 
 def _listify(array: np.ndarray) -> list:
     return np.asarray(array, dtype=np.float64).tolist()
+
+
+def _number_or_list(value):
+    return float(value) if np.ndim(value) == 0 else _listify(value)
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
@@ -181,6 +207,17 @@ def scenario_to_dict(scenario: Scenario) -> dict:
                          "atol": s.atol, "max_steps": s.max_steps,
                          "tail_fraction": s.tail_fraction,
                          "settling_tolerance": s.settling_tolerance}
+    if scenario.fdi:
+        out["fdi"] = [{"sender": a.sender, "receiver": a.receiver,
+                       "bias": _number_or_list(a.bias),
+                       "slope": _number_or_list(a.slope)} for a in scenario.fdi]
+    if scenario.camouflage:
+        out["camouflage"] = [
+            {"name": a.name, "targets": list(a.targets),
+             "initial_state": _listify(a.initial_state),
+             "weights": _number_or_list(a.weights),
+             **({} if a.S is None else {"S": _listify(a.S)})}
+            for a in scenario.camouflage]
     return out
 
 

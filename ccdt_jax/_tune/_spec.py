@@ -87,7 +87,7 @@ class TuneSpec:
     rtol: float = 1e-8
     atol: float = 1e-8
     max_steps: int = 50_000
-    checkpoints: int | None = 512
+    checkpoints: int | None = 4096
 
     def __post_init__(self):
         if not self.name:

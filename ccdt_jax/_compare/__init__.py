@@ -1,0 +1,8 @@
+"""``ccdt compare``: the twin-layer scheme against a single-layer baseline under attack.
+
+- ``_presets``: the named CPL attacks and their default strengths.
+- ``_compare``: both layers' runs and the JSON summary; ``_figures``: the figures.
+"""
+
+from ._compare import CompareResult as CompareResult, compare as compare
+from ._presets import ATTACKS as ATTACKS, with_attack as with_attack

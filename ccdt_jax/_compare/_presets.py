@@ -1,0 +1,87 @@
+"""The named CPL attacks of ``ccdt compare``, each with a documented default strength.
+
+Each preset turns a scenario into the same scenario under that attack, on top of its
+own DoS schedule and actuation attacks:
+
+- ``none``: no attack on CPL data.
+- ``fdi``: every CPL link (follower → follower and leader → follower) carries
+  δ(t) = `FDI_BIAS` + `FDI_SLOPE`·t in every component of the transmitted estimate.
+- ``camouflage``: one attacker, "C1", with the leaders' dynamics S and the initial state
+  `CAMOUFLAGE_OFFSET` × (the mean of the leaders' initial states), poses as a leader to
+  every follower that a real leader pins, with weight `CAMOUFLAGE_WEIGHT`.
+- ``composite``: ``fdi`` and ``camouflage`` at once.
+- ``scenario``: the scenario's own ``[[fdi]]`` and ``[[camouflage]]`` tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .._errors import ScenarioError
+from .._scenario import CamouflageAttacker, FDIAttack, Scenario
+
+FDI_BIAS = 1.0
+FDI_SLOPE = 0.05
+CAMOUFLAGE_OFFSET = 3.0
+CAMOUFLAGE_WEIGHT = 1.0
+
+
+def _fdi_on_every_link(scenario: Scenario) -> tuple[FDIAttack, ...]:
+    followers = [f.name for f in scenario.followers]
+    leaders = list(scenario.leaders.names)
+    A, G = scenario.graph.adjacency, scenario.graph.pinning
+    attacks = []
+    for i, receiver in enumerate(followers):
+        senders = [followers[j] for j in np.flatnonzero(A[i])]
+        senders += [leaders[k] for k in np.flatnonzero(G[i])]
+        attacks += [FDIAttack(sender, receiver, FDI_BIAS, FDI_SLOPE) for sender in senders]
+    return tuple(attacks)
+
+
+def _camouflage_on_pinned(scenario: Scenario) -> tuple[CamouflageAttacker, ...]:
+    pinned = np.flatnonzero(scenario.graph.pinning.sum(axis=1) > 0)
+    x0 = CAMOUFLAGE_OFFSET * np.mean(scenario.leaders.initial_states, axis=0)
+    targets = tuple(scenario.followers[i].name for i in pinned)
+    return (CamouflageAttacker("C1", targets, x0.tolist(), CAMOUFLAGE_WEIGHT),)
+
+
+def _describe(scenario: Scenario) -> dict:
+    return {
+        "fdi": [{"sender": a.sender, "receiver": a.receiver,
+                 "bias": np.asarray(a.bias, dtype=float).tolist(),
+                 "slope": np.asarray(a.slope, dtype=float).tolist()} for a in scenario.fdi],
+        "camouflage": [{"name": a.name, "targets": list(a.targets),
+                        "weights": np.asarray(a.weights, dtype=float).tolist(),
+                        "initial_state": np.asarray(a.initial_state, dtype=float).tolist()}
+                       for a in scenario.camouflage],
+    }
+
+
+ATTACKS = {
+    "none": "no attack on CPL data",
+    "fdi": f"FDI on every CPL link: delta(t) = {FDI_BIAS:g} + {FDI_SLOPE:g} t per component",
+    "camouflage": (f"camouflage: attacker C1 (leader dynamics, x(0) = {CAMOUFLAGE_OFFSET:g} x "
+                   f"mean leader state) feeds every pinned follower, weight "
+                   f"{CAMOUFLAGE_WEIGHT:g}"),
+    "composite": "fdi and camouflage together",
+    "scenario": "the scenario's own [[fdi]] and [[camouflage]] tables",
+}
+
+
+def with_attack(scenario: Scenario, attack: str) -> tuple[Scenario, dict]:
+    """The scenario under the named attack, and a JSON-ready description of it."""
+    if attack not in ATTACKS:
+        raise ScenarioError(f"--attack must be one of {', '.join(ATTACKS)}, got {attack!r}")
+    if attack == "scenario":
+        if not (scenario.fdi or scenario.camouflage):
+            raise ScenarioError("--attack scenario: this scenario has no [[fdi]] or "
+                                "[[camouflage]] tables")
+        attacked = scenario
+    else:
+        fdi = _fdi_on_every_link(scenario) if attack in ("fdi", "composite") else ()
+        camouflage = (_camouflage_on_pinned(scenario) if attack in ("camouflage", "composite")
+                      else ())
+        attacked = dataclasses.replace(scenario, fdi=fdi, camouflage=camouflage)
+    return attacked, {"name": attack, "description": ATTACKS[attack], **_describe(attacked)}

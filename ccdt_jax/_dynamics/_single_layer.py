@@ -1,0 +1,105 @@
+"""The single-layer baseline: the same loop, with no twin layer.
+
+The observers (EQ15) and estimators (equation 200) run on data sent over the CPL, so
+the CPL attacks reach them; the regulator solvers, adaptive controllers and plants are
+unchanged. What each attack adds to follower i's couplings:
+
+- FDI on a link j → i: the received estimate is ζ_j + δ_ij(t), so the estimator
+  coupling gains Σ_j d_ij(t) δ_ij(t) (and Σ_k d_ik(t) δ_ik(t) for leader links); the
+  links' DoS cuts apply to it too. δ_ij(t) = bias + slope·t.
+- Camouflage attacker l, with weight c_il: Σ_l c_il(x_l − ζ_i) in the estimator and
+  Σ_l c_il([S_l; R] − Υ̂_i) in the observer (the paper's Σ_l c_il(y_l − ȳ_{i,i})); the
+  attacker's own link is not cut by DoS.
+
+The twin-layer scheme is :func:`vector_field`, which reads none of this.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._custom_types import Array, Float
+from .._scenario import Scenario
+from ._dos import under_attack
+from ._params import ClosedLoopParams, ClosedLoopState
+from ._vector_field import closed_loop_rates
+
+
+class CPLAttackParams(eqx.Module):
+    """The CPL attacks, reduced to what they add per follower.
+
+    - `fdi_bias`, `fdi_slope`: Σ over follower i's attacked links of weight × bias and
+      weight × slope (N, q); multiplied by the DoS link state at each time.
+    - `camouflage_S`: each attacker's dynamics (C, q, q).
+    - `camouflage_weights`: c_il (N, C).
+    """
+
+    fdi_bias: Float[Array, "N q"]
+    fdi_slope: Float[Array, "N q"]
+    camouflage_S: Float[Array, "C q q"]
+    camouflage_weights: Float[Array, "N C"]
+
+
+class SingleLayerParams(eqx.Module):
+    """The closed loop's parameters and the CPL attacks on the baseline."""
+
+    loop: ClosedLoopParams
+    attacks: CPLAttackParams
+
+    @property
+    def dos_switch_times(self):
+        return self.loop.dos_switch_times
+
+
+class SingleLayerState(eqx.Module):
+    """The closed loop's state and the camouflage attackers' states x_l (C, q)."""
+
+    loop: ClosedLoopState
+    attacker_states: Float[Array, "C q"]
+
+
+def build_cpl_attacks(scenario: Scenario) -> tuple[CPLAttackParams, np.ndarray]:
+    """The baseline's attack parameters and the attackers' initial states."""
+    followers = [f.name for f in scenario.followers]
+    leaders = list(scenario.leaders.names)
+    N, q = scenario.n_followers, scenario.leaders.state_size
+    A, G = scenario.graph.adjacency, scenario.graph.pinning
+    bias, slope = np.zeros((N, q)), np.zeros((N, q))
+    for k, attack in enumerate(scenario.fdi):
+        sender, is_leader, receiver, b, s = attack.resolve(followers, leaders, q, f"fdi.{k}")
+        weight = G[receiver, sender] if is_leader else A[receiver, sender]
+        bias[receiver] += weight * b
+        slope[receiver] += weight * s
+    C = len(scenario.camouflage)
+    S_c, W, x0 = np.zeros((C, q, q)), np.zeros((N, C)), np.zeros((C, q))
+    for c, attacker in enumerate(scenario.camouflage):
+        targets, weights, x0[c], S_c[c] = attacker.resolve(followers, scenario.leaders.S,
+                                                          f"camouflage.{c}")
+        W[targets, c] = weights
+    params = CPLAttackParams(jnp.asarray(bias), jnp.asarray(slope), jnp.asarray(S_c),
+                             jnp.asarray(W))
+    return params, x0
+
+
+def single_layer_vector_field(t, state: SingleLayerState,
+                              params: SingleLayerParams) -> SingleLayerState:
+    """d(state)/dt of the baseline: :func:`closed_loop_rates` with the CPL attacks added."""
+    loop, attacks = params.loop, params.attacks
+    link = 1.0 - under_attack(t, loop.dos_switch_times)
+    x_c = state.attacker_states
+    W = attacks.camouflage_weights
+    weight_total = W.sum(axis=1)
+    upsilon_c = jnp.concatenate(
+        [attacks.camouflage_S, jnp.broadcast_to(loop.R, (x_c.shape[0],) + loop.R.shape)], axis=1
+    )
+    U_hat = state.loop.leader_model_estimate
+    zeta = state.loop.state_estimate
+    observer_injection = (jnp.einsum("ic,cab->iab", W, upsilon_c)
+                          - weight_total[:, None, None] * U_hat)
+    estimator_injection = (link * (attacks.fdi_bias + attacks.fdi_slope * t)
+                           + W @ x_c - weight_total[:, None] * zeta)
+    d_loop = closed_loop_rates(t, state.loop, loop, observer_injection, estimator_injection)
+    d_attackers = jnp.einsum("cab,cb->ca", attacks.camouflage_S, x_c)
+    return SingleLayerState(d_loop, d_attackers)
