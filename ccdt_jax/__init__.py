@@ -15,7 +15,10 @@ from ._errors import ScenarioError as ScenarioError, SolveError as SolveError
 # Scenarios: the problem data, TOML in and out, the paper's two examples
 from ._scenario import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
+    ActuationAttack as ActuationAttack,
+    CamouflageAttacker as CamouflageAttacker,
     DoSSchedule as DoSSchedule,
+    FDIAttack as FDIAttack,
     Follower as Follower,
     Gains as Gains,
     Graph as Graph,
@@ -23,6 +26,7 @@ from ._scenario import (
     Leaders as Leaders,
     PeriodicDoS as PeriodicDoS,
     RampAttack as RampAttack,
+    RandomDoS as RandomDoS,
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
     apply_overrides as apply_overrides,
@@ -59,6 +63,13 @@ from ._simulate import solve as solve
 from ._outputs import Observation as Observation, observe as observe
 from ._metrics import RunMetrics as RunMetrics, run_metrics as run_metrics
 from ._run import RunResult as RunResult, run as run
+
+# The single-layer baseline and the comparison under CPL attacks (FDI, camouflage)
+from ._compare import compare as compare
+from ._dynamics import single_layer_vector_field as single_layer_vector_field
+
+# Gain tuning by gradient through the solve (optax)
+from ._tune import TuneSpec as TuneSpec, tune as tune
 
 # The paper's conditions: DoS measures (Definitions 2, 3), Assumptions 1–5, Theorems 1–3
 from ._check import (

@@ -31,3 +31,46 @@ def randomize_state(state, seed: int):
         for g in out.groups
     )
     return type(out)(out.leader_states, out.leader_model_estimate, out.state_estimate, groups)
+
+
+def attack_library_scenario(seed: int, **kwargs) -> cj.Scenario:
+    """`random_scenario` with every attack kind: ramp, ramp + sinusoid, random and sampled
+    piecewise-linear actuation attacks; DoS on only some links; FDI and camouflage."""
+    import dataclasses
+
+    base = random_scenario(seed, **kwargs)
+    rng = np.random.default_rng(seed + 7)
+    kinds = []
+    for i, f in enumerate(base.followers):
+        m = f.input_size
+        slope, offset = f.attack.slope, f.attack.offset
+        choice = i % 4
+        if choice == 1:
+            attack = cj.ActuationAttack(slope, offset, kind="ramp_sine",
+                                        amplitude=rng.uniform(0.1, 0.5, m),
+                                        frequency=rng.uniform(0.2, 1.0, m),
+                                        phase=rng.uniform(0, 3, m))
+        elif choice == 2:
+            attack = cj.ActuationAttack(slope, offset, kind="random_pwl", max_slope=0.3,
+                                        interval=0.37, seed=seed)
+        elif choice == 3:
+            times = np.sort(rng.uniform(0, 4, 5))
+            attack = cj.ActuationAttack(slope, offset, kind="samples", times=times,
+                                        values=rng.normal(size=(5, m)))
+        else:
+            attack = f.attack
+        kinds.append(dataclasses.replace(f, attack=attack))
+    names = [f.name for f in base.followers]
+    leaders = list(base.leaders.names)
+    A, G = base.graph.adjacency, base.graph.pinning
+    links = ([(names[j], names[i]) for i in range(len(names)) for j in np.flatnonzero(A[i])]
+             + [(leaders[k], names[i]) for i in range(len(names)) for k in np.flatnonzero(G[i])])
+    cut = tuple(links[::2])
+    fdi = tuple(cj.FDIAttack(s, r, rng.normal(size=base.leaders.state_size).tolist(), 0.1 * k)
+                for k, (s, r) in enumerate(links[::3]))
+    camouflage = (cj.CamouflageAttacker("C1", (names[0], names[-1]),
+                                        rng.normal(size=base.leaders.state_size).tolist(),
+                                        [0.7, 1.3]),)
+    dos = dataclasses.replace(base.dos, edges=cut)
+    return dataclasses.replace(base, followers=tuple(kinds), dos=dos, fdi=fdi,
+                               camouflage=camouflage)

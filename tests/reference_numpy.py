@@ -23,8 +23,10 @@ def unvec(v, rows):
 class ReferenceLoop:
     """The closed loop of EQ1, EQ2/EQ9, EQ15, equation 200, EQ48 and EQ58–EQ65."""
 
-    def __init__(self, scenario, design):
+    def __init__(self, scenario, design, single_layer=False):
         self.sc = scenario
+        self.single_layer = single_layer  # observers/estimators on CPL data (FDI, camouflage)
+        self.cut_a, self.cut_g = scenario.dos_edge_masks
         self.S = scenario.leaders.S
         self.R = scenario.leaders.R
         self.q = self.S.shape[0]
@@ -93,16 +95,30 @@ class ReferenceLoop:
         s = np.linalg.norm(row)
         chi_hat = f.B.T @ self.P[i] @ eps / (s + self.omega) * st["rho"][i]
         u = Gam @ zeta + self.K[i] @ eps - chi_hat
-        chi = f.attack.slope * t + f.attack.offset
+        chi = f.attack(t)
         return eps, s, chi_hat, u, chi
 
+    def fdi(self, t, sender, receiver):
+        """δ(t) on the link sender → receiver, summed over the scenario's FDI attacks."""
+        total = np.zeros(self.q)
+        for a in self.sc.fdi:
+            if a.sender == sender and a.receiver == receiver:
+                total = total + np.asarray(a.bias, float) + np.asarray(a.slope, float) * t
+        return total
+
     def rhs_state(self, t, st):
-        up = 0.0 if self.attacked(t) else 1.0
-        d = up * self.a
-        dk = up * self.g
+        attacked = 1.0 if self.attacked(t) else 0.0
+        d = self.a * (1.0 - attacked * self.cut_a)
+        dk = self.g * (1.0 - attacked * self.cut_g)
         out = {key: [None] * len(val) for key, val in st.items()}
         for k in range(self.M):
             out["xk"][k] = self.S @ st["xk"][k]  # EQ1
+        names = [f.name for f in self.fol]
+        leader_names = list(self.sc.leaders.names)
+        attackers = self.sc.camouflage if self.single_layer else ()
+        for c, attacker in enumerate(attackers):
+            S_c = self.S if attacker.S is None else np.asarray(attacker.S)
+            out["xc"][c] = S_c @ st["xc"][c]
         for i, f in enumerate(self.fol):
             n, m = f.state_size, f.input_size
             # EQ15
@@ -111,15 +127,32 @@ class ReferenceLoop:
                 acc += d[i, j] * (st["U"][j] - st["U"][i])
             for k in range(self.M):
                 acc += dk[i, k] * (self.Upsilon - st["U"][i])
+            for c, attacker in enumerate(attackers):  # a fake leader's model
+                if f.name in attacker.targets:
+                    w = np.broadcast_to(attacker.weights, (len(attacker.targets),))[
+                        list(attacker.targets).index(f.name)]
+                    S_c = self.S if attacker.S is None else np.asarray(attacker.S)
+                    acc += w * (np.vstack([S_c, self.R]) - st["U"][i])
             out["U"][i] = self.mu1 * acc
             S_hat = st["U"][i][: self.q]
             R_hat = st["U"][i][self.q:]
             # equation 200
             acc = np.zeros(self.q)
             for j in range(self.N):
-                acc += d[i, j] * (st["z"][j] - st["z"][i])
+                sent = st["z"][j]
+                if self.single_layer:
+                    sent = sent + self.fdi(t, names[j], f.name)
+                acc += d[i, j] * (sent - st["z"][i])
             for k in range(self.M):
-                acc += dk[i, k] * (st["xk"][k] - st["z"][i])
+                sent = st["xk"][k]
+                if self.single_layer:
+                    sent = sent + self.fdi(t, leader_names[k], f.name)
+                acc += dk[i, k] * (sent - st["z"][i])
+            for c, attacker in enumerate(attackers):
+                if f.name in attacker.targets:
+                    w = np.broadcast_to(attacker.weights, (len(attacker.targets),))[
+                        list(attacker.targets).index(f.name)]
+                    acc += w * (st["xc"][c] - st["z"][i])
             out["z"][i] = S_hat @ st["z"][i] + self.mu2 * self.G @ acc
             # EQ48 in Kronecker form
             Mi = np.block([[f.A, f.B], [f.C, np.zeros((self.p, m))]])

@@ -9,16 +9,18 @@ import pytest
 import ccdt_jax as cj
 from ccdt_jax._dynamics import from_lanes, lane_params, lane_vector_field_t, to_lanes
 
-from helpers import random_scenario, randomize_state
+from helpers import attack_library_scenario, random_scenario, randomize_state
 
 
 def _stack(trees):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)
 
 
-@pytest.mark.parametrize("name", ["example2", "random"])
+@pytest.mark.parametrize("name", ["example2", "random", "attack_library"])
 def test_lane_vector_field_matches_the_single_run_one(name):
-    scenario = cj.load_scenario("example2") if name == "example2" else random_scenario(5)
+    scenario = {"example2": lambda: cj.load_scenario("example2"),
+                "random": lambda: random_scenario(5),
+                "attack_library": lambda: attack_library_scenario(5)}[name]()
     design = cj.synthesize(scenario)
     base = cj.build_params(scenario, design)
     rng = np.random.default_rng(0)

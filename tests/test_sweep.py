@@ -151,7 +151,14 @@ def test_quick_form_and_shipped_specs_parse():
     assert spec.n_runs == 10 and spec.grid["seed"] == tuple(range(10))
     from pathlib import Path
 
+    import tomllib
+
+    from ccdt_jax._tune import load_tune_spec
+
     for path in sorted(Path(__file__).resolve().parents[1].glob("sweeps/*.toml")):
+        if "tune" in tomllib.loads(path.read_text()):  # a tuning spec (ccdt tune)
+            assert load_tune_spec(path) == cj.TuneSpec(scenario="example2")  # the defaults
+            continue
         spec = load_sweep_spec(path)
         assert spec.n_runs >= 100, path
         prepare(dataclasses.replace(spec, overrides=spec.overrides + SHORT))
@@ -167,3 +174,36 @@ def test_a_diverging_run_is_frozen_and_flagged_while_its_block_finishes(tmp_path
                       tmp_path / "w", progress=False).dataset
     np.testing.assert_allclose(good["measured_ultimate_bound"], alone["measured_ultimate_bound"],
                                rtol=1e-4)
+
+
+def test_a_scenario_field_axis_runs_one_variant_per_value_and_matches_single_runs(tmp_path):
+    # The attack library as a sweep axis: the amplitude of a ramp-plus-sinusoid attack.
+    overrides = SHORT + ('followers.0.attack.kind="ramp_sine"',
+                         "followers.0.attack.frequency=0.5")
+    spec = _spec(overrides=overrides, grid={"followers.0.attack.amplitude": (0.0, 2.0),
+                                            "mu1": (2.0, 3.0), "seed": (0, 1)},
+                 block_size=4, chunk_size=4)
+    result = run_sweep(spec, tmp_path / "v", progress=False)
+    ds = result.dataset
+    assert result.stats["variants"] == 2 and ds.sizes["run"] == 8
+    np.testing.assert_array_equal(ds["followers.0.attack.amplitude"].values, [0.0] * 4 + [2.0] * 4)
+    ctx = prepare(spec)
+    for index in (1, 6):
+        scenario, _ = scenario_for_run(ctx, index)
+        amplitude = float(ds["followers.0.attack.amplitude"][index])
+        assert scenario.followers[0].attack.amplitude[0] == amplitude
+        single = cj.run(scenario)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=index),
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+    bounds = ds["measured_ultimate_bound"].max("follower").values
+    assert not np.allclose(bounds[:4], bounds[4:])  # the amplitude matters
+
+
+@pytest.mark.parametrize("grid, message", [
+    ({"fdi.0.bias": (1.0,)}, "FDI and camouflage cannot reach"),
+    ({"followers.0.attack.amplitud": (1.0,)}, "sweep axes"),
+])
+def test_bad_scenario_field_axes_fail_before_compute(tmp_path, grid, message):
+    with pytest.raises(cj.ScenarioError, match=message):
+        run_sweep(_spec(grid=grid), tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()

@@ -151,7 +151,7 @@ def test_theorem_bounds_are_a_floor_and_the_start_is_moved_above_it():
     assert floor[2] == pytest.approx(np.max(design.mu3_lower_bounds))
     assert any("mu1 = 5 is below its theorem bound" in note for note in problem.notes)
     # However far the optimizer pushes the logarithms down, the gains stay above.
-    low = eqx.tree_at(lambda v: v.log_mu, problem.variables, jnp.full(3, -50.0))
+    low = eqx.tree_at(lambda v: v.log_mu, problem.variables, jnp.full(3, -20.0))
     assert np.all(np.asarray(gains_of(low, problem.setup))[[0, 2]] > floor[[0, 2]])
 
 

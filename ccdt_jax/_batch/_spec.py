@@ -68,12 +68,20 @@ class SweepSpec:
     name: str = "sweep"
 
     def __post_init__(self):
+        for key in self.random:
+            if is_scenario_axis(key):
+                raise ScenarioError(f"random axis '{key}': a scenario-field axis must be a grid "
+                                    "axis ([axes])")
         for key in list(self.grid) + list(self.random):
+            if is_scenario_axis(key):
+                _check_scenario_axis(key)
+                continue
             if key not in AXES:
                 hint = difflib.get_close_matches(key, sorted(AXES), n=1)
                 suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
                 raise ScenarioError(f"unknown sweep axis '{key}'{suggestion}; known axes: "
-                                    + ", ".join(sorted(AXES)))
+                                    + ", ".join(sorted(AXES)) + ", or a dotted scenario "
+                                    "field such as followers.0.attack.amplitude")
         both = set(self.grid) & set(self.random)
         if both:
             raise ScenarioError(f"axis {sorted(both)[0]!r} is both a grid axis and random")
@@ -141,6 +149,24 @@ class SweepSpec:
             table["seed"] = np.arange(n, dtype=np.float64)
         table["seed"] = table["seed"].astype(np.int64)
         return table
+
+
+def is_scenario_axis(key: str) -> bool:
+    """A dotted path into the scenario (``followers.0.attack.amplitude``, ``dos.random.seed``)."""
+    return "." in key
+
+
+def _check_scenario_axis(key: str) -> None:
+    if key.split(".")[0] in ("fdi", "camouflage"):
+        raise ScenarioError(
+            f"sweep axis '{key}': sweeps run the twin-layer scheme, which FDI and camouflage "
+            "cannot reach, so this axis would change nothing; compare the layers under these "
+            "attacks with `ccdt compare`")
+
+
+def scenario_axes(spec: SweepSpec) -> dict[str, tuple[float, ...]]:
+    """The grid axes that are scenario fields: each value is a separate scenario."""
+    return {k: v for k, v in spec.grid.items() if is_scenario_axis(k)}
 
 
 def _check_values(key: str, values) -> None:

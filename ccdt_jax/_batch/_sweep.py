@@ -17,7 +17,7 @@ from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
 from ._engine import STATUS_NAMES, SweepContext, block_inputs, prepare, run_values, solve_block
-from ._spec import SweepSpec
+from ._spec import SweepSpec, is_scenario_axis, scenario_axes
 from ._store import combine, open_store, status_counts, write_chunk
 
 
@@ -35,6 +35,8 @@ def scenario_for_run(ctx: SweepContext, index: int):
     """The single-run scenario of sweep run `index` (``ccdt run`` reproduces it)."""
     values = run_values(ctx, index)
     overrides = list(ctx.spec.overrides)
+    overrides += [f"{key}={float(ctx.table[key][index])!r}" for key in ctx.table
+                  if is_scenario_axis(key)]
     for key in ("mu1", "mu2", "mu3", "omega"):
         if key in ctx.table:
             overrides.append(f"gains.{key}={values[key]!r}")
@@ -109,10 +111,17 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
       are spread over them round-robin, each device running its own solve loop.
     - `on_chunk`: called as ``on_chunk(chunk_index, path)`` after each chunk is on disk.
 
+    A grid axis that is a dotted scenario field (``followers.0.attack.amplitude``,
+    ``dos.random.seed``) changes the scenario itself: each of its values is a separate
+    sub-sweep in ``variants/``, combined at the end (see :func:`_run_variants`).
+
     **Returns:** a :class:`SweepResult`.
     """
     from tqdm import tqdm
 
+    if scenario_axes(spec):
+        return _run_variants(spec, Path(out), resume=resume, force=force, progress=progress,
+                             devices=devices, on_chunk=on_chunk)
     start = time.perf_counter()
     ctx = prepare(spec, force=force)
     out = Path(out)
@@ -187,3 +196,75 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
         "trajectories": trajectories,
     }
     return SweepResult(dataset=dataset, out=out, stats=stats)
+
+
+def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:
+    """One sub-spec per combination of the scenario-field axes, validated up front."""
+    import dataclasses
+    import itertools
+
+    from .._design import synthesize
+    from .._errors import ScenarioError
+
+    axes = scenario_axes(spec)
+    rest = {k: v for k, v in spec.grid.items() if k not in axes}
+    variants = []
+    size = spec.n_runs // int(np.prod([len(v) for v in axes.values()]))
+    for k, combo in enumerate(itertools.product(*axes.values())):
+        values = dict(zip(axes, combo))
+        overrides = spec.overrides + tuple(f"{key}={value!r}" for key, value in values.items())
+        saved = tuple(i - k * size for i in spec.save_trajectories
+                      if k * size <= i < (k + 1) * size)
+        sub = dataclasses.replace(spec, overrides=overrides, grid=dict(rest),
+                                  name=f"{spec.name}-variant{k:03d}", save_trajectories=saved,
+                                  max_runs=max(spec.max_runs, spec.n_runs))
+        try:  # a bad value is an error before anything is computed
+            synthesize(sub.load_scenario())
+        except ScenarioError as exc:
+            raise ScenarioError(f"sweep axes {values}: {exc}") from None
+        variants.append((values, sub))
+    return variants
+
+
+def _run_variants(spec: SweepSpec, out: Path, **kwargs) -> SweepResult:
+    """Run each scenario variant as its own sweep, then combine them along `run`."""
+    from .._errors import ScenarioError
+
+    if spec.n_runs > spec.max_runs and not kwargs.get("force"):
+        raise ScenarioError(
+            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
+            "pass --yes to run it anyway")
+    start = time.perf_counter()
+    variants = _variant_specs(spec)
+    datasets, stats, offset = [], [], 0
+    for k, (values, sub) in enumerate(variants):
+        result = run_sweep(sub, out / "variants" / f"{k:03d}", **kwargs)
+        ds = result.dataset
+        n = ds.sizes["run"]
+        ds = ds.assign_coords(run=np.arange(offset, offset + n),
+                              **{key: ("run", np.full(n, value)) for key, value in values.items()},
+                              variant=("run", np.full(n, k)))
+        datasets.append(ds)
+        stats.append(result.stats)
+        offset += n
+    dataset = xr.concat(datasets, dim="run", data_vars="all", coords="different",
+                        compat="equals", join="outer")
+    dataset.attrs.update(datasets[0].attrs, sweep=spec.name, spec_fingerprint=spec.fingerprint(),
+                         grid_axes=",".join(spec.grid) if not spec.random_runs else "",
+                         variants=len(variants))
+    write_netcdf(dataset, out / "results.nc")
+    computed = sum(s["computed_runs"] for s in stats)
+    steady = sum(s["computed_runs"] / s["trajectories_per_s"] for s in stats
+                 if s["trajectories_per_s"])
+    return SweepResult(dataset=dataset, out=out, stats={
+        "runs": spec.n_runs, "computed_runs": computed,
+        "wall_s": time.perf_counter() - start,
+        "compile_s": sum(s["compile_s"] for s in stats),
+        "trajectories_per_s": computed / steady if steady > 0 else None,
+        "status_counts": status_counts(dataset), "output": str(out / "results.nc"),
+        "devices": stats[0]["devices"], "block_size": spec.block_size,
+        "chunk_size": spec.chunk_size, "chunks": sum(s["chunks"] for s in stats),
+        "resumed_chunks": sum(s["resumed_chunks"] for s in stats),
+        "trajectories": [t for s in stats for t in s["trajectories"]],
+        "variants": len(variants),
+    })

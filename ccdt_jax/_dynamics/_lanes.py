@@ -21,13 +21,14 @@ import numpy as np
 from .._custom_types import Array, Float
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState
-from ._vector_field import _neighbour_disagreement
+from ._vector_field import _neighbour_disagreement, attack_signal
 
 
 class LaneGroup(eqx.Module):
     """A follower group's parameters: shared plant matrices, per-run attack (g, m, B)."""
 
     index: tuple[int, ...] = eqx.field(static=True)
+    has_sine: bool = eqx.field(static=True)
     A: Float[Array, "g n n"]
     B: Float[Array, "g n m"]
     C: Float[Array, "g p n"]
@@ -36,6 +37,11 @@ class LaneGroup(eqx.Module):
     PB: Float[Array, "g n m"]
     attack_slope: Float[Array, "g m B"]
     attack_offset: Float[Array, "g m B"]
+    attack_amplitude: Float[Array, "g m"]
+    attack_frequency: Float[Array, "g m"]
+    attack_phase: Float[Array, "g m"]
+    attack_knot_times: Float[Array, "g K"]
+    attack_knot_values: Float[Array, "g K m"]
     regulator_solution: Float[Array, "g n+m q"]
 
     @property
@@ -60,6 +66,9 @@ class LaneParams(eqx.Module):
     dos_switch_times: Float[Array, "switches B"]
     containment_weights: Float[Array, "N M"]
     groups: tuple[LaneGroup, ...]
+    dos_adjacency_mask: Float[Array, "N N"]
+    dos_pinning_mask: Float[Array, "N M"]
+    dos_cuts_every_link: bool = eqx.field(static=True, default=True)
 
     @property
     def batch_size(self) -> int:
@@ -83,8 +92,12 @@ def lane_params(batch: ClosedLoopParams) -> LaneParams:
                                 jnp.concatenate([g.C, zeros], axis=2)], axis=1)
 
     groups = tuple(
-        LaneGroup(index=g.index, A=g.A, B=g.B, C=g.C, M=regulator_matrix(g), K=g.K, PB=g.PB,
+        LaneGroup(index=g.index, has_sine=g.has_sine, A=g.A, B=g.B, C=g.C,
+                  M=regulator_matrix(g), K=g.K, PB=g.PB,
                   attack_slope=_lanes(g.attack_slope), attack_offset=_lanes(g.attack_offset),
+                  attack_amplitude=g.attack_amplitude, attack_frequency=g.attack_frequency,
+                  attack_phase=g.attack_phase, attack_knot_times=g.attack_knot_times,
+                  attack_knot_values=g.attack_knot_values,
                   regulator_solution=g.regulator_solution)
         for g in batch.groups
     )
@@ -97,6 +110,8 @@ def lane_params(batch: ClosedLoopParams) -> LaneParams:
         else jnp.broadcast_to(batch.dos_switch_times[:, None],
                               batch.dos_switch_times.shape + (batch.mu1.shape[0],)),
         containment_weights=batch.containment_weights, groups=groups,
+        dos_adjacency_mask=batch.dos_adjacency_mask, dos_pinning_mask=batch.dos_pinning_mask,
+        dos_cuts_every_link=batch.dos_cuts_every_link,
     )
 
 
@@ -144,7 +159,7 @@ def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):
     s_norm = jnp.sqrt(jnp.sum(s_vec**2, axis=1))
     chi_hat = s_vec * (rho / (s_norm + omega[None, :]))[:, None, :]
     u = _per_run_matvec(Gamma, zeta) + jnp.einsum("gmn,gnb->gmb", group.K, eps) - chi_hat
-    attack = group.attack_slope * t[None, None, :] + group.attack_offset
+    attack = attack_signal(t, group)
     return eps, s_norm, chi_hat, u, attack
 
 
@@ -160,18 +175,26 @@ def lane_vector_field_t(t, state: ClosedLoopState, params: LaneParams) -> Closed
     xk = state.leader_states  # (M, q, B)
     d_leaders = jnp.einsum("ab,kbB->kaB", params.S, xk)
 
+    # The couplings are linear in the link weights: the links DoS cuts are scaled by
+    # the per-run link state, the others (with `dos.edges`) are always up.
+    def coupling_of(values, pinned_of):
+        cut_A, cut_P = adjacency * params.dos_adjacency_mask, pinning * params.dos_pinning_mask
+        cut = _neighbour_disagreement(cut_A, cut_P, values, pinned_of(cut_P))
+        cut = link.reshape((1,) * (values.ndim - 1) + (-1,)) * cut
+        if params.dos_cuts_every_link:
+            return cut
+        up_A, up_P = adjacency - cut_A, pinning - cut_P
+        return cut + _neighbour_disagreement(up_A, up_P, values, pinned_of(up_P))
+
     U = state.leader_model_estimate  # (N, p+q, q, B)
-    pin_total = pinning.sum(axis=1)
-    dU = (params.mu1 * link)[None, None, None, :] * _neighbour_disagreement(
-        adjacency, pinning, U, pin_total[:, None, None, None] * upsilon[None, :, :, None]
-    )
+    dU = params.mu1[None, None, None, :] * coupling_of(
+        U, lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
     S_hat, R_hat = U[:, :q], U[:, q:]
 
     zeta = state.state_estimate  # (N, q, B)
-    coupling = _neighbour_disagreement(adjacency, pinning, zeta,
-                                       jnp.einsum("ik,kaB->iaB", pinning, xk))
+    coupling = coupling_of(zeta, lambda P: jnp.einsum("ik,kaB->iaB", P, xk))
     G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
-    d_zeta = _per_run_matvec(S_hat, zeta) + (params.mu2 * link)[None, None, :] * G_coupling
+    d_zeta = _per_run_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
 
     d_groups = []
     for group, gs in zip(params.groups, state.groups):

@@ -25,11 +25,16 @@ class FollowerGroup(eqx.Module):
     - `A`, `B`, `C`: plant matrices (EQ2).
     - `K`: feedback gains K_i (EQ0968).
     - `PB`: P_i B_i, the only way P_i enters the compensator (EQ65).
-    - `attack_slope`, `attack_offset`: χ_i(t) = slope·t + offset (EQ9).
+    - `attack_slope`, `attack_offset`: the ramp of χ_i(t) (EQ9).
+    - `attack_amplitude`, `attack_frequency`, `attack_phase`: its sinusoid (zeros for a
+      plain ramp; `has_sine` says statically whether any member has one).
+    - `attack_knot_times` (g, K), `attack_knot_values` (g, K, m): its piecewise-linear
+      part (K = 0 when no member has one). See :class:`ccdt_jax.ActuationAttack`.
     - `regulator_solution`: the exact [Π_i; Γ_i] of EQ10, for outputs only.
     """
 
     index: tuple[int, ...] = eqx.field(static=True)
+    has_sine: bool = eqx.field(static=True)
     A: Float[Array, "g n n"]
     B: Float[Array, "g n m"]
     C: Float[Array, "g p n"]
@@ -37,6 +42,11 @@ class FollowerGroup(eqx.Module):
     PB: Float[Array, "g n m"]
     attack_slope: Float[Array, "g m"]
     attack_offset: Float[Array, "g m"]
+    attack_amplitude: Float[Array, "g m"]
+    attack_frequency: Float[Array, "g m"]
+    attack_phase: Float[Array, "g m"]
+    attack_knot_times: Float[Array, "g K"]
+    attack_knot_values: Float[Array, "g K m"]
     regulator_solution: Float[Array, "g n+m q"]
 
     @property
@@ -48,6 +58,24 @@ class FollowerGroup(eqx.Module):
         return self.B.shape[-1]
 
 
+def _stacked_knots(attacks, t_final: float, m: int):
+    """Every member's knots, padded to one K by holding the last value further on."""
+    knots = [a.knots(t_final) for a in attacks]
+    K = max(times.shape[0] for times, _ in knots)
+    if K == 0:
+        return np.zeros((len(attacks), 0)), np.zeros((len(attacks), 0, m))
+    K = max(K, 2)
+    all_times, all_values = [], []
+    for times, values in knots:
+        if times.shape[0] == 0:
+            times, values = np.array([0.0, 1.0]), np.zeros((2, m))
+        pad = K - times.shape[0]
+        last = times[-1]
+        all_times.append(np.concatenate([times, last + 1.0 + np.arange(pad)]))
+        all_values.append(np.vstack([values, np.repeat(values[-1:], pad, axis=0)]))
+    return np.stack(all_times), np.stack(all_values)
+
+
 class ClosedLoopParams(eqx.Module):
     """Everything the double-layer closed loop needs, as arrays.
 
@@ -57,6 +85,9 @@ class ClosedLoopParams(eqx.Module):
     - `omega`: ω of the smoothed compensator (EQ65); `dbar`: d̄ (Assumption 5).
     - `G`: the estimator coupling gain (Theorem 2).
     - `dos_switch_times`: sorted DoS switch times (see :func:`under_attack`).
+    - `dos_adjacency_mask` (N, N), `dos_pinning_mask` (N, M): 1 on the links DoS cuts
+      (every link unless the scenario's `dos.edges` names some); `dos_cuts_every_link`
+      says statically that both are all ones.
     - `containment_weights`: W = Ψ̄_L⁻¹[g_ik], for the containment error (EQ13).
     - `groups`: one :class:`FollowerGroup` per follower shape.
     """
@@ -74,6 +105,9 @@ class ClosedLoopParams(eqx.Module):
     dos_switch_times: Float[Array, " switches"]
     containment_weights: Float[Array, "N M"]
     groups: tuple[FollowerGroup, ...]
+    dos_adjacency_mask: Float[Array, "N N"]
+    dos_pinning_mask: Float[Array, "N M"]
+    dos_cuts_every_link: bool = eqx.field(static=True, default=True)
 
     @property
     def n_followers(self) -> int:
@@ -118,6 +152,20 @@ def group_followers(scenario: Scenario) -> list[np.ndarray]:
     return [np.array(members) for members in groups.values()]
 
 
+def _sine_and_knots(fs, t_final: float) -> dict:
+    m = fs[0].input_size
+
+    def sine(name):
+        return jnp.asarray(np.stack([
+            getattr(f.attack, name) if f.attack.kind == "ramp_sine" else np.zeros(m)
+            for f in fs]))
+
+    times, values = _stacked_knots([f.attack for f in fs], t_final, m)
+    return {"attack_amplitude": sine("amplitude"), "attack_frequency": sine("frequency"),
+            "attack_phase": sine("phase"), "attack_knot_times": jnp.asarray(times),
+            "attack_knot_values": jnp.asarray(values)}
+
+
 def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
     """Assemble the arrays of the closed loop from a scenario and its design."""
     groups = []
@@ -132,8 +180,10 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
                 C=jnp.asarray(np.stack([f.C for f in fs])),
                 K=jnp.asarray(np.stack([d.K for d in ds])),
                 PB=jnp.asarray(np.stack([d.P @ f.B for f, d in zip(fs, ds)])),
+                has_sine=any(f.attack.kind == "ramp_sine" for f in fs),
                 attack_slope=jnp.asarray(np.stack([f.attack.slope for f in fs])),
                 attack_offset=jnp.asarray(np.stack([f.attack.offset for f in fs])),
+                **_sine_and_knots(fs, scenario.simulation.t_final),
                 regulator_solution=jnp.asarray(
                     np.stack([np.vstack([d.Pi, d.Gamma]) for d in ds])
                 ),
@@ -154,6 +204,9 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
         dos_switch_times=jnp.asarray(scenario.dos.switch_times(scenario.simulation.t_final)),
         containment_weights=jnp.asarray(design.containment_weights),
         groups=tuple(groups),
+        dos_adjacency_mask=jnp.asarray(scenario.dos_edge_masks[0]),
+        dos_pinning_mask=jnp.asarray(scenario.dos_edge_masks[1]),
+        dos_cuts_every_link=not scenario.dos.edges,
     )
 
 

@@ -30,14 +30,17 @@ from ._vector_field import closed_loop_rates
 class CPLAttackParams(eqx.Module):
     """The CPL attacks, reduced to what they add per follower.
 
-    - `fdi_bias`, `fdi_slope`: Σ over follower i's attacked links of weight × bias and
-      weight × slope (N, q); multiplied by the DoS link state at each time.
+    - `fdi_bias`, `fdi_slope`: Σ over follower i's FDI'd links that DoS cuts of
+      weight × bias and weight × slope (N, q); multiplied by the link state at each time.
+    - `fdi_bias_uncut`, `fdi_slope_uncut`: the same over links DoS leaves up.
     - `camouflage_S`: each attacker's dynamics (C, q, q).
     - `camouflage_weights`: c_il (N, C).
     """
 
     fdi_bias: Float[Array, "N q"]
     fdi_slope: Float[Array, "N q"]
+    fdi_bias_uncut: Float[Array, "N q"]
+    fdi_slope_uncut: Float[Array, "N q"]
     camouflage_S: Float[Array, "C q q"]
     camouflage_weights: Float[Array, "N C"]
 
@@ -66,20 +69,23 @@ def build_cpl_attacks(scenario: Scenario) -> tuple[CPLAttackParams, np.ndarray]:
     leaders = list(scenario.leaders.names)
     N, q = scenario.n_followers, scenario.leaders.state_size
     A, G = scenario.graph.adjacency, scenario.graph.pinning
-    bias, slope = np.zeros((N, q)), np.zeros((N, q))
+    cut_A, cut_G = scenario.dos_edge_masks
+    bias, slope = np.zeros((2, N, q)), np.zeros((2, N, q))
     for k, attack in enumerate(scenario.fdi):
         sender, is_leader, receiver, b, s = attack.resolve(followers, leaders, q, f"fdi.{k}")
         weight = G[receiver, sender] if is_leader else A[receiver, sender]
-        bias[receiver] += weight * b
-        slope[receiver] += weight * s
+        cut = cut_G[receiver, sender] if is_leader else cut_A[receiver, sender]
+        for part, share in ((0, cut), (1, 1.0 - cut)):
+            bias[part, receiver] += share * weight * b
+            slope[part, receiver] += share * weight * s
     C = len(scenario.camouflage)
     S_c, W, x0 = np.zeros((C, q, q)), np.zeros((N, C)), np.zeros((C, q))
     for c, attacker in enumerate(scenario.camouflage):
         targets, weights, x0[c], S_c[c] = attacker.resolve(followers, scenario.leaders.S,
                                                           f"camouflage.{c}")
         W[targets, c] = weights
-    params = CPLAttackParams(jnp.asarray(bias), jnp.asarray(slope), jnp.asarray(S_c),
-                             jnp.asarray(W))
+    params = CPLAttackParams(*(jnp.asarray(a) for a in (bias[0], slope[0], bias[1], slope[1])),
+                             jnp.asarray(S_c), jnp.asarray(W))
     return params, x0
 
 
@@ -99,6 +105,7 @@ def single_layer_vector_field(t, state: SingleLayerState,
     observer_injection = (jnp.einsum("ic,cab->iab", W, upsilon_c)
                           - weight_total[:, None, None] * U_hat)
     estimator_injection = (link * (attacks.fdi_bias + attacks.fdi_slope * t)
+                           + attacks.fdi_bias_uncut + attacks.fdi_slope_uncut * t
                            + W @ x_c - weight_total[:, None] * zeta)
     d_loop = closed_loop_rates(t, state.loop, loop, observer_injection, estimator_injection)
     d_attackers = jnp.einsum("cab,cb->ca", attacks.camouflage_S, x_c)

@@ -9,6 +9,7 @@ stacked twin-layer states.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -51,6 +52,29 @@ def regulator_solver_rate(
     return jnp.concatenate([dPi, dGamma], axis=1)
 
 
+def attack_signal(t, group) -> Float[Array, "g m ..."]:
+    """χ_i(t) of every member (EQ9): ramp, plus sinusoid and knots where present.
+
+    `t` is a scalar (single run) or of shape (B,) (the lane layout, batch last); the
+    sinusoid and the knots are shared by a batch, the ramp may be per run.
+    """
+    t = jnp.asarray(t)
+    extra = (None,) * t.ndim
+    tt = t[(None, None) + (slice(None),) * t.ndim]
+    value = group.attack_slope * tt + group.attack_offset
+    if group.has_sine:
+        value = value + group.attack_amplitude[(...,) + extra] * jnp.sin(
+            2 * jnp.pi * group.attack_frequency[(...,) + extra] * tt
+            + group.attack_phase[(...,) + extra])
+    if group.attack_knot_times.shape[1]:
+        def member(times, values):  # (K,), (K, m) -> (m, ...)
+            return jnp.stack([jnp.interp(t, times, values[:, j])
+                              for j in range(values.shape[1])])
+
+        value = value + jax.vmap(member)(group.attack_knot_times, group.attack_knot_values)
+    return value
+
+
 class ControlSignals(eqx.Module):
     """The CPL signals of one group at one instant (EQ58–EQ65)."""
 
@@ -78,8 +102,7 @@ def control_signals(
     chi_hat = s_vec * (group_state.adaptive_gain / (s_norm + omega))[:, None]
     u = (jnp.einsum("gmq,gq->gm", Gamma, zeta) + jnp.einsum("gmn,gn->gm", group.K, eps)
          - chi_hat)
-    attack = group.attack_slope * t + group.attack_offset
-    return ControlSignals(eps, s_vec, chi_hat, u, attack)
+    return ControlSignals(eps, s_vec, chi_hat, u, attack_signal(t, group))
 
 
 def adaptive_gain_rate(s_norm: Float[Array, " g"], omega: Scalar, dbar: Scalar):
@@ -110,9 +133,9 @@ def closed_loop_rates(
     run on the CPL instead of the twin layer (see :func:`single_layer_vector_field`).
     """
     q = params.S.shape[0]
-    link = 1.0 - under_attack(t, params.dos_switch_times)
-    adjacency = link * params.adjacency
-    pinning = link * params.pinning
+    attacked = under_attack(t, params.dos_switch_times)
+    adjacency = params.adjacency * (1.0 - attacked * params.dos_adjacency_mask)
+    pinning = params.pinning * (1.0 - attacked * params.dos_pinning_mask)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
 
     x_leaders = state.leader_states

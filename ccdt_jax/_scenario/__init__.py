@@ -1,3 +1,4 @@
+from ._actuation import ActuationAttack as ActuationAttack, RampAttack as RampAttack
 from ._cpl_attacks import CamouflageAttacker as CamouflageAttacker, FDIAttack as FDIAttack
 from ._model import (
     DoSSchedule as DoSSchedule,
@@ -7,7 +8,7 @@ from ._model import (
     InitialConditions as InitialConditions,
     Leaders as Leaders,
     PeriodicDoS as PeriodicDoS,
-    RampAttack as RampAttack,
+    RandomDoS as RandomDoS,
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
 )

@@ -16,51 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import ScenarioError
+from ._actuation import ActuationAttack, RampAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
-
-
-def _numbers(value, where: str, ndim: int) -> np.ndarray:
-    """A read-only float64 array of `ndim` dimensions, all finite, or a ScenarioError."""
-    kind = "matrix" if ndim == 2 else "vector"
-    try:
-        array = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{where} must be a {kind} of numbers ({exc})") from None
-    if array.ndim != ndim:
-        raise ScenarioError(
-            f"{where} must be a {ndim}-D {kind}, got an array of shape {array.shape}"
-        )
-    if not np.all(np.isfinite(array)):
-        raise ScenarioError(f"{where} contains non-finite entries")
-    array.setflags(write=False)
-    return array
-
-
-def _matrix(value, where: str, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
-    array = _numbers(value, where, 2)
-    if rows is not None and array.shape[0] != rows:
-        raise ScenarioError(f"{where} must have {rows} rows, got shape {array.shape}")
-    if cols is not None and array.shape[1] != cols:
-        raise ScenarioError(f"{where} must have {cols} columns, got shape {array.shape}")
-    return array
-
-
-def _vector(value, where: str, *, size: int | None = None) -> np.ndarray:
-    array = _numbers(value, where, 1)
-    if size is not None and array.shape[0] != size:
-        raise ScenarioError(f"{where} must have {size} entries, got {array.shape[0]}")
-    return array
-
-
-def _positive(value, where: str, *, allow_zero: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ScenarioError(f"{where} must be a number, got {value!r}") from None
-    if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ScenarioError(f"{where} must be finite and {bound}, got {number}")
-    return number
+from ._validate import _matrix, _positive, _vector
 
 
 @dataclass(frozen=True)
@@ -113,32 +71,6 @@ class Leaders:
 
 
 @dataclass(frozen=True)
-class RampAttack:
-    """Actuation attack χ_i(t) = slope·t + offset (EQ9).
-
-    Unbounded, but its derivative is bounded by ‖slope‖, so it meets Assumption 5
-    with d̄ ≥ ‖slope‖.
-    """
-
-    slope: np.ndarray
-    offset: np.ndarray
-
-    def __post_init__(self):
-        slope = _vector(self.slope, "attack.slope")
-        offset = _vector(self.offset, "attack.offset", size=slope.shape[0])
-        object.__setattr__(self, "slope", slope)
-        object.__setattr__(self, "offset", offset)
-
-    @property
-    def derivative_bound(self) -> float:
-        """sup_t ‖dχ/dt‖, the smallest d̄ of Assumption 5 for this signal."""
-        return float(np.linalg.norm(self.slope))
-
-    def __call__(self, t):
-        return np.asarray(self.slope) * t + np.asarray(self.offset)
-
-
-@dataclass(frozen=True)
 class Follower:
     """One heterogeneous follower ẋ_i = A_i x_i + B_i(u_i + χ_i), y_i = C_i x_i (EQ2, EQ9).
 
@@ -156,7 +88,7 @@ class Follower:
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
-    attack: RampAttack | None = None
+    attack: ActuationAttack | None = None
     Q: np.ndarray | None = None
     R: np.ndarray | None = None
     K: np.ndarray | None = None
@@ -174,11 +106,7 @@ class Follower:
         B = _matrix(self.B, f"{where}: B", rows=n)
         m = B.shape[1]
         C = _matrix(self.C, f"{where}: C", rows=p, cols=n)
-        attack = self.attack or RampAttack(np.zeros(m), np.zeros(m))
-        if attack.slope.shape[0] != m:
-            raise ScenarioError(
-                f"{where}: the attack has {attack.slope.shape[0]} channels but B has {m} inputs"
-            )
+        attack = (self.attack or RampAttack(np.zeros(m)))._sized(m, where)
         Qw = np.eye(n) if self.Q is None else _matrix(self.Q, f"{where}: Q", rows=n, cols=n)
         Rw = np.eye(m) if self.R is None else _matrix(self.R, f"{where}: R", rows=m, cols=m)
         for name, W in (("Q", Qw), ("R", Rw)):
@@ -271,18 +199,73 @@ class PeriodicDoS:
 
 
 @dataclass(frozen=True)
+class RandomDoS:
+    """Seeded random DoS: Poisson arrivals at `rate` per second of link-up time, each
+    attack lasting an exponential time of mean `mean_duration`, from `start` on.
+
+    Gaps and durations are drawn alternately from numpy's generator seeded with
+    `seed`, so a longer horizon only appends attacks.
+    """
+
+    rate: float
+    mean_duration: float
+    seed: int = 0
+    start: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "rate", _positive(self.rate, "dos.random.rate"))
+        object.__setattr__(self, "mean_duration",
+                           _positive(self.mean_duration, "dos.random.mean_duration"))
+        object.__setattr__(self, "start", _positive(self.start, "dos.random.start",
+                                                    allow_zero=True))
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed:
+            raise ScenarioError(f"dos.random.seed must be an integer, got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+
+    def intervals_until(self, t_final: float) -> np.ndarray:
+        rng = np.random.default_rng(self.seed)
+        out, t = [], self.start
+        while True:
+            gap, duration = rng.exponential([1.0 / self.rate, self.mean_duration])
+            t += gap
+            if t >= t_final:
+                break
+            out.append((t, t + duration))
+            t += duration
+        return np.array(out, dtype=np.float64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
 class DoSSchedule:
-    """The DoS attack intervals A_l = [t_l, T_l) that cut every edge on both layers.
+    """The DoS attack intervals A_l = [t_l, T_l), on both layers.
 
     A schedule is the union of an optional periodic pattern and an explicit list of
-    intervals. Intervals are half-open; explicit intervals must be increasing and
-    must not overlap each other or the periodic pattern.
+    intervals, or a seeded random pattern alone. Intervals are half-open; explicit
+    intervals must be increasing and must not overlap each other or the periodic
+    pattern.
+
+    `edges`: the links the attacks cut, as (sender, receiver) names; empty means every
+    link (the paper's setting). Cutting only some links is an extension beyond the
+    paper: its theorems assume every link is cut, so they remain sufficient.
     """
 
     periodic: PeriodicDoS | None = None
     intervals: tuple[tuple[float, float], ...] = ()
+    random: RandomDoS | None = None
+    edges: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self):
+        if self.random is not None and (self.periodic is not None or self.intervals):
+            raise ScenarioError("dos.random cannot be combined with dos.periodic or "
+                                "dos.intervals; use one kind of schedule")
+        edges = []
+        for k, edge in enumerate(self.edges):
+            if (isinstance(edge, str) or len(edge) != 2
+                    or not all(isinstance(e, str) for e in edge)):
+                raise ScenarioError(f"dos.edges[{k}] must be a pair [sender, receiver] of "
+                                    f"names, got {edge!r}")
+            edges.append((edge[0], edge[1]))
+        object.__setattr__(self, "edges", tuple(edges))
         cleaned = []
         for k, interval in enumerate(self.intervals):
             try:
@@ -312,6 +295,8 @@ class DoSSchedule:
     def intervals_until(self, t_final: float) -> np.ndarray:
         """All attack intervals that start before `t_final`, sorted, shape (K, 2)."""
         pieces = [np.array(self.intervals, dtype=np.float64).reshape(-1, 2)]
+        if self.random is not None:
+            pieces.append(self.random.intervals_until(t_final))
         if self.periodic is not None and self.periodic.duration > 0:
             p = self.periodic
             count = max(0, math.ceil((t_final - p.start) / p.period))
@@ -352,8 +337,11 @@ class DoSSchedule:
         """The largest τ_a of Definition 3 with a finite T_0 as the horizon grows.
 
         P/d for a periodic pattern; infinite for a finite list of intervals (their total
-        duration is a valid T_0 for any τ_a).
+        duration is a valid T_0 for any τ_a); for a random pattern, its expected value
+        1 + 1/(rate · mean_duration) (the inverse of the long-run duty).
         """
+        if self.random is not None:
+            return 1.0 + 1.0 / (self.random.rate * self.random.mean_duration)
         if self.periodic is None or self.periodic.duration == 0:
             return math.inf
         return self.periodic.period / self.periodic.duration
@@ -522,6 +510,7 @@ class Scenario:
         object.__setattr__(self, "graph", graph)
         # Expanding the schedule raises on an overlap of explicit and periodic intervals.
         self.dos.intervals_until(self.simulation.t_final)
+        self._edge_masks()  # unknown names in dos.edges fail here
         object.__setattr__(self, "fdi", tuple(self.fdi))
         object.__setattr__(self, "camouflage", tuple(self.camouflage))
         leader_names = list(self.leaders.names)
@@ -536,6 +525,39 @@ class Scenario:
     @property
     def n_followers(self) -> int:
         return len(self.followers)
+
+    def _edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """1 where DoS cuts the link: (N, N) among followers, (N, M) from leaders."""
+        N, M = len(self.followers), self.leaders.count
+        if not self.dos.edges:
+            return np.ones((N, N)), np.ones((N, M))
+        followers = [f.name for f in self.followers]
+        leaders = list(self.leaders.names)
+        among, pinned = np.zeros((N, N)), np.zeros((N, M))
+        for k, (sender, receiver) in enumerate(self.dos.edges):
+            if receiver not in followers:
+                raise ScenarioError(f"dos.edges[{k}]: receiver {receiver!r} is not a follower "
+                                    f"(followers: {followers})")
+            i = followers.index(receiver)
+            if sender in followers:
+                j = followers.index(sender)
+                if self.graph.adjacency[i, j] == 0:
+                    raise ScenarioError(f"dos.edges[{k}]: there is no link {sender} -> {receiver}")
+                among[i, j] = 1.0
+            elif sender in leaders:
+                j = leaders.index(sender)
+                if self.graph.pinning[i, j] == 0:
+                    raise ScenarioError(f"dos.edges[{k}]: there is no link {sender} -> {receiver}")
+                pinned[i, j] = 1.0
+            else:
+                raise ScenarioError(f"dos.edges[{k}]: sender {sender!r} is neither a follower "
+                                    f"nor a leader")
+        return among, pinned
+
+    @property
+    def dos_edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where DoS cuts links: ones everywhere unless `dos.edges` names some."""
+        return self._edge_masks()
 
     @property
     def n_leaders(self) -> int:

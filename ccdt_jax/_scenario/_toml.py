@@ -13,6 +13,7 @@ import numpy as np
 import tomli_w
 
 from .._errors import ScenarioError
+from ._actuation import ActuationAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import (
     DoSSchedule,
@@ -22,7 +23,7 @@ from ._model import (
     InitialConditions,
     Leaders,
     PeriodicDoS,
-    RampAttack,
+    RandomDoS,
     Scenario,
     SimulationSettings,
 )
@@ -36,9 +37,11 @@ _CAMOUFLAGE_KEYS = {"name", "targets", "initial_state", "weights", "S"}
 _LEADER_KEYS = {"S", "R", "initial_states", "names"}
 _FOLLOWER_KEYS = {"name", "A", "B", "C", "attack", "Q", "R", "K", "initial_state",
                   "initial_estimate"}
-_ATTACK_KEYS = {"kind", "slope", "offset"}
+_ATTACK_KEYS = {"kind", "slope", "offset", "amplitude", "frequency", "phase", "max_slope",
+                "interval", "seed", "times", "values"}
 _GRAPH_KEYS = {"adjacency", "pinning"}
-_DOS_KEYS = {"periodic", "intervals"}
+_DOS_KEYS = {"periodic", "intervals", "random", "edges"}
+_RANDOM_DOS_KEYS = {"rate", "mean_duration", "seed", "start"}
 _PERIODIC_KEYS = {"start", "period", "duration"}
 _GAIN_KEYS = {"mu1", "mu2", "mu3", "omega", "dbar", "alpha1_tilde", "G"}
 _INITIAL_KEYS = {"seed", "distribution", "low", "high", "scale"}
@@ -87,12 +90,11 @@ def scenario_from_dict(data: dict) -> Scenario:
         attack = None
         if "attack" in fdata:
             adata = fdata["attack"]
-            _check_keys(adata, _ATTACK_KEYS, f"{where}.attack", ("slope",))
-            kind = adata.get("kind", "ramp")
-            if kind != "ramp":
-                raise ScenarioError(f"[{where}.attack] kind must be 'ramp', got {kind!r}")
-            slope = adata["slope"]
-            attack = RampAttack(slope, adata.get("offset", [0.0] * len(np.atleast_1d(slope))))
+            _check_keys(adata, _ATTACK_KEYS, f"{where}.attack")
+            try:
+                attack = ActuationAttack(**adata)
+            except ScenarioError as exc:
+                raise ScenarioError(f"[{where}.attack] {exc}") from None
         followers.append(
             Follower(
                 A=fdata["A"], B=fdata["B"], C=fdata["C"], attack=attack,
@@ -114,6 +116,14 @@ def scenario_from_dict(data: dict) -> Scenario:
     intervals = dos.get("intervals", [])
     if not isinstance(intervals, list):
         raise ScenarioError("dos.intervals must be a list of [start, end] pairs")
+    random_dos = None
+    if "random" in dos:
+        rdata = dos["random"]
+        _check_keys(rdata, _RANDOM_DOS_KEYS, "dos.random", ("rate", "mean_duration"))
+        random_dos = RandomDoS(**rdata)
+    edges = dos.get("edges", [])
+    if not isinstance(edges, list):
+        raise ScenarioError("dos.edges must be a list of [sender, receiver] pairs")
     gains = data["gains"]
     _check_keys(gains, _GAIN_KEYS, "gains", ("mu1", "mu2", "mu3"))
     initial = data.get("initial", {})
@@ -143,7 +153,8 @@ def scenario_from_dict(data: dict) -> Scenario:
         followers=tuple(followers),
         graph=Graph(graph["adjacency"], graph["pinning"]),
         dos=DoSSchedule(periodic, tuple(tuple(iv) if isinstance(iv, list) else iv
-                                        for iv in intervals)),
+                                        for iv in intervals), random_dos,
+                        tuple(tuple(e) if isinstance(e, list) else e for e in edges)),
         gains=Gains(**gains),
         initial=InitialConditions(**initial),
         simulation=SimulationSettings(**simulation),
@@ -156,6 +167,15 @@ def scenario_from_dict(data: dict) -> Scenario:
 
 def _listify(array: np.ndarray) -> list:
     return np.asarray(array, dtype=np.float64).tolist()
+
+
+def _attack_dict(attack: ActuationAttack) -> dict:
+    out: dict[str, Any] = {"kind": attack.kind, "slope": _listify(attack.slope),
+                           "offset": _listify(attack.offset)}
+    for name in ActuationAttack._FIELDS[attack.kind]:
+        value = getattr(attack, name)
+        out[name] = value if isinstance(value, int | float) else _listify(value)
+    return out
 
 
 def _number_or_list(value):
@@ -174,8 +194,7 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     for f in scenario.followers:
         fd: dict[str, Any] = {"name": f.name, "A": _listify(f.A), "B": _listify(f.B),
                               "C": _listify(f.C),
-                              "attack": {"kind": "ramp", "slope": _listify(f.attack.slope),
-                                         "offset": _listify(f.attack.offset)}}
+                              "attack": _attack_dict(f.attack)}
         for key in ("Q", "R", "K", "initial_state", "initial_estimate"):
             value = getattr(f, key)
             if value is not None:
@@ -190,6 +209,12 @@ def scenario_to_dict(scenario: Scenario) -> dict:
         dos["periodic"] = {"start": p.start, "period": p.period, "duration": p.duration}
     if scenario.dos.intervals:
         dos["intervals"] = [list(iv) for iv in scenario.dos.intervals]
+    if scenario.dos.random is not None:
+        r = scenario.dos.random
+        dos["random"] = {"rate": r.rate, "mean_duration": r.mean_duration, "seed": r.seed,
+                         "start": r.start}
+    if scenario.dos.edges:
+        dos["edges"] = [list(e) for e in scenario.dos.edges]
     out["dos"] = dos
     g = scenario.gains
     gains: dict[str, Any] = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
@@ -275,7 +300,7 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
             path = tuple(key.split("."))
         elif key in _SHORTHANDS:
             path = _SHORTHANDS[key]
-        elif key in ("name", "description"):
+        elif key in ("name", "description", "fdi", "camouflage"):
             path = (key,)
         else:
             hint = difflib.get_close_matches(key, sorted(_SHORTHANDS), n=1)

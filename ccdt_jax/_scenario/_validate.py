@@ -1,0 +1,53 @@
+"""Validation helpers shared by the scenario dataclasses: clear errors, read-only arrays."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._errors import ScenarioError
+
+
+def _numbers(value, where: str, ndim: int) -> np.ndarray:
+    """A read-only float64 array of `ndim` dimensions, all finite, or a ScenarioError."""
+    kind = "matrix" if ndim == 2 else "vector"
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where} must be a {kind} of numbers ({exc})") from None
+    if array.ndim != ndim:
+        raise ScenarioError(
+            f"{where} must be a {ndim}-D {kind}, got an array of shape {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ScenarioError(f"{where} contains non-finite entries")
+    array.setflags(write=False)
+    return array
+
+
+def _matrix(value, where: str, *, rows: int | None = None, cols: int | None = None) -> np.ndarray:
+    array = _numbers(value, where, 2)
+    if rows is not None and array.shape[0] != rows:
+        raise ScenarioError(f"{where} must have {rows} rows, got shape {array.shape}")
+    if cols is not None and array.shape[1] != cols:
+        raise ScenarioError(f"{where} must have {cols} columns, got shape {array.shape}")
+    return array
+
+
+def _vector(value, where: str, *, size: int | None = None) -> np.ndarray:
+    array = _numbers(value, where, 1)
+    if size is not None and array.shape[0] != size:
+        raise ScenarioError(f"{where} must have {size} entries, got {array.shape[0]}")
+    return array
+
+
+def _positive(value, where: str, *, allow_zero: bool = False) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where} must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ScenarioError(f"{where} must be finite and {bound}, got {number}")
+    return number
