@@ -137,8 +137,17 @@ def _cmd_sweep(args) -> int:
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
                     f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
+    if args.dask_local is not None and args.scheduler:
+        return _fail(args, "bad sweep: give --dask-local or --scheduler, not both", 2)
+    if args.dask_local is not None and args.dask_local < 1:
+        return _fail(args, f"bad sweep: --dask-local needs at least 1 worker, got "
+                           f"{args.dask_local}", 2)
     try:
-        result = run_sweep(spec, out, resume=args.resume, force=args.yes, progress=not quiet)
+        if args.dask_local is not None or args.scheduler:
+            result = _sweep_on_dask(args, spec, out, quiet)
+        else:
+            result = run_sweep(spec, out, resume=args.resume, force=args.yes,
+                               progress=not quiet)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
     figures = []
@@ -274,6 +283,29 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _sweep_on_dask(args, spec, out, quiet):
+    """The sweep on a LocalCluster of --dask-local workers, or on --scheduler's cluster."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    from ._batch._distributed import run_sweep_dask
+    from ._batch._engine import prepare
+
+    prepare(spec, force=args.yes)  # bad input fails before a cluster starts
+    if quiet:
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    kwargs = dict(resume=args.resume, force=args.yes, progress=not quiet, retries=args.retries)
+    if args.scheduler:
+        _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
+        with Client(args.scheduler) as client:
+            return run_sweep_dask(spec, out, client=client, **kwargs)
+    _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
+    with LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        return run_sweep_dask(spec, out, client=client, **kwargs)
+
+
 def _fmt(value) -> str:
     if value is None:
         return "undefined"
@@ -364,6 +396,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="runs integrated together (changes the numbers slightly)")
     sweep.add_argument("--chunk-size", type=int, metavar="C",
                        help="runs per stored chunk (a multiple of the block size)")
+    sweep.add_argument("--dask-local", type=int, metavar="N",
+                       help="run the chunks on a Dask LocalCluster of N worker processes "
+                            "(results in DIR/results.zarr)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the chunks on an existing Dask cluster (e.g. "
+                            "tcp://host:8786); its workers must see --out")
+    sweep.add_argument("--retries", type=int, default=2, metavar="R",
+                       help="with Dask: extra tries of a chunk that raises (default 2)")
     sweep.add_argument("--no-figures", action="store_true", help="skip the summary plots")
     sweep.set_defaults(func=_cmd_sweep)
 

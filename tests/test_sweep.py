@@ -149,9 +149,8 @@ def test_cli_sweep_json_and_files(tmp_path, capsys):
 def test_quick_form_and_shipped_specs_parse():
     spec = load_sweep_spec("example2", runs=10)
     assert spec.n_runs == 10 and spec.grid["seed"] == tuple(range(10))
-    from pathlib import Path
-
     import tomllib
+    from pathlib import Path
 
     from ccdt_jax._tune import load_tune_spec
 

@@ -214,8 +214,35 @@ def _axis_values(key: str, spec) -> tuple[float, ...]:
     raise ScenarioError(f"[axes.{key}] needs values, linspace, logspace or count")
 
 
+def _integer(value, where: str, minimum: int = 0) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | float) or value != int(value):
+        raise ScenarioError(f"{where} must be an integer, got {value!r}")
+    if int(value) < minimum:
+        raise ScenarioError(f"{where} must be >= {minimum}, got {value!r}")
+    return int(value)
+
+
+_MALFORMED = (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError)
+
+
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
-    """Build a :class:`SweepSpec` from the tables of a sweep TOML file."""
+    """Build a :class:`SweepSpec` from the tables of a sweep TOML file.
+
+    Every malformed input is a :class:`ScenarioError`; a value of the wrong type that no
+    specific check caught is reported as such.
+    """
+    try:
+        return _spec_from_dict(data, base_dir)
+    except _MALFORMED as exc:
+        raise ScenarioError(f"malformed sweep spec: {type(exc).__name__}: {exc}") from None
+
+
+def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
+    if not isinstance(data, dict):
+        raise ScenarioError("a sweep spec must be a table")
+    for table in ("axes", "random", "engine"):
+        if not isinstance(data.get(table, {}), dict):
+            raise ScenarioError(f"[{table}] must be a table, got {data[table]!r}")
     for key in data:
         if key not in _SPEC_KEYS:
             raise ScenarioError(f"unknown key '{key}' in the sweep spec; known keys: "
@@ -229,8 +256,8 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
             scenario = str(candidate)
     grid = {k: _axis_values(k, v) for k, v in data.get("axes", {}).items()}
     random = dict(data.get("random", {}))
-    runs = int(random.pop("runs", 0))
-    seed = int(random.pop("seed", 0))
+    runs = _integer(random.pop("runs", 0), "[random] runs")
+    seed = _integer(random.pop("seed", 0), "[random] seed")
     random_axes = {}
     for key, value in random.items():
         if not isinstance(value, dict) or len(value) != 1:
@@ -249,10 +276,11 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
     return SweepSpec(
         scenario=scenario, overrides=tuple(overrides), grid=grid, random_runs=runs,
         random=random_axes, random_seed=seed,
-        block_size=int(engine.get("block_size", 128)),
-        chunk_size=int(engine.get("chunk_size", 512)),
-        save_trajectories=tuple(int(i) for i in engine.get("save_trajectories", ())),
-        max_runs=int(engine.get("max_runs", 1_000_000)),
+        block_size=_integer(engine.get("block_size", 128), "engine.block_size", 1),
+        chunk_size=_integer(engine.get("chunk_size", 512), "engine.chunk_size", 1),
+        save_trajectories=tuple(_integer(i, "engine.save_trajectories")
+                                for i in engine.get("save_trajectories", ())),
+        max_runs=_integer(engine.get("max_runs", 1_000_000), "engine.max_runs", 1),
         name=str(data.get("name", Path(scenario).stem)),
     )
 

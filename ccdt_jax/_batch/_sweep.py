@@ -63,6 +63,34 @@ def _compile_for_devices(ctx: SweepContext, devices, sample):
     return compiled, time.perf_counter() - start, args[len(sample):]
 
 
+def compute_chunk(ctx: SweepContext, compiled, tail, devices, indices: np.ndarray,
+                  on_block=None) -> xr.Dataset:
+    """The results of the runs `indices` (one chunk), computed in blocks over `devices`.
+
+    Blocks go to the devices round-robin by their position in the sweep, so which
+    device runs a block never depends on how the sweep is chunked or distributed.
+    """
+    block = ctx.spec.block_size
+    blocks = [indices[i:i + block] for i in range(0, len(indices), block)]
+    pending = []
+    for members in blocks:
+        device_index = (members[0] // block) % len(devices)
+        inputs = jax.device_put(block_inputs(ctx, members) + tail, devices[device_index])
+        pending.append((members, compiled[device_index](
+            *inputs, max_steps=ctx.scenario.simulation.max_steps)))
+    parts = []
+    for members, (metrics, status, steps) in pending:
+        n = len(members)
+        metrics = {k: np.asarray(v)[..., :n].T if np.ndim(v) == 2 else np.asarray(v)[:n]
+                   for k, v in metrics.items()}
+        parts.append((members, metrics, np.asarray(status)[:n], np.full(n, int(steps))))
+        if on_block is not None:
+            on_block(n)
+    merged = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    return _chunk_dataset(ctx, indices, merged, np.concatenate([p[2] for p in parts]),
+                          np.concatenate([p[3] for p in parts]))
+
+
 def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
     d = ctx.design
     followers = [f.name for f in ctx.scenario.followers]
@@ -140,25 +168,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
         steady_start = time.perf_counter()
         for c in todo:
             indices = np.arange(c * chunk, min((c + 1) * chunk, n_runs))
-            blocks = [indices[i:i + block] for i in range(0, len(indices), block)]
-            pending = []
-            for k, members in enumerate(blocks):
-                device_index = (members[0] // block) % len(devices)
-                inputs = jax.device_put(block_inputs(ctx, members) + tail, devices[device_index])
-                pending.append((members, compiled[device_index](
-                    *inputs, max_steps=ctx.scenario.simulation.max_steps)))
-            parts = []
-            for members, (metrics, status, steps) in pending:
-                n = len(members)
-                metrics = {k: np.asarray(v)[..., :n].T if np.ndim(v) == 2 else np.asarray(v)[:n]
-                           for k, v in metrics.items()}
-                parts.append((members, metrics, np.asarray(status)[:n],
-                              np.full(n, int(steps))))
-                bar.update(n)
-            merged = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
-            path = write_chunk(out, c, _chunk_dataset(
-                ctx, indices, merged, np.concatenate([p[2] for p in parts]),
-                np.concatenate([p[3] for p in parts])))
+            path = write_chunk(out, c, compute_chunk(ctx, compiled, tail, devices, indices,
+                                                     on_block=bar.update))
             if on_chunk is not None:
                 on_chunk(c, path)
             computed += len(indices)

@@ -75,9 +75,26 @@ def _check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, 
             raise ScenarioError(f"missing required key '{key}' in [{where}]")
 
 
+_MALFORMED = (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError)
+
+
 def scenario_from_dict(data: dict) -> Scenario:
-    """Build a :class:`Scenario` from the parsed TOML tables, rejecting unknown keys."""
+    """Build a :class:`Scenario` from the parsed TOML tables, rejecting unknown keys.
+
+    Every malformed input is a :class:`ScenarioError` that names its table: a value of
+    the wrong type that no specific check caught is reported with the table it was in.
+    """
+    where = ["top level"]
+    try:
+        return _scenario_from_dict(data, where)
+    except _MALFORMED as exc:
+        raise ScenarioError(f"malformed value in [{where[0]}]: {type(exc).__name__}: "
+                            f"{exc}") from None
+
+
+def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
     _check_keys(data, _TOP_KEYS, "top level", ("leaders", "followers", "graph", "gains"))
+    where_now[0] = "leaders"
     leaders = data["leaders"]
     _check_keys(leaders, _LEADER_KEYS, "leaders", ("S", "R", "initial_states"))
     followers_data = data["followers"]
@@ -86,6 +103,7 @@ def scenario_from_dict(data: dict) -> Scenario:
     followers = []
     for i, fdata in enumerate(followers_data):
         where = f"followers.{i}"
+        where_now[0] = where
         _check_keys(fdata, _FOLLOWER_KEYS, where, ("A", "B", "C"))
         attack = None
         if "attack" in fdata:
@@ -104,8 +122,10 @@ def scenario_from_dict(data: dict) -> Scenario:
                 name=str(fdata.get("name", "")),
             )
         )
+    where_now[0] = "graph"
     graph = data["graph"]
     _check_keys(graph, _GRAPH_KEYS, "graph", ("adjacency", "pinning"))
+    where_now[0] = "dos"
     dos = data.get("dos", {})
     _check_keys(dos, _DOS_KEYS, "dos")
     periodic = None
@@ -124,6 +144,7 @@ def scenario_from_dict(data: dict) -> Scenario:
     edges = dos.get("edges", [])
     if not isinstance(edges, list):
         raise ScenarioError("dos.edges must be a list of [sender, receiver] pairs")
+    where_now[0] = "gains"
     gains = data["gains"]
     _check_keys(gains, _GAIN_KEYS, "gains", ("mu1", "mu2", "mu3"))
     initial = data.get("initial", {})
@@ -131,6 +152,7 @@ def scenario_from_dict(data: dict) -> Scenario:
     simulation = data.get("simulation", {})
     _check_keys(simulation, _SIMULATION_KEYS, "simulation")
     fdi, camouflage = [], []
+    where_now[0] = "fdi / camouflage"
     for key, keys, required, cls, out in (
         ("fdi", _FDI_KEYS, ("sender", "receiver"), FDIAttack, fdi),
         ("camouflage", _CAMOUFLAGE_KEYS, ("name", "targets", "initial_state"),
@@ -147,9 +169,12 @@ def scenario_from_dict(data: dict) -> Scenario:
                     raise ScenarioError(f"[{key}.{k}] targets must be a list of follower names")
                 table["targets"] = tuple(table["targets"])
             out.append(cls(**table))
+    names = leaders.get("names", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ScenarioError("leaders.names must be a list of strings")
+    where_now[0] = "the scenario as a whole"
     return Scenario(
-        leaders=Leaders(leaders["S"], leaders["R"], leaders["initial_states"],
-                        tuple(leaders.get("names", ()))),
+        leaders=Leaders(leaders["S"], leaders["R"], leaders["initial_states"], tuple(names)),
         followers=tuple(followers),
         graph=Graph(graph["adjacency"], graph["pinning"]),
         dos=DoSSchedule(periodic, tuple(tuple(iv) if isinstance(iv, list) else iv

@@ -1,0 +1,162 @@
+"""Sweeps on Dask: each chunk is a task, every worker runs the same jitted engine.
+
+The driver (:func:`run_sweep_dask`) validates the spec and writes the zarr template
+before any task is submitted; a task (:func:`chunk_task`) prepares the sweep once per
+worker process, compiles the engine for that worker's device, computes its chunk in the
+same blocks as an in-process sweep (so the numbers are bit-identical), writes its region
+of the store and marks it done. Dask retries a task that raises, and reschedules one
+whose worker died; a chunk that still fails after that is written as failed rows and
+the sweep goes on. ``--resume`` recomputes exactly the chunks without a done marker.
+
+Workers start by spawning, not forking (Dask's default), which suits JAX; run them with
+one thread each (``threads_per_worker=1``): the engine is single-threaded per device.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .._errors import ScenarioError
+from ._engine import SweepContext, block_inputs, prepare
+from ._spec import SweepSpec, scenario_axes
+from ._store import status_counts
+from ._zarr_store import create_or_reopen, failed_rows, open_results, write_region
+
+_PER_FOLLOWER = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
+                 "final_containment_error", "control_effort")
+
+# Per worker process: the prepared sweep and its compiled engine, by spec fingerprint.
+_WORKER_CACHE: dict = {}
+
+
+def template(ctx: SweepContext) -> xr.Dataset:
+    """Every variable of the sweep's dataset for all runs: NaN, status "pending"."""
+    from ._sweep import _chunk_dataset
+
+    n, N = ctx.n_runs, ctx.scenario.n_followers
+    metrics = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
+    metrics["leader_model_settling_time"] = np.full(n, np.nan)
+    ds = _chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
+    return ds.assign(status=("run", np.full(n, "pending", dtype=object)))
+
+
+def _worker_engine(spec: SweepSpec):
+    import jax
+
+    from ._sweep import _compile_for_devices
+
+    key = spec.fingerprint()
+    if key not in _WORKER_CACHE:
+        ctx = prepare(spec, force=True)
+        devices = jax.local_devices()
+        first = np.arange(0, min(spec.block_size, ctx.n_runs))
+        compiled, compile_s, tail = _compile_for_devices(ctx, devices, block_inputs(ctx, first))
+        _WORKER_CACHE.clear()  # one sweep at a time per worker
+        _WORKER_CACHE[key] = (ctx, compiled, tail, devices, compile_s)
+        return _WORKER_CACHE[key], compile_s
+    return _WORKER_CACHE[key], 0.0
+
+
+def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
+    """Compute chunk `index` of `spec` on this worker and write it to the store in `out`."""
+    from ._sweep import compute_chunk
+
+    start = time.perf_counter()
+    (ctx, compiled, tail, devices, _), compile_s = _worker_engine(spec)
+    chunk = spec.chunk_size
+    indices = np.arange(index * chunk, min((index + 1) * chunk, ctx.n_runs))
+    dataset = compute_chunk(ctx, compiled, tail, devices, indices)
+    write_region(Path(out), index, int(indices[0]), dataset)
+    return {"chunk": index, "runs": len(indices), "compile_s": compile_s,
+            "seconds": time.perf_counter() - start - compile_s,
+            "status_counts": status_counts(dataset)}
+
+
+def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = False,
+                   force: bool = False, progress: bool = True, retries: int = 2,
+                   task=chunk_task):
+    """Run (or resume) a sweep on a Dask cluster, into ``out/results.zarr``.
+
+    **Arguments:**
+
+    - `client`: a ``distributed.Client`` (a ``LocalCluster``'s or a remote one's; the
+      workers must see `out`, so a remote cluster needs a shared filesystem).
+    - `resume`, `force`, `progress`: as for :func:`run_sweep`.
+    - `retries`: extra tries of a chunk that raises; a worker that dies is handled by
+      Dask's own rescheduling (``distributed.scheduler.allowed-failures``). A chunk that
+      still fails is written as failed rows and the sweep goes on.
+    - `task`: the chunk function (for tests of failure handling).
+
+    **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
+    """
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    from ._sweep import SweepResult
+
+    if scenario_axes(spec):
+        raise ScenarioError("scenario-field sweep axes (dotted paths) run in-process only for "
+                            "now; drop --dask-local/--scheduler or the axis "
+                            f"{sorted(scenario_axes(spec))[0]!r}")
+    if retries < 0:
+        raise ScenarioError(f"--retries must be >= 0, got {retries}")
+    start = time.perf_counter()
+    ctx = prepare(spec, force=force)  # every bad input fails here, before any task
+    out = Path(out)
+    n_runs, chunk = ctx.n_runs, spec.chunk_size
+    n_chunks = math.ceil(n_runs / chunk)
+    rows = template(ctx)
+    done = set(create_or_reopen(out, rows, spec.fingerprint(), chunk, resume=resume))
+    todo = [c for c in range(n_chunks) if c not in done]
+    bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
+               desc=f"sweep {spec.name} on dask", dynamic_ncols=True)
+    bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
+    token = uuid.uuid4().hex[:8]  # fresh keys: a resumed sweep never gets an old result
+    futures = {client.submit(task, spec, c, str(out), retries=retries, pure=False,
+                             key=f"ccdt-{spec.name}-chunk-{c}-{token}"): c for c in todo}
+    infos, failures = [], {}
+    for future in as_completed(futures):
+        c = futures[future]
+        size = min(chunk, n_runs - c * chunk)
+        try:
+            infos.append(future.result())
+        except Exception as exc:  # noqa: BLE001 - any failure of a task is reported
+            reason = f"{type(exc).__name__}: {exc}"
+            failures[c] = reason
+            part = rows.isel(run=slice(c * chunk, c * chunk + size))
+            write_region(out, c, c * chunk, failed_rows(part, type(exc).__name__), failed=True)
+        bar.update(size)
+    bar.close()
+    dataset = open_results(out)
+    dataset.attrs.update(spec_fingerprint=spec.fingerprint(), scenario=ctx.scenario.name,
+                         sweep=spec.name, block_size=spec.block_size, chunk_size=chunk,
+                         grid_axes=",".join(spec.grid) if not spec.random_runs else "",
+                         created_by="ccdt_jax")
+    busy = sum(i["seconds"] for i in infos)
+    workers = len(client.scheduler_info().get("workers", {})) or 1
+    stats = {
+        "runs": n_runs,
+        "computed_runs": sum(i["runs"] for i in infos),
+        "wall_s": time.perf_counter() - start,
+        "compile_s": max((i["compile_s"] for i in infos), default=0.0),
+        "trajectories_per_s": (sum(i["runs"] for i in infos) / busy * workers
+                               if busy > 0 else None),
+        "status_counts": status_counts(dataset),
+        "output": str(out / "results.zarr"),
+        "devices": workers,
+        "block_size": spec.block_size,
+        "chunk_size": chunk,
+        "chunks": n_chunks,
+        "resumed_chunks": len(done),
+        "failed_chunks": {str(c): r for c, r in sorted(failures.items())},
+        "trajectories": [],
+        "dask": {"scheduler": client.scheduler.address, "workers": workers},
+    }
+    return SweepResult(dataset=dataset, out=out, stats=stats)

@@ -1,0 +1,146 @@
+"""Sweeps on Dask, and long sweeps that lose nothing: kills, retries, resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cloudpickle
+import numpy as np
+import pytest
+
+from ccdt_jax._batch import SweepSpec, run_sweep
+from ccdt_jax._batch._distributed import chunk_task, run_sweep_dask
+from ccdt_jax._batch._zarr_store import done_chunks
+
+distributed = pytest.importorskip("distributed")
+
+KEYS = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
+        "final_containment_error", "control_effort", "leader_model_settling_time", "num_steps")
+
+
+def _spec(runs=24, t_final=2.0, **kwargs):
+    base = dict(scenario="example1", overrides=(f"t_final={t_final}", "dt_output=0.02"),
+                grid={"mu1": (1.5, 3.0), "seed": tuple(range(runs // 2))}, block_size=4,
+                chunk_size=8, name="dist")
+    base.update(kwargs)
+    return SweepSpec(**base)
+
+
+def _assert_same_numbers(a, b):
+    for key in KEYS:
+        np.testing.assert_array_equal(a[key].values, b[key].values, err_msg=key)
+    assert list(a["status"].values.astype(str)) == list(b["status"].values.astype(str))
+    np.testing.assert_array_equal(a["mu1"].values, b["mu1"].values)
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as c:
+            yield c
+
+
+def test_dask_sweep_equals_the_in_process_sweep(tmp_path, client):
+    spec = _spec()
+    local = run_sweep(spec, tmp_path / "local", progress=False)
+    remote = run_sweep_dask(spec, tmp_path / "dask", client=client, progress=False)
+    _assert_same_numbers(local.dataset, remote.dataset)
+    assert remote.stats["status_counts"] == {"ok": 24}
+    assert remote.stats["dask"]["workers"] == 2
+    assert (tmp_path / "dask" / "results.zarr").is_dir()
+    assert done_chunks(tmp_path / "dask") == [0, 1, 2]
+
+
+def flaky_task(spec, index, out):
+    """Chunk 1 always raises; chunk 2 kills its worker on its first try."""
+    attempts = Path(out) / f"attempts_{index}"
+    tries = len(attempts.read_text()) if attempts.exists() else 0
+    attempts.write_text("x" * (tries + 1))
+    if index == 1:
+        raise RuntimeError("injected failure")
+    if index == 2 and tries == 0:
+        os._exit(1)
+    return chunk_task(spec, index, out)
+
+
+def test_a_failing_chunk_is_retried_then_flagged_and_resume_completes_it(tmp_path, client):
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    spec = _spec()
+    out = tmp_path / "flaky"
+    result = run_sweep_dask(spec, out, client=client, progress=False, retries=2,
+                            task=flaky_task)
+    status = result.dataset["status"].values.astype(str)
+    assert all(s.startswith("chunk_failed") for s in status[8:16])
+    assert set(status[:8]) == {"ok"} and set(status[16:]) == {"ok"}  # the sweep went on
+    assert np.all(np.isnan(result.dataset["measured_ultimate_bound"].values[8:16]))
+    assert list(result.stats["failed_chunks"]) == ["1"]
+    assert (out / "attempts_1").read_text() == "xxx"  # one try and two retries
+    assert len((out / "attempts_2").read_text()) >= 2  # its worker died, it ran again
+    resumed = run_sweep_dask(spec, out, client=client, progress=False, resume=True)
+    assert resumed.stats["resumed_chunks"] == 2 and resumed.stats["computed_runs"] == 8
+    _assert_same_numbers(resumed.dataset, run_sweep(spec, tmp_path / "ref",
+                                                    progress=False).dataset)
+
+
+def _spec_file(tmp_path, runs, t_final):
+    path = tmp_path / "spec.toml"
+    path.write_text(
+        f'name = "kill"\nscenario = "example1"\nset = ["t_final={t_final}", "dt_output=0.02"]\n'
+        f"[axes]\nmu1 = [1.5, 3.0]\nseed = {{ count = {runs // 2} }}\n"
+        "[engine]\nblock_size = 4\nchunk_size = 8\n")
+    return path
+
+
+def _kill_midway(command, ready, timeout=240):
+    """Start `command` in its own process group; SIGKILL the group once `ready()`."""
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + timeout
+    while not ready():
+        if proc.poll() is not None:
+            raise AssertionError(f"the sweep ended (code {proc.returncode}) before the kill")
+        if time.time() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise AssertionError("the sweep made no progress")
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+@pytest.mark.parametrize("mode", ["in-process", "dask"])
+def test_a_sweep_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path, capsys,
+                                                                         mode):
+    from ccdt_jax._cli import main
+
+    spec_path = _spec_file(tmp_path, runs=96, t_final=6.0)
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "ccdt_jax._cli", "sweep", str(spec_path), "--out",
+               str(out), "--json", "--no-figures"]
+    extra = ["--dask-local", "2"] if mode == "dask" else []
+    if mode == "dask":
+        def ready():
+            return (out / "done").is_dir() and len(done_chunks(out)) >= 2
+    else:
+        def ready():
+            return len(list((out / "chunks").glob("chunk_*.nc"))) >= 2 if out.exists() else False
+    _kill_midway(command + extra, ready)
+    finished = (len(done_chunks(out)) if mode == "dask"
+                else len(list((out / "chunks").glob("chunk_*.nc"))))
+    assert 2 <= finished < 12, "the kill should land midway"
+    code = main(["sweep", str(spec_path), "--out", str(out), "--resume", "--json",
+                 "--no-figures"] + extra)
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and report["resumed_chunks"] == finished
+    assert report["status_counts"] == {"ok": 96}
+    import xarray as xr
+
+    resumed = (xr.open_zarr(out / "results.zarr", consolidated=False).load() if mode == "dask"
+               else xr.load_dataset(out / "results.nc"))
+    reference = run_sweep(_spec(runs=96, t_final=6.0, name="kill"), tmp_path / "ref",
+                          progress=False).dataset
+    _assert_same_numbers(resumed, reference)

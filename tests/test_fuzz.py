@@ -1,0 +1,137 @@
+"""Hypothesis fuzzing of the scenario, sweep and tuning parsers: a clear error or success,
+never a crash."""
+
+import copy
+
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import ccdt_jax as cj
+from ccdt_jax._batch import spec_from_dict
+from ccdt_jax._scenario import load_scenario_dict, scenario_from_dict
+from ccdt_jax._tune._spec import spec_from_dict as tune_spec_from_dict
+
+SETTINGS = settings(max_examples=150, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6))
+values = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=6), inner, max_size=3)),
+    max_leaves=12)
+
+BASE = load_scenario_dict("example1")
+
+
+def _paths(tree, prefix=()):
+    """Every path into a nested dict/list scenario table."""
+    yield prefix
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _paths(value, prefix + (key,))
+    elif isinstance(tree, list):
+        for i, value in enumerate(tree):
+            yield from _paths(value, prefix + (i,))
+
+
+PATHS = [p for p in _paths(BASE) if p]
+KNOWN_KEYS = sorted({str(p[-1]) for p in PATHS if isinstance(p[-1], str)}
+                    | {"kind", "amplitude", "frequency", "random", "edges", "fdi", "camouflage",
+                       "sender", "receiver", "targets", "times", "values"})
+
+
+def _mutate(data, path, value):
+    node = data
+    for part in path[:-1]:
+        node = node[part]
+    node[path[-1]] = value
+
+
+def _accepts_or_clear_error(build, data):
+    try:
+        build(data)
+    except cj.ScenarioError as exc:
+        assert str(exc)  # a message a person can read
+    except Warning:
+        pass
+
+
+@SETTINGS
+@given(st.lists(st.tuples(st.sampled_from(PATHS), values), min_size=1, max_size=3))
+def test_mutated_scenarios_load_or_fail_clearly(mutations):
+    data = copy.deepcopy(BASE)
+    for path, value in mutations:
+        try:
+            _mutate(data, path, value)
+        except (KeyError, IndexError, TypeError):
+            pass  # an earlier mutation removed this path
+    _accepts_or_clear_error(scenario_from_dict, data)
+
+
+@SETTINGS
+@given(st.dictionaries(st.sampled_from(KNOWN_KEYS + ["bogus"]), values, max_size=4),
+       st.sampled_from(["top", "gains", "dos", "simulation", "initial", "attack"]))
+def test_random_tables_in_a_scenario_fail_clearly(table, where):
+    data = copy.deepcopy(BASE)
+    if where == "top":
+        data.update(table)
+    elif where == "attack":
+        data["followers"][0]["attack"] = table
+    else:
+        data[where] = table
+    _accepts_or_clear_error(scenario_from_dict, data)
+
+
+@SETTINGS
+@given(st.text(max_size=40))
+def test_set_overrides_fail_clearly(item):
+    _accepts_or_clear_error(lambda s: cj.load_scenario("example1", [s]), item)
+
+
+axis_names = st.sampled_from(["mu1", "mu2", "mu3", "omega", "seed", "attack_scale",
+                              "dos_period", "dos_duration", "dos_start", "mu4",
+                              "followers.0.attack.slope", "fdi.0.bias", "dos.random.seed"])
+axis_specs = st.one_of(st.lists(scalars, max_size=4),
+                       st.dictionaries(st.sampled_from(["values", "linspace", "logspace",
+                                                        "count", "start", "step"]),
+                                       values, max_size=2), scalars)
+
+
+@SETTINGS
+@given(st.dictionaries(axis_names, axis_specs, max_size=3),
+       st.dictionaries(st.sampled_from(["block_size", "chunk_size", "max_runs",
+                                        "save_trajectories", "workers"]), values, max_size=2),
+       st.dictionaries(st.sampled_from(["runs", "seed", "mu1", "omega"]), values, max_size=2),
+       st.one_of(st.just("example1"), scalars))
+def test_sweep_specs_parse_or_fail_clearly(axes, engine, random, scenario):
+    data = {"scenario": scenario, "axes": axes, "engine": engine, "random": random}
+
+    def build(d):
+        spec = spec_from_dict(d)
+        spec.run_table() if spec.n_runs <= 10_000 else None
+
+    _accepts_or_clear_error(build, data)
+
+
+@SETTINGS
+@given(st.dictionaries(st.sampled_from(["batch_size", "steps", "heldout_seeds", "train_seed",
+                                        "attack_scale", "rtol", "sharpness", "checkpoints",
+                                        "effort_weight", "bogus"]), values, max_size=3),
+       st.dictionaries(st.sampled_from(["name", "learning_rate", "schedule", "b1"]), values,
+                       max_size=2))
+def test_tuning_specs_parse_or_fail_clearly(tune, optimizer):
+    def build(d):
+        spec = tune_spec_from_dict(d)
+        from ccdt_jax._tune import make_optimizer
+
+        make_optimizer(spec)
+
+    _accepts_or_clear_error(build, {"scenario": "example1", "tune": tune, "optimizer": optimizer})
+
+
+def test_the_fuzzers_reach_valid_inputs_too():
+    # Not only errors: the unmutated tables are accepted.
+    scenario_from_dict(copy.deepcopy(BASE))
+    spec_from_dict({"scenario": "example1", "axes": {"mu1": [1.0, 2.0]}})
+    with pytest.raises(cj.ScenarioError, match="unknown sweep axis 'mu4'"):
+        spec_from_dict({"scenario": "example1", "axes": {"mu4": [1.0]}})
