@@ -302,7 +302,7 @@ def _sweep_on_dask(args, spec, out, quiet):
             return run_sweep_dask(spec, out, client=client, **kwargs)
     _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
     with LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
         return run_sweep_dask(spec, out, client=client, **kwargs)
 
 
