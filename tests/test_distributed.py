@@ -144,3 +144,23 @@ def test_a_sweep_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_pat
     reference = run_sweep(_spec(runs=96, t_final=6.0, name="kill"), tmp_path / "ref",
                           progress=False).dataset
     _assert_same_numbers(resumed, reference)
+
+
+def test_the_slurm_recipe_builds_a_valid_job_script():
+    # SLURM itself is not on this machine: build the README's cluster with no jobs (nothing
+    # is submitted) and check the job script that dask-jobqueue would submit.
+    pytest.importorskip("dask_jobqueue")
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "sweeps" / "slurm_cluster.py"
+    spec = importlib.util.spec_from_file_location("slurm_cluster", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    cluster = module.make_cluster(jobs=0, queue="compute", account="acct")
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    assert "#SBATCH -p compute" in script and "#SBATCH -A acct" in script
+    assert "#SBATCH --cpus-per-task=1" in script and "--nthreads 1" in script
+    assert "distributed.cli.dask_worker" in script and "JAX_PLATFORMS=cpu" in script
