@@ -88,7 +88,7 @@ def _cmd_run(args) -> int:
     start = time.perf_counter()
     error = None
     try:
-        result = run(scenario, design=design)
+        result = run(scenario, design=design, layer=args.layer)
     except SolveError as exc:
         result, error = exc.result, str(exc)
     wall = time.perf_counter() - start
@@ -375,6 +375,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "--set dos.periodic.duration=1.2 (repeatable)")
     run.add_argument("--json", action="store_true",
                      help="print one JSON object on stdout and nothing else")
+    run.add_argument("--layer", choices=["twin", "single"], default="twin",
+                     help="twin: the paper's double-layer scheme (default); single: the "
+                          "baseline whose observers use CPL data, so the scenario's [[fdi]] "
+                          "and [[camouflage]] reach it")
     run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=_cmd_run)
 

@@ -137,6 +137,22 @@ def test_single_layer_without_cpl_attacks_is_the_twin_layer_scheme():
                                   twin.metrics.measured_ultimate_bound)
 
 
+def test_run_layer_flag_reaches_the_baseline(tmp_path, capsys):
+    fdi = 'fdi=[{sender = "L5", receiver = "F1", bias = 2.0}]'
+    reports = {}
+    for layer in ("twin", "single"):
+        code = main(["run", "example1", "--set", "t_final=3", "--set", fdi, "--layer", layer,
+                     "--json", "--no-figures", "--out", str(tmp_path / layer)])
+        assert code == 0
+        reports[layer] = json.loads(capsys.readouterr().out)
+    assert reports["single"]["layer"] == "single" and reports["twin"]["layer"] == "twin"
+    clean = cj.run(cj.load_scenario("example1", ["t_final=3"]))
+    np.testing.assert_allclose(reports["twin"]["measured_ultimate_bound"],
+                               clean.metrics.measured_ultimate_bound, rtol=1e-12)
+    assert max(reports["single"]["measured_ultimate_bound"]) > 2 * max(
+        reports["twin"]["measured_ultimate_bound"])
+
+
 @pytest.mark.parametrize("attack", ["fdi", "camouflage"])
 def test_compare_shows_the_baseline_fail_and_the_twin_layer_unmoved(tmp_path, capsys, attack):
     out = tmp_path / attack
