@@ -33,8 +33,10 @@ def solve(
     *,
     max_steps: int = 200_000,
     field=vector_field,
+    t0: ScalarLike | None = None,
+    checkpoints: int | None = None,
 ) -> diffrax.Solution:
-    """Integrate the closed loop from ts[0] to ts[-1], saving the state at every ts.
+    """Integrate the closed loop from t0 (default ts[0]) to ts[-1], saving at every ts.
 
     **Arguments:**
 
@@ -44,6 +46,9 @@ def solve(
     - `max_steps`: the step budget (static).
     - `field`: the vector field (static): :func:`vector_field`, the twin-layer scheme,
       or :func:`single_layer_vector_field` with its own params and state.
+    - `t0`: the start time, when it is not the first saved time.
+    - `checkpoints`: of diffrax's RecursiveCheckpointAdjoint (static): the states a
+      backward pass keeps per solve (default: diffrax's choice from `max_steps`).
 
     **Returns:** a `diffrax.Solution`; `result` and `stats` say how the solve ended.
     It never throws under jit: read `sol.result`.
@@ -52,7 +57,7 @@ def solve(
     return diffrax.diffeqsolve(
         diffrax.ODETerm(field),
         diffrax.Tsit5(),
-        t0=ts[0],
+        t0=ts[0] if t0 is None else t0,
         t1=ts[-1],
         dt0=None,
         y0=initial_state,
@@ -61,4 +66,5 @@ def solve(
         stepsize_controller=step_size_controller(params, rtol, atol),
         max_steps=max_steps,
         throw=False,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
     )

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ScenarioError
-from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario
+from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, spec_header
 
 #: The quantities a sweep can vary, with what each one means.
 AXES = {
@@ -243,17 +243,7 @@ def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
     for table in ("axes", "random", "engine"):
         if not isinstance(data.get(table, {}), dict):
             raise ScenarioError(f"[{table}] must be a table, got {data[table]!r}")
-    for key in data:
-        if key not in _SPEC_KEYS:
-            raise ScenarioError(f"unknown key '{key}' in the sweep spec; known keys: "
-                                + ", ".join(sorted(_SPEC_KEYS)))
-    if "scenario" not in data:
-        raise ScenarioError("a sweep spec needs a 'scenario' (a built-in name or a file)")
-    scenario = str(data["scenario"])
-    if scenario not in BUILTIN_SCENARIOS and base_dir is not None:
-        candidate = base_dir / scenario
-        if candidate.exists():
-            scenario = str(candidate)
+    scenario, overrides = spec_header(data, _SPEC_KEYS, "sweep", base_dir)
     grid = {k: _axis_values(k, v) for k, v in data.get("axes", {}).items()}
     random = dict(data.get("random", {}))
     runs = _integer(random.pop("runs", 0), "[random] runs")
@@ -270,11 +260,8 @@ def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
         if key not in _ENGINE_KEYS:
             raise ScenarioError(f"unknown key '{key}' in [engine]; known keys: "
                                 + ", ".join(sorted(_ENGINE_KEYS)))
-    overrides = data.get("set", [])
-    if isinstance(overrides, str) or not all(isinstance(o, str) for o in overrides):
-        raise ScenarioError("'set' must be a list of \"key=value\" strings")
     return SweepSpec(
-        scenario=scenario, overrides=tuple(overrides), grid=grid, random_runs=runs,
+        scenario=scenario, overrides=overrides, grid=grid, random_runs=runs,
         random=random_axes, random_seed=seed,
         block_size=_integer(engine.get("block_size", 128), "engine.block_size", 1),
         chunk_size=_integer(engine.get("chunk_size", 512), "engine.chunk_size", 1),

@@ -178,13 +178,15 @@ def lane_vector_field_t(t, state: ClosedLoopState, params: LaneParams) -> Closed
     # The couplings are linear in the link weights: the links DoS cuts are scaled by
     # the per-run link state, the others (with `dos.edges`) are always up.
     def coupling_of(values, pinned_of):
-        cut_A, cut_P = adjacency * params.dos_adjacency_mask, pinning * params.dos_pinning_mask
-        cut = _neighbour_disagreement(cut_A, cut_P, values, pinned_of(cut_P))
-        cut = link.reshape((1,) * (values.ndim - 1) + (-1,)) * cut
+        def part(A, P):
+            return _neighbour_disagreement(A, P, values, pinned_of(P))
+
+        lanes = (1,) * (values.ndim - 1) + (-1,)
         if params.dos_cuts_every_link:
-            return cut
-        up_A, up_P = adjacency - cut_A, pinning - cut_P
-        return cut + _neighbour_disagreement(up_A, up_P, values, pinned_of(up_P))
+            return link.reshape(lanes) * part(adjacency, pinning)
+        cut_A, cut_P = adjacency * params.dos_adjacency_mask, pinning * params.dos_pinning_mask
+        return link.reshape(lanes) * part(cut_A, cut_P) + part(adjacency - cut_A,
+                                                               pinning - cut_P)
 
     U = state.leader_model_estimate  # (N, p+q, q, B)
     dU = params.mu1[None, None, None, :] * coupling_of(

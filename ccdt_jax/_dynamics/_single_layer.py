@@ -93,7 +93,8 @@ def single_layer_vector_field(t, state: SingleLayerState,
                               params: SingleLayerParams) -> SingleLayerState:
     """d(state)/dt of the baseline: :func:`closed_loop_rates` with the CPL attacks added."""
     loop, attacks = params.loop, params.attacks
-    link = 1.0 - under_attack(t, loop.dos_switch_times)
+    attacked = under_attack(t, loop.dos_switch_times)
+    link = 1.0 - attacked
     x_c = state.attacker_states
     W = attacks.camouflage_weights
     weight_total = W.sum(axis=1)
@@ -107,6 +108,7 @@ def single_layer_vector_field(t, state: SingleLayerState,
     estimator_injection = (link * (attacks.fdi_bias + attacks.fdi_slope * t)
                            + attacks.fdi_bias_uncut + attacks.fdi_slope_uncut * t
                            + W @ x_c - weight_total[:, None] * zeta)
-    d_loop = closed_loop_rates(t, state.loop, loop, observer_injection, estimator_injection)
+    d_loop = closed_loop_rates(t, state.loop, loop, observer_injection, estimator_injection,
+                               attacked)
     d_attackers = jnp.einsum("cab,cb->ca", attacks.camouflage_S, x_c)
     return SingleLayerState(d_loop, d_attackers)

@@ -127,15 +127,21 @@ def closed_loop_rates(
     params: ClosedLoopParams,
     observer_injection: Float[Array, "N p+q q"] | None = None,
     estimator_injection: Float[Array, "N q"] | None = None,
+    attacked: Scalar | None = None,
 ) -> ClosedLoopState:
     """:func:`vector_field`, with optional terms added to the observers' and estimators'
     neighbour couplings: what attacks on CPL data add when the observers and estimators
     run on the CPL instead of the twin layer (see :func:`single_layer_vector_field`).
+    `attacked` is the DoS state at t, when the caller has it already.
     """
     q = params.S.shape[0]
-    attacked = under_attack(t, params.dos_switch_times)
-    adjacency = params.adjacency * (1.0 - attacked * params.dos_adjacency_mask)
-    pinning = params.pinning * (1.0 - attacked * params.dos_pinning_mask)
+    if attacked is None:
+        attacked = under_attack(t, params.dos_switch_times)
+    if params.dos_cuts_every_link:
+        adjacency, pinning = (1.0 - attacked) * params.adjacency, (1.0 - attacked) * params.pinning
+    else:
+        adjacency = params.adjacency * (1.0 - attacked * params.dos_adjacency_mask)
+        pinning = params.pinning * (1.0 - attacked * params.dos_pinning_mask)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
 
     x_leaders = state.leader_states

@@ -21,4 +21,5 @@ from ._toml import (
     scenario_from_dict as scenario_from_dict,
     scenario_to_dict as scenario_to_dict,
     scenario_to_toml as scenario_to_toml,
+    spec_header as spec_header,
 )

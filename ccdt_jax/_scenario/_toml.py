@@ -358,6 +358,30 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
     return data
 
 
+def spec_header(data: dict, known_keys: set[str], kind: str,
+                base_dir: Path | None) -> tuple[str, tuple[str, ...]]:
+    """The scenario and the ``--set`` overrides of a sweep or tuning spec (`kind`).
+
+    Unknown top-level keys are errors; a scenario that is not built in is looked up
+    relative to the spec's directory first.
+    """
+    for key in data:
+        if key not in known_keys:
+            raise ScenarioError(f"unknown key '{key}' in the {kind} spec; known keys: "
+                                + ", ".join(sorted(known_keys)))
+    if "scenario" not in data:
+        raise ScenarioError(f"a {kind} spec needs a 'scenario' (a built-in name or a file)")
+    scenario = str(data["scenario"])
+    if scenario not in BUILTIN_SCENARIOS and base_dir is not None:
+        candidate = base_dir / scenario
+        if candidate.exists():
+            scenario = str(candidate)
+    overrides = data.get("set", [])
+    if isinstance(overrides, str) or not all(isinstance(o, str) for o in overrides):
+        raise ScenarioError("'set' must be a list of \"key=value\" strings")
+    return scenario, tuple(overrides)
+
+
 def load_scenario(source: str | Path, overrides: list[str] | tuple[str, ...] = (),
                   *, seed: int | None = None) -> Scenario:
     """Load a built-in scenario (``"example1"``, ``"example2"``) or a TOML file.

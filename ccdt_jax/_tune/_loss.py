@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, Float, Scalar
-from .._dynamics import ClosedLoopParams, ClosedLoopState, vector_field
+from .._dynamics import ClosedLoopParams, ClosedLoopState
 from .._outputs import observe_trajectory
-from .._simulate import step_size_controller
+from .._simulate import solve
 from ._lqr import care_newton_kleinman
 
 #: The gains the tuner always moves, in this order.
@@ -120,13 +120,8 @@ class RunTerms(eqx.Module):
 
 def run_terms(params: ClosedLoopParams, y0: ClosedLoopState, setup: TuningSetup) -> RunTerms:
     """Solve one run over [0, t_final] and reduce its tail to the objective's terms."""
-    controller = step_size_controller(params, setup.rtol, setup.atol)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field), diffrax.Tsit5(), t0=0.0, t1=setup.tail_times[-1],
-        dt0=None, y0=y0, args=params, saveat=diffrax.SaveAt(ts=setup.tail_times),
-        stepsize_controller=controller, max_steps=setup.max_steps, throw=False,
-        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=setup.checkpoints),
-    )
+    sol = solve(params, y0, setup.tail_times, setup.rtol, setup.atol, t0=0.0,
+                max_steps=setup.max_steps, checkpoints=setup.checkpoints)
     obs = observe_trajectory(sol.ts, sol.ys, params)
     # ‖e‖ via a guarded square root: its gradient stays finite where e = 0 exactly.
     squared = jnp.sum(obs.containment_error**2, axis=-1)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import BUILTIN_SCENARIOS
+from .._scenario import BUILTIN_SCENARIOS, spec_header
 
 _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 
@@ -152,17 +152,7 @@ _TUNE_KEYS = {f.name for f in fields(TuneSpec)} - {
 
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
     """A :class:`TuneSpec` from the tables of a tuning TOML file."""
-    for key in data:
-        if key not in _SPEC_KEYS:
-            raise ScenarioError(f"unknown key '{key}' in the tuning spec; known keys: "
-                                + ", ".join(sorted(_SPEC_KEYS)))
-    if "scenario" not in data:
-        raise ScenarioError("a tuning spec needs a 'scenario' (a built-in name or a file)")
-    scenario = str(data["scenario"])
-    if scenario not in BUILTIN_SCENARIOS and base_dir is not None:
-        candidate = base_dir / scenario
-        if candidate.exists():
-            scenario = str(candidate)
+    scenario, overrides = spec_header(data, _SPEC_KEYS, "tuning", base_dir)
     tune = dict(data.get("tune", {}))
     for key in tune:
         if key not in _TUNE_KEYS:
@@ -179,10 +169,7 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
     for key in ("learning_rate", "schedule"):
         if key in optimizer:
             kwargs[key] = optimizer.pop(key)
-    overrides = data.get("set", [])
-    if isinstance(overrides, str) or not all(isinstance(o, str) for o in overrides):
-        raise ScenarioError("'set' must be a list of \"key=value\" strings")
-    return TuneSpec(scenario=scenario, overrides=tuple(overrides),
+    return TuneSpec(scenario=scenario, overrides=overrides,
                     name=str(data.get("name", "")), optimizer_options=optimizer,
                     **kwargs, **tune)
 
