@@ -79,7 +79,10 @@ def test_a_failing_chunk_is_retried_then_flagged_and_resume_completes_it(tmp_pat
     assert set(status[:8]) == {"ok"} and set(status[16:]) == {"ok"}  # the sweep went on
     assert np.all(np.isnan(result.dataset["measured_ultimate_bound"].values[8:16]))
     assert list(result.stats["failed_chunks"]) == ["1"]
-    assert (out / "attempts_1").read_text() == "xxx"  # one try and two retries
+    # One try and two retries at least. Dask runs a task at least once per scheduling:
+    # when chunk 2's worker dies just after chunk 1 failed there, that failure report can
+    # be lost and chunk 1 rescheduled, so a fourth try is legitimate.
+    assert len((out / "attempts_1").read_text()) >= 3
     assert len((out / "attempts_2").read_text()) >= 2  # its worker died, it ran again
     resumed = run_sweep_dask(spec, out, client=client, progress=False, resume=True)
     assert resumed.stats["resumed_chunks"] == 2 and resumed.stats["computed_runs"] == 8

@@ -91,7 +91,8 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
     - `resume`, `force`, `progress`: as for :func:`run_sweep`.
     - `retries`: extra tries of a chunk that raises; a worker that dies is handled by
       Dask's own rescheduling (``distributed.scheduler.allowed-failures``). A chunk that
-      still fails is written as failed rows and the sweep goes on.
+      still fails is written as failed rows and the sweep goes on. Dask's delivery is
+      at-least-once: a chunk whose failure report died with its worker runs once more.
     - `task`: the chunk function (for tests of failure handling).
 
     **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
