@@ -237,12 +237,14 @@ def _observables(t, y, params):
 
 @eqx.filter_jit
 def solve_block(params, active, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolerance,
-                *, max_steps: int):
-    """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,))."""
+                *, max_steps: int, solver: diffrax.AbstractSolver = diffrax.Tsit5()):
+    """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
+
+    `solver` (static) is Tsit5; `benchmarks/step_profile.py` passes its competitors."""
     controller = diffrax.ClipStepSizeController(
         diffrax.PIDController(rtol=rtol, atol=atol, norm=_block_norm), jump_ts=jump_ts)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_frozen_vector_field), diffrax.Tsit5(), t0=ts[0], t1=ts[-1],
+        diffrax.ODETerm(_frozen_vector_field), solver, t0=ts[0], t1=ts[-1],
         dt0=None, y0=y0, args=(params, active),
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts,
                                                       fn=lambda t, y, a: _observables(t, y, a[0])),

@@ -1,0 +1,374 @@
+"""Why the engine's throughput is what it is: the step count and the cost of a step.
+
+Three measurements on one scenario (Example 2 by default), in one process:
+
+1. **Where the stiffness is.** The Jacobian of the single-run vector field along a
+   trajectory, split by state block (the block-diagonal Jacobians; the loop is a
+   cascade, leaders → twin layer → regulator solver → plant, so their eigenvalues are
+   the full Jacobian's). The fastest rates are the plant's (the smoothed compensator,
+   of order ρ̂/ω), then the regulator solver's (μ3), then the twin layer's (μ1).
+2. **What a stiff solver could gain at best.** Tsit5's accepted step sizes over time:
+   before the compensator gain ρ̂ has grown the steps are set by accuracy, after it
+   by stability (Tsit5's real stability interval is about 3.5/|λ|). The ratio is the
+   ceiling on the step-count gain of an integrator that treats the compensator
+   implicitly while keeping the same accuracy.
+3. **The cost of a Tsit5 step, in vector-field evaluations**, for a block of runs in
+   lane layout: diffrax's Tsit5, an unrolled Tsit5 whose stage inputs are materialized
+   through `lax.cond` (XLA's CPU fusion otherwise duplicates each stage's
+   seven-array linear combination into every consumer), and Euler (one evaluation),
+   with fixed steps, with and without dense output for `SaveAt(ts)`, best of
+   `--repeats` interleaved runs.
+4. **The engine's own block solve** (adaptive, jump-clipped, observables saved at every
+   output time) with diffrax's Tsit5 against the materialized one: runs/s, best of
+   `--repeats` interleaved, and the largest relative difference of the metrics.
+
+5. **An implicit-explicit integrator** (`--sections imex`, a few minutes): diffrax's
+   KenCarp5 with the compensator term −B_iχ̂_i of the plant implicit and everything else
+   explicit, against Tsit5, for one run: steps and accuracy against Tsit5 at rtol 1e-11.
+
+Run:  python benchmarks/step_profile.py [--scenario example2] [--block 64] [--repeats 3]
+                                        [--sections stiffness,steps,cost,engine,imex]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+import ccdt_jax as cj
+from ccdt_jax._batch import SweepSpec, block_inputs, prepare, solve_block
+from ccdt_jax._dynamics import lane_vector_field_t
+from ccdt_jax._dynamics._vector_field import control_signals
+from ccdt_jax._outputs import observe_trajectory
+
+# --- 1. the stiffness, by state block ------------------------------------------------
+
+
+def stiffness_by_block(scenario, times) -> list[dict]:
+    design = cj.synthesize(scenario)
+    params = cj.build_params(scenario, design)
+    y0 = cj.build_initial_state(scenario, params, 0)
+    sol = cj.solve(params, y0, jnp.asarray(times), scenario.simulation.rtol,
+                   scenario.simulation.atol)
+    paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(y0)[0]]
+    sizes = [leaf.size for leaf in jax.tree_util.tree_leaves(y0)]
+    offsets = np.cumsum([0] + sizes)
+    _, unravel = ravel_pytree(y0)
+    rows = []
+    for k, t in enumerate(times):
+        y = jax.tree_util.tree_map(lambda a, k=k: a[k], sol.ys)
+        z = ravel_pytree(y)[0]
+        jac = np.asarray(jax.jacfwd(
+            lambda z, t=t: ravel_pytree(cj.vector_field(t, unravel(z), params))[0])(z))
+        row = {"t": float(t), "dos": bool(cj.under_attack(t, params.dos_switch_times))}
+        for path, lo, hi in zip(paths, offsets[:-1], offsets[1:]):
+            row[path] = float(np.max(np.abs(np.linalg.eigvals(jac[lo:hi, lo:hi]).real)))
+        rows.append(row)
+    return rows
+
+
+# --- 2. accuracy-limited against stability-limited steps ------------------------------
+
+
+def step_sizes(scenario, rtol, phases):
+    design = cj.synthesize(scenario)
+    params = cj.build_params(scenario, design)
+    y0 = cj.build_initial_state(scenario, params, 0)
+    t_final = scenario.simulation.t_final
+    controller = diffrax.ClipStepSizeController(
+        diffrax.PIDController(rtol=rtol, atol=rtol), jump_ts=params.dos_switch_times)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(cj.vector_field), diffrax.Tsit5(), 0.0, t_final, None, y0, params,
+        saveat=diffrax.SaveAt(steps=True, t0=True), stepsize_controller=controller,
+        max_steps=100_000)
+    t = np.asarray(sol.ts)
+    t = t[np.isfinite(t)]
+    dt = np.diff(t)
+    out = {"rtol": rtol, "accepted": int(sol.stats["num_accepted_steps"]),
+           "rejected": int(sol.stats["num_rejected_steps"])}
+    for lo, hi in phases:
+        inside = (t[:-1] >= lo) & (t[:-1] < hi)
+        out[f"[{lo:g}, {hi:g})"] = float(np.median(dt[inside])) if inside.any() else float("nan")
+    return out
+
+
+# --- 3. the cost of a step --------------------------------------------------------------
+
+_TABLEAU = diffrax.Tsit5.tableau
+_A = tuple(tuple(float(a) for a in row) for row in _TABLEAU.a_lower)
+_C = tuple(float(c) for c in _TABLEAU.c)
+_B_ERROR = tuple(float(b) for b in _TABLEAU.b_error)
+
+
+def _materialize(tree, predicate):
+    return jax.lax.cond(predicate, lambda x: x,
+                        lambda x: jax.tree_util.tree_map(jnp.zeros_like, x), tree)
+
+
+class MaterializedTsit5(diffrax.AbstractAdaptiveSolver):
+    """Tsit5 (diffrax's tableau and interpolation) with unrolled stages whose inputs
+    are computed inside a `lax.cond`, so that XLA cannot fuse them into consumers."""
+
+    term_structure = diffrax.AbstractTerm
+    interpolation_cls = diffrax.Tsit5.interpolation_cls
+    materialize_rates: bool = False
+
+    def order(self, terms):
+        return 5
+
+    def init(self, terms, t0, t1, y0, args):
+        return jnp.array(True), jax.tree_util.tree_map(jnp.zeros_like, y0)
+
+    def func(self, terms, t0, y0, args):
+        return terms.vf(t0, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        first, f_last = solver_state
+        f0 = jax.lax.cond(first | made_jump, lambda: terms.vf(t0, y0, args), lambda: f_last)
+        control = terms.contr(t0, t1)
+        h = t1 - t0
+        ks = [terms.prod(f0, control)]
+        y_stage, f_stage = y0, f0
+        for a_row, c in zip(_A, _C):
+            combined = jax.tree_util.tree_map(
+                lambda y, *k, a_row=a_row: y + sum(a * kj for a, kj in zip(a_row, k) if a),
+                y0, *ks)
+            y_stage = _materialize(combined, jnp.isfinite(h))
+            f_stage = terms.vf(t0 + c * h, y_stage, args)
+            if self.materialize_rates:
+                f_stage = _materialize(f_stage, jnp.isfinite(h))
+            ks.append(terms.prod(f_stage, control))
+        y_error = jax.tree_util.tree_map(
+            lambda *k: sum(b * kj for b, kj in zip(_B_ERROR, k) if b), *ks)
+        dense_info = dict(y0=y0, y1=y_stage,
+                          k=jax.tree_util.tree_map(lambda *kj: jnp.stack(kj), *ks))
+        return y_stage, y_error, dense_info, (jnp.array(False), f_stage), \
+            diffrax.RESULTS.successful
+
+
+def step_costs(scenario_name, block, repeats, horizon=5.0, dt=0.01):
+    spec = SweepSpec(scenario=scenario_name, random_runs=block, block_size=block,
+                     chunk_size=block, name="profile")
+    ctx = prepare(spec)
+    params, _, y0, _ = block_inputs(ctx, np.arange(block))
+    steps = int(round(horizon / dt))
+    ts = jnp.linspace(0.0, horizon, steps + 1)
+
+    def field(t, y, p):
+        return lane_vector_field_t(jnp.broadcast_to(t, (block,)), y, p)
+
+    def solver_run(solver, dense):
+        saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: y.state_estimate[0]) if dense
+                  else diffrax.SaveAt(t1=True))
+
+        @jax.jit
+        def run(y, p):
+            return diffrax.diffeqsolve(diffrax.ODETerm(field), solver, 0.0, horizon, dt, y, p,
+                                       saveat=saveat, max_steps=steps + 10).ys
+        return run
+
+    competitors = {
+        "Euler (1 evaluation)": solver_run(diffrax.Euler(), False),
+        "diffrax.Tsit5": solver_run(diffrax.Tsit5(), False),
+        "Tsit5, materialized stages": solver_run(MaterializedTsit5(), False),
+        "Tsit5, materialized stages and rates": solver_run(MaterializedTsit5(True), False),
+        "diffrax.Tsit5, SaveAt(ts)": solver_run(diffrax.Tsit5(), True),
+        "Tsit5, materialized stages, SaveAt(ts)": solver_run(MaterializedTsit5(), True),
+    }
+    for run in competitors.values():
+        jax.block_until_ready(run(y0, params))
+    best = {name: np.inf for name in competitors}
+    for _ in range(repeats):  # interleaved, so that drifts of the machine hit all alike
+        for name, run in competitors.items():
+            start = time.perf_counter()
+            jax.block_until_ready(run(y0, params))
+            best[name] = min(best[name], time.perf_counter() - start)
+    euler = best["Euler (1 evaluation)"]
+    return {name: {"us_per_run_step": t / steps / block * 1e6, "evaluations": t / euler}
+            for name, t in best.items()}
+
+
+def engine_solves(scenario_name, block, repeats):
+    spec = SweepSpec(scenario=scenario_name, random_runs=block, block_size=block,
+                     chunk_size=block, name="profile")
+    ctx = prepare(spec)
+    sim = ctx.scenario.simulation
+    inputs = block_inputs(ctx, np.arange(block))
+    tail_start = sim.t_final * (1.0 - sim.tail_fraction)
+    args = inputs + (jnp.asarray(ctx.ts), sim.rtol, sim.atol, tail_start,
+                     sim.settling_tolerance)
+    solvers = {"diffrax.Tsit5": diffrax.Tsit5(),
+               "Tsit5, materialized stages": MaterializedTsit5(),
+               "Tsit5, materialized stages and rates": MaterializedTsit5(True)}
+    compiled = {name: solve_block.lower(*args, max_steps=sim.max_steps, solver=s).compile()
+                for name, s in solvers.items()}
+    best, metrics, steps = {name: np.inf for name in solvers}, {}, {}
+    for _ in range(repeats):
+        for name, run in compiled.items():
+            start = time.perf_counter()
+            m, _, n = run(*args, max_steps=sim.max_steps, solver=solvers[name])
+            jax.block_until_ready(m)
+            best[name] = min(best[name], time.perf_counter() - start)
+            metrics[name], steps[name] = m, int(n)
+    ref = metrics["diffrax.Tsit5"]
+    out = {}
+    for name in solvers:
+        diff = max(float(np.max(np.abs(np.asarray(metrics[name][k]) - np.asarray(ref[k]))
+                                / np.maximum(np.abs(np.asarray(ref[k])), 1e-300)))
+                   for k in ("measured_ultimate_bound", "control_effort"))
+        out[name] = {"runs_per_s": block / best[name], "steps": steps[name],
+                     "speed-up": best["diffrax.Tsit5"] / best[name], "max_rel_diff": diff}
+    return out
+
+
+# --- 5. an implicit-explicit split -------------------------------------------------------
+
+
+def compensator_rate(t, y, params):
+    """The stiff part: −B_iχ̂_i in the plant rates, zero elsewhere."""
+    zero = jax.tree_util.tree_map(jnp.zeros_like, y)
+    groups = []
+    for group, state, zero_group in zip(params.groups, y.groups, zero.groups):
+        zeta = y.state_estimate[np.asarray(group.index)]
+        chi_hat = control_signals(t, group, state, zeta, params.omega).compensation
+        groups.append(eqx.tree_at(lambda s: s.plant_state, zero_group,
+                                  -jnp.einsum("gnm,gm->gn", group.B, chi_hat)))
+    return eqx.tree_at(lambda s: s.groups, zero, tuple(groups))
+
+
+def non_stiff_rate(t, y, params):
+    return jax.tree_util.tree_map(lambda a, b: a - b, cj.vector_field(t, y, params),
+                                  compensator_rate(t, y, params))
+
+
+def imex_against_tsit5(scenario, rtols=(1e-6, 1e-7)):
+    design = cj.synthesize(scenario)
+    params = cj.build_params(scenario, design)
+    y0 = cj.build_initial_state(scenario, params, 0)
+    sim = scenario.simulation
+    ts = jnp.asarray(sim.output_times)
+    tail = np.asarray(ts >= sim.tail_start)
+
+    def solve(solver, terms, rtol):
+        controller = diffrax.ClipStepSizeController(
+            diffrax.PIDController(rtol=rtol, atol=rtol), jump_ts=params.dos_switch_times)
+        run = jax.jit(lambda y: diffrax.diffeqsolve(
+            terms, solver, 0.0, sim.t_final, None, y, params, saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=controller, max_steps=100_000))
+        jax.block_until_ready(run(y0).ys)
+        start = time.perf_counter()
+        sol = run(y0)
+        jax.block_until_ready(sol.ys)
+        return sol, time.perf_counter() - start
+
+    def errors(sol):  # ‖e_i(t)‖ at every saved time, (T, N)
+        observed = observe_trajectory(ts, sol.ys, params)
+        return np.linalg.norm(np.asarray(observed.containment_error), axis=-1)
+
+    whole = diffrax.ODETerm(cj.vector_field)
+    split = diffrax.MultiTerm(diffrax.ODETerm(non_stiff_rate), diffrax.ODETerm(compensator_rate))
+    reference = errors(solve(diffrax.Tsit5(), whole, 1e-11)[0])
+    rows = []
+    for name, solver, terms in [("Tsit5", diffrax.Tsit5(), whole),
+                                ("KenCarp5, compensator implicit", diffrax.KenCarp5(), split)]:
+        for rtol in rtols:
+            sol, wall = solve(solver, terms, rtol)
+            e = errors(sol)
+            rows.append({
+                "solver": name, "rtol": rtol,
+                "accepted": int(sol.stats["num_accepted_steps"]),
+                "rejected": int(sol.stats["num_rejected_steps"]),
+                "final_error": float(np.max(np.abs(e[-1] - reference[-1]))),
+                "bound_error": float(np.max(np.abs(e[tail].max(0) / reference[tail].max(0) - 1))),
+                "wall_s": wall})
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="example2")
+    parser.add_argument("--block", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--sections", default="stiffness,steps,cost,engine",
+                        help="comma-separated, of stiffness, steps, cost, engine, imex")
+    args = parser.parse_args()
+    sections = set(args.sections.split(","))
+    unknown = sections - {"stiffness", "steps", "cost", "engine", "imex"}
+    if unknown:
+        parser.error(f"unknown sections {sorted(unknown)}")
+    scenario = cj.load_scenario(args.scenario)
+    if "stiffness" in sections:
+        print_stiffness(scenario, args.scenario)
+    if "steps" in sections:
+        print_steps(scenario)
+    if "cost" in sections:
+        print_costs(args)
+    if "engine" in sections:
+        print_engine(args)
+    if "imex" in sections:
+        print(f"\nOne run of {args.scenario}: IMEX against Tsit5, errors against Tsit5 at "
+              "rtol 1e-11 (target: |Δ‖e_i(t_f)‖| ≤ 1e-6, bounds within 0.5 %)\n")
+        print("| solver | rtol | accepted | rejected | \\|Δe(t_f)\\| | ΔUB rel. | wall s |")
+        print("|---|---|---|---|---|---|---|")
+        for r in imex_against_tsit5(scenario):
+            print(f"| {r['solver']} | {r['rtol']:g} | {r['accepted']} | {r['rejected']} | "
+                  f"{r['final_error']:.1e} | {r['bound_error']:.1e} | {r['wall_s']:.2f} |")
+
+
+def print_stiffness(scenario, name):
+    t_final = scenario.simulation.t_final
+
+    print(f"{name}: largest |Re λ| of each state block's Jacobian along a run\n")
+    times = np.linspace(0.0, t_final, 7)[1:]
+    rows = stiffness_by_block(scenario, times)
+    blocks = [k for k in rows[0] if k not in ("t", "dos")]
+    print("| t | DoS | " + " | ".join(b.strip(".") for b in blocks) + " |")
+    print("|---|---|" + "---|" * len(blocks))
+    for r in rows:
+        print(f"| {r['t']:.1f} | {'yes' if r['dos'] else 'no'} | "
+              + " | ".join(f"{r[b]:.1f}" for b in blocks) + " |")
+
+
+def print_steps(scenario):
+    t_final = scenario.simulation.t_final
+    print("\nTsit5's median accepted step by phase (the first phase is before ρ̂ grows)\n")
+    phases = [(0.0, 0.1 * t_final), (0.1 * t_final, 0.2 * t_final),
+              (t_final / 3, 2 * t_final / 3), (2 * t_final / 3, t_final)]
+    sizes = [step_sizes(scenario, rtol, phases) for rtol in (1e-5, 1e-6, 1e-8)]
+    keys = [k for k in sizes[0] if k.startswith("[")]
+    print("| rtol | accepted | rejected | " + " | ".join(keys) + " | first / last |")
+    print("|---|---|---|" + "---|" * (len(keys) + 1))
+    for s in sizes:
+        print(f"| {s['rtol']:g} | {s['accepted']} | {s['rejected']} | "
+              + " | ".join(f"{s[k]:.4f}" for k in keys)
+              + f" | {s[keys[0]] / s[keys[-1]]:.1f} |")
+
+
+def print_costs(args):
+    print(f"\nCost of one fixed step for a block of {args.block} runs, "
+          f"best of {args.repeats}\n")
+    costs = step_costs(args.scenario, args.block, args.repeats)
+    print("| step | µs per run-step | × one evaluation |")
+    print("|---|---|---|")
+    for name, c in costs.items():
+        print(f"| {name} | {c['us_per_run_step']:.2f} | {c['evaluations']:.1f} |")
+
+
+def print_engine(args):
+    print(f"\nThe engine's block solve ({args.block} runs, adaptive), best of {args.repeats}\n")
+    print("| solver | runs/s | steps | speed-up | max rel. diff of bounds and effort |")
+    print("|---|---|---|---|---|")
+    for name, r in engine_solves(args.scenario, args.block, args.repeats).items():
+        print(f"| {name} | {r['runs_per_s']:.2f} | {r['steps']} | {r['speed-up']:.2f} | "
+              f"{r['max_rel_diff']:.1e} |")
+
+
+if __name__ == "__main__":
+    main()
