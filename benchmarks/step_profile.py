@@ -248,7 +248,7 @@ def non_stiff_rate(t, y, params):
                                   compensator_rate(t, y, params))
 
 
-def imex_against_tsit5(scenario, rtols=(1e-6, 1e-7)):
+def imex_against_tsit5(scenario, rtols=(1e-6,)):
     design = cj.synthesize(scenario)
     params = cj.build_params(scenario, design)
     y0 = cj.build_initial_state(scenario, params, 0)
