@@ -8,5 +8,10 @@ class ScenarioError(ValueError):
     """
 
 
+#: What a value of the wrong type raises deep inside a parser when no specific check
+#: caught it; the parsers turn these into a ScenarioError that names the table.
+MALFORMED_INPUT = (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError)
+
+
 class SolveError(RuntimeError):
     """A solve diverged, produced non-finite values or ran out of steps."""

@@ -68,17 +68,22 @@ def _schedule(scenario: Scenario, row: dict) -> DoSSchedule:
     )
 
 
+def check_run_budget(spec: SweepSpec, *, force: bool = False) -> None:
+    """A sweep larger than `engine.max_runs` is an error unless forced (``--yes``)."""
+    if spec.n_runs > spec.max_runs and not force:
+        raise ScenarioError(
+            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
+            "pass --yes to run it anyway"
+        )
+
+
 def prepare(spec: SweepSpec, *, force: bool = False) -> SweepContext:
     """Validate the spec against its scenario and synthesize the base design.
 
     Every DoS schedule the sweep will use is built here, so a bad one (a duration not
     shorter than its period, say) is an error before any compute starts.
     """
-    if spec.n_runs > spec.max_runs and not force:
-        raise ScenarioError(
-            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
-            "pass --yes to run it anyway"
-        )
+    check_run_budget(spec, force=force)
     scenario = spec.load_scenario()
     design = synthesize(scenario)
     table = spec.run_table()

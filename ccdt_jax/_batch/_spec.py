@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._errors import ScenarioError
+from .._errors import MALFORMED_INPUT, ScenarioError
 from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, spec_header
 
 #: The quantities a sweep can vary, with what each one means.
@@ -222,9 +222,6 @@ def _integer(value, where: str, minimum: int = 0) -> int:
     return int(value)
 
 
-_MALFORMED = (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError)
-
-
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
     """Build a :class:`SweepSpec` from the tables of a sweep TOML file.
 
@@ -233,7 +230,7 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
     """
     try:
         return _spec_from_dict(data, base_dir)
-    except _MALFORMED as exc:
+    except MALFORMED_INPUT as exc:
         raise ScenarioError(f"malformed sweep spec: {type(exc).__name__}: {exc}") from None
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 import sys
 import time
@@ -13,10 +15,20 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from .._design import synthesize
+from .._errors import ScenarioError
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
-from ._engine import STATUS_NAMES, SweepContext, block_inputs, prepare, run_values, solve_block
+from ._engine import (
+    STATUS_NAMES,
+    SweepContext,
+    block_inputs,
+    check_run_budget,
+    prepare,
+    run_values,
+    solve_block,
+)
 from ._spec import SweepSpec, is_scenario_axis, scenario_axes
 from ._store import combine, open_store, status_counts, write_chunk
 
@@ -211,12 +223,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
 
 def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:
     """One sub-spec per combination of the scenario-field axes, validated up front."""
-    import dataclasses
-    import itertools
-
-    from .._design import synthesize
-    from .._errors import ScenarioError
-
     axes = scenario_axes(spec)
     rest = {k: v for k, v in spec.grid.items() if k not in axes}
     variants = []
@@ -239,12 +245,7 @@ def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:
 
 def _run_variants(spec: SweepSpec, out: Path, **kwargs) -> SweepResult:
     """Run each scenario variant as its own sweep, then combine them along `run`."""
-    from .._errors import ScenarioError
-
-    if spec.n_runs > spec.max_runs and not kwargs.get("force"):
-        raise ScenarioError(
-            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
-            "pass --yes to run it anyway")
+    check_run_budget(spec, force=kwargs.get("force", False))
     start = time.perf_counter()
     variants = _variant_specs(spec)
     datasets, stats, offset = [], [], 0

@@ -18,15 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._errors import ScenarioError
-
-
-def _vector(value, size: int, where: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        array = np.full(size, float(array))
-    if array.shape != (size,) or not np.all(np.isfinite(array)):
-        raise ScenarioError(f"{where} must be a finite number or a list of {size}, got {value!r}")
-    return array
+from ._validate import _number_or_vector
 
 
 @dataclass(frozen=True)
@@ -56,7 +48,8 @@ class FDIAttack:
             raise ScenarioError(f"{where}: sender {self.sender!r} is neither a follower nor a "
                                 f"leader (followers: {followers}, leaders: {leaders})")
         return (sender, is_leader, followers.index(self.receiver),
-                _vector(self.bias, q, f"{where}.bias"), _vector(self.slope, q, f"{where}.slope"))
+                _number_or_vector(self.bias, q, f"{where}.bias"),
+                _number_or_vector(self.slope, q, f"{where}.slope"))
 
 
 @dataclass(frozen=True)
@@ -83,10 +76,10 @@ class CamouflageAttacker:
         if missing:
             raise ScenarioError(f"{where}: targets {missing} are not followers "
                                 f"(followers: {followers})")
-        weights = _vector(self.weights, len(targets), f"{where}.weights")
+        weights = _number_or_vector(self.weights, len(targets), f"{where}.weights")
         if np.any(weights <= 0):
             raise ScenarioError(f"{where}.weights must be positive, got {weights.tolist()}")
-        x0 = _vector(self.initial_state, q, f"{where}.initial_state")
+        x0 = _number_or_vector(self.initial_state, q, f"{where}.initial_state")
         S = S_leaders if self.S is None else np.asarray(self.S, dtype=float)
         if S.shape != (q, q) or not np.all(np.isfinite(S)):
             raise ScenarioError(f"{where}.S must be a finite {q}x{q} matrix")

@@ -510,7 +510,7 @@ class Scenario:
         object.__setattr__(self, "graph", graph)
         # Expanding the schedule raises on an overlap of explicit and periodic intervals.
         self.dos.intervals_until(self.simulation.t_final)
-        self._edge_masks()  # unknown names in dos.edges fail here
+        self.dos_edge_masks  # unknown names in dos.edges fail here
         object.__setattr__(self, "fdi", tuple(self.fdi))
         object.__setattr__(self, "camouflage", tuple(self.camouflage))
         leader_names = list(self.leaders.names)
@@ -526,8 +526,10 @@ class Scenario:
     def n_followers(self) -> int:
         return len(self.followers)
 
-    def _edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
-        """1 where DoS cuts the link: (N, N) among followers, (N, M) from leaders."""
+    @property
+    def dos_edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """1 where DoS cuts the link: (N, N) among followers, (N, M) from leaders; ones
+        everywhere unless `dos.edges` names some links."""
         N, M = len(self.followers), self.leaders.count
         if not self.dos.edges:
             return np.ones((N, N)), np.ones((N, M))
@@ -553,11 +555,6 @@ class Scenario:
                 raise ScenarioError(f"dos.edges[{k}]: sender {sender!r} is neither a follower "
                                     f"nor a leader")
         return among, pinned
-
-    @property
-    def dos_edge_masks(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where DoS cuts links: ones everywhere unless `dos.edges` names some."""
-        return self._edge_masks()
 
     @property
     def n_leaders(self) -> int:

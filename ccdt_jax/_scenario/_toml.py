@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .._errors import ScenarioError
+from .._errors import MALFORMED_INPUT, ScenarioError
 from ._actuation import ActuationAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import (
@@ -75,9 +75,6 @@ def _check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, 
             raise ScenarioError(f"missing required key '{key}' in [{where}]")
 
 
-_MALFORMED = (TypeError, ValueError, AttributeError, KeyError, IndexError, OverflowError)
-
-
 def scenario_from_dict(data: dict) -> Scenario:
     """Build a :class:`Scenario` from the parsed TOML tables, rejecting unknown keys.
 
@@ -87,7 +84,7 @@ def scenario_from_dict(data: dict) -> Scenario:
     where = ["top level"]
     try:
         return _scenario_from_dict(data, where)
-    except _MALFORMED as exc:
+    except MALFORMED_INPUT as exc:
         raise ScenarioError(f"malformed value in [{where[0]}]: {type(exc).__name__}: "
                             f"{exc}") from None
 

@@ -42,6 +42,16 @@ def _vector(value, where: str, *, size: int | None = None) -> np.ndarray:
     return array
 
 
+def _number_or_vector(value, size: int, where: str) -> np.ndarray:
+    """A number repeated `size` times, or a finite vector of `size` entries."""
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        array = np.full(size, float(array))
+    if array.shape != (size,) or not np.all(np.isfinite(array)):
+        raise ScenarioError(f"{where} must be a finite number or a list of {size}, got {value!r}")
+    return array
+
+
 def _positive(value, where: str, *, allow_zero: bool = False) -> float:
     try:
         number = float(value)
