@@ -289,8 +289,8 @@ def _sweep_on_dask(args, spec, out, quiet):
 
     from distributed import Client, LocalCluster
 
+    from ._batch import prepare
     from ._batch._distributed import run_sweep_dask
-    from ._batch._engine import prepare
 
     prepare(spec, force=args.yes)  # bad input fails before a cluster starts
     if quiet:

@@ -1,4 +1,5 @@
-"""The batch (lane-layout) closed loop is the single-run closed loop, run by run."""
+"""The block (lane-layout) closed loop is the single-run closed loop, run by run, whether
+its runs share one twin-layer lane, several, or none."""
 
 import equinox as eqx
 import jax
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
-from ccdt_jax._dynamics import from_lanes, lane_params, lane_vector_field_t, to_lanes
+from ccdt_jax._dynamics import from_block_state, lane_params, lane_vector_field, to_block_state
 
 from helpers import attack_library_scenario, random_scenario, randomize_state
 
@@ -16,32 +17,40 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)
 
 
-@pytest.mark.parametrize("name", ["example2", "random", "attack_library"])
-def test_lane_vector_field_matches_the_single_run_one(name):
-    scenario = {"example2": lambda: cj.load_scenario("example2"),
-                "random": lambda: random_scenario(5),
-                "attack_library": lambda: attack_library_scenario(5)}[name]()
+def _block_of_runs(scenario, configuration):
+    """Single-run params and states for runs on the given configurations: runs on one
+    configuration share μ1, μ3, the DoS schedule and the twin-layer state; every other
+    per-run leaf (μ2, ω, d̄, G, attack slopes, ζ, x, ρ̂) differs between runs."""
     design = cj.synthesize(scenario)
     base = cj.build_params(scenario, design)
     rng = np.random.default_rng(0)
-    runs = 5
-    # Every per-run leaf differs between runs, the DoS schedules included.
-    singles = []
-    for r in range(runs):
-        scale = rng.uniform(0.5, 2.0)
+    n_configs = max(configuration) + 1
+    config_scale = rng.uniform(0.5, 2.0, n_configs)
+    config_state = [randomize_state(cj.build_initial_state(scenario, base, seed=c), 100 + c)
+                    for c in range(n_configs)]
+    singles, states = [], []
+    for r, c in enumerate(configuration):
+        scale, own = config_scale[c], rng.uniform(0.5, 2.0)
         p = eqx.tree_at(
             lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
             base,
-            (base.mu1 * scale, base.mu2 / scale, base.mu3 * scale, base.omega * scale,
-             base.dbar * scale, base.G * scale, base.dos_switch_times + 0.1 * r),
+            (base.mu1 * scale, base.mu2 / own, base.mu3 * scale, base.omega * own,
+             base.dbar * own, base.G * own, base.dos_switch_times + 0.1 * c),
         )
         p = eqx.tree_at(lambda p: tuple(g.attack_slope for g in p.groups), p,
-                        tuple(g.attack_slope * scale for g in base.groups))
+                        tuple(g.attack_slope * own for g in base.groups))
         singles.append(p)
-    batch = eqx.tree_at(
-        lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
-        base, tuple(jnp.stack([getattr(p, k) for p in singles]) for k in
-                    ("mu1", "mu2", "mu3", "omega", "dbar", "G", "dos_switch_times")))
+        mine = randomize_state(cj.build_initial_state(scenario, base, seed=r), r)
+        shared = config_state[c]
+        groups = tuple(eqx.tree_at(lambda g: g.regulator_solution_estimate, g,
+                                   s.regulator_solution_estimate)
+                       for g, s in zip(mine.groups, shared.groups))
+        states.append(eqx.tree_at(
+            lambda s: (s.leader_states, s.leader_model_estimate, s.groups), mine,
+            (shared.leader_states, shared.leader_model_estimate, groups)))
+    keys = ("mu1", "mu2", "mu3", "omega", "dbar", "G", "dos_switch_times")
+    batch = eqx.tree_at(lambda p: tuple(getattr(p, k) for k in keys), base,
+                        tuple(jnp.stack([getattr(p, k) for p in singles]) for k in keys))
     batch = eqx.tree_at(
         lambda p: tuple(g.attack_slope for g in p.groups) + tuple(g.attack_offset
                                                                   for g in p.groups),
@@ -50,11 +59,37 @@ def test_lane_vector_field_matches_the_single_run_one(name):
               for k in range(len(base.groups)))
         + tuple(jnp.stack([p.groups[k].attack_offset for p in singles])
                 for k in range(len(base.groups))))
-    states = [randomize_state(cj.build_initial_state(scenario, base, seed=r), r)
-              for r in range(runs)]
-    ts = jnp.asarray(rng.uniform(0.0, 3.0, runs))  # one time per run, some under DoS
-    got = from_lanes(jax.jit(lane_vector_field_t)(ts, to_lanes(_stack(states)),
-                                                   lane_params(batch)))
-    want = _stack([cj.vector_field(ts[r], states[r], singles[r]) for r in range(runs)])
-    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    return singles, states, batch
+
+
+@pytest.mark.parametrize("name", ["example2", "random", "attack_library"])
+@pytest.mark.parametrize("configuration, sharing", [
+    ((0, 0, 0, 0, 0), "broadcast"),      # a Monte Carlo block: one shared lane
+    ((0, 0, 1, 2, 1, 2), "gather"),      # several configurations, interleaved
+    ((0, 1, 2, 3), "identity"),          # sharing off: every run its own lane
+])
+def test_lane_vector_field_matches_the_single_run_one(name, configuration, sharing):
+    scenario = {"example2": lambda: cj.load_scenario("example2"),
+                "random": lambda: random_scenario(5),
+                "attack_library": lambda: attack_library_scenario(5)}[name]()
+    singles, states, batch = _block_of_runs(scenario, configuration)
+    params = lane_params(batch, np.array(configuration))
+    assert params.sharing == sharing
+    assert params.shared_lanes == max(configuration) + 1
+    y = to_block_state(_stack(states), np.array(configuration))
+    field = jax.jit(lane_vector_field)
+    for t in (0.2, 0.5, 1.3, 2.6):  # some under DoS, some not
+        got = from_block_state(field(t, y, params), params)
+        want = _stack([cj.vector_field(t, states[r], singles[r])
+                       for r in range(len(configuration))])
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_block_state_round_trip_keeps_every_run():
+    scenario = random_scenario(3)
+    _, states, batch = _block_of_runs(scenario, (0, 1, 1, 0))
+    params = lane_params(batch, np.array([0, 1, 1, 0]))
+    back = from_block_state(to_block_state(_stack(states), np.array([0, 1, 1, 0])), params)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(_stack(states))):
+        np.testing.assert_array_equal(a, b)

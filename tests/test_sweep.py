@@ -163,16 +163,68 @@ def test_quick_form_and_shipped_specs_parse():
         prepare(dataclasses.replace(spec, overrides=spec.overrides + SHORT))
 
 
-def test_a_diverging_run_is_frozen_and_flagged_while_its_block_finishes(tmp_path):
-    spec = _spec(grid={"mu3": (6.0, 1e200), "seed": (0, 1)}, block_size=4, chunk_size=4)
-    ds = run_sweep(spec, tmp_path / "v", progress=False).dataset
-    status = dict(zip(ds["mu3"].values.tolist(), ds["status"].values.tolist()))
-    assert status[6.0] == "ok" and status[1e200] == "diverged"
-    good = ds.where(ds["mu3"] == 6.0, drop=True)
-    alone = run_sweep(_spec(grid={"mu3": (6.0,), "seed": (0, 1)}, block_size=4, chunk_size=4),
-                      tmp_path / "w", progress=False).dataset
+def _healthy_runs_keep_their_numbers(ds, axis, healthy, tmp_path, **kwargs):
+    good = ds.where(ds[axis] == healthy, drop=True)
+    assert set(good["status"].values) == {"ok"}
+    alone = run_sweep(_spec(grid={axis: (healthy,), "seed": (0, 1)}, **kwargs),
+                      tmp_path / "alone", progress=False).dataset
     np.testing.assert_allclose(good["measured_ultimate_bound"], alone["measured_ultimate_bound"],
                                rtol=1e-4)
+
+
+def test_a_run_too_stiff_for_max_steps_is_flagged_not_integrated_and_spares_its_block(tmp_path):
+    # The case: mu3 = 1e9 took 55 s and dragged the healthy run to max_steps.
+    spec = _spec(overrides=("t_final=1.0",), grid={"mu3": (6.0, 1e9), "seed": (0, 1)})
+    ds = run_sweep(spec, tmp_path / "v", progress=False).dataset
+    status = dict(zip(ds["mu3"].values.tolist(), ds["status"].values.tolist()))
+    assert status == {6.0: "ok", 1e9: "too_stiff"}
+    stiff = ds.where(ds["mu3"] == 1e9, drop=True)
+    assert np.all(np.isnan(stiff["measured_ultimate_bound"])) and np.all(stiff["num_steps"] == 0)
+    _healthy_runs_keep_their_numbers(ds, "mu3", 6.0, tmp_path, overrides=("t_final=1.0",))
+
+
+def test_a_diverging_run_is_frozen_and_flagged_while_its_block_finishes(tmp_path):
+    spec = _spec(grid={"attack_scale": (1.0, 1e300), "seed": (0, 1)}, block_size=4,
+                 chunk_size=4)
+    ds = run_sweep(spec, tmp_path / "v", progress=False).dataset
+    status = dict(zip(ds["attack_scale"].values.tolist(), ds["status"].values.tolist()))
+    assert status == {1.0: "ok", 1e300: "diverged"}
+    diverged = ds.where(ds["attack_scale"] == 1e300, drop=True)
+    assert np.all(np.isnan(diverged["measured_ultimate_bound"]))
+    _healthy_runs_keep_their_numbers(ds, "attack_scale", 1.0, tmp_path, block_size=4,
+                                     chunk_size=4)
+
+
+def test_runs_that_stall_their_block_are_flagged_and_the_others_solved_again(tmp_path):
+    # omega = 1e-9 makes the compensator stiff, which no estimate from the gains sees:
+    # the block reaches max_steps, the runs forcing its steps keep max_steps_reached and
+    # the others are solved again without them.
+    overrides = ("t_final=1.0", "max_steps=3000")
+    spec = _spec(overrides=overrides, grid={"omega": (0.01, 1e-9), "seed": (0, 1)})
+    ds = run_sweep(spec, tmp_path / "v", progress=False).dataset
+    status = dict(zip(ds["omega"].values.tolist(), ds["status"].values.tolist()))
+    assert status == {0.01: "ok", 1e-9: "max_steps_reached"}
+    _healthy_runs_keep_their_numbers(ds, "omega", 0.01, tmp_path, overrides=overrides)
+
+
+@pytest.mark.parametrize("overrides, grid", [
+    (("t_final=0.4",), {"seed": (0, 1)}),                         # no switch before 0.4 s
+    (("t_final=1.0", "dos.periodic=default"), {"seed": (0, 1)}),  # no DoS at all
+    (("t_final=1.0", "dos.periodic=default", "dos.random.rate=0.01",
+      "dos.random.mean_duration=0.1"), {"dos.random.seed": (0.0, 1.0)}),  # draws, no attack
+])
+def test_a_block_with_no_dos_switch_in_its_horizon_runs(tmp_path, overrides, grid):
+    spec = _spec(overrides=overrides, grid=grid)
+    ds = run_sweep(spec, tmp_path / "n", progress=False).dataset
+    assert set(ds["status"].values) == {"ok"}
+    if "seed" in grid:
+        scenario, _ = scenario_for_run(prepare(spec), 1)
+    else:
+        scenario = cj.load_scenario("example1", list(overrides) + ["dos.random.seed=1"])
+        assert scenario.dos.switch_times(1.0).size == 0
+    single = cj.run(scenario)
+    np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=1),
+                               single.metrics.measured_ultimate_bound, rtol=1e-4)
 
 
 def test_a_scenario_field_axis_runs_one_variant_per_value_and_matches_single_runs(tmp_path):

@@ -1,9 +1,13 @@
-from ._engine import (
-    STATUS_NAMES as STATUS_NAMES,
+from ._blocks import BlockInputs as BlockInputs, block_inputs as block_inputs
+from ._context import (
     SweepContext as SweepContext,
-    block_inputs as block_inputs,
     prepare as prepare,
     run_values as run_values,
+)
+from ._engine import (
+    STATUS_NAMES as STATUS_NAMES,
+    BlockEngine as BlockEngine,
+    BlockResult as BlockResult,
     solve_block as solve_block,
 )
 from ._spec import (

@@ -24,7 +24,8 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError
-from ._engine import SweepContext, block_inputs, prepare
+from ._context import SweepContext, prepare
+from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
 from ._store import status_counts
 from ._zarr_store import create_or_reopen, failed_rows, open_results, write_region
@@ -50,17 +51,13 @@ def template(ctx: SweepContext) -> xr.Dataset:
 def _worker_engine(spec: SweepSpec):
     import jax
 
-    from ._sweep import _compile_for_devices
-
     key = spec.fingerprint()
     if key not in _WORKER_CACHE:
         ctx = prepare(spec, force=True)
-        devices = jax.local_devices()
-        first = np.arange(0, min(spec.block_size, ctx.n_runs))
-        compiled, compile_s, tail = _compile_for_devices(ctx, devices, block_inputs(ctx, first))
+        engine = BlockEngine(ctx, jax.local_devices())
         _WORKER_CACHE.clear()  # one sweep at a time per worker
-        _WORKER_CACHE[key] = (ctx, compiled, tail, devices, compile_s)
-        return _WORKER_CACHE[key], compile_s
+        _WORKER_CACHE[key] = (ctx, engine)
+        return _WORKER_CACHE[key], engine.compile_s
     return _WORKER_CACHE[key], 0.0
 
 
@@ -69,10 +66,10 @@ def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
     from ._sweep import compute_chunk
 
     start = time.perf_counter()
-    (ctx, compiled, tail, devices, _), compile_s = _worker_engine(spec)
+    (ctx, engine), compile_s = _worker_engine(spec)
     chunk = spec.chunk_size
     indices = np.arange(index * chunk, min((index + 1) * chunk, ctx.n_runs))
-    dataset = compute_chunk(ctx, compiled, tail, devices, indices)
+    dataset = compute_chunk(ctx, engine, indices)
     write_region(Path(out), index, int(indices[0]), dataset)
     return {"chunk": index, "runs": len(indices), "compile_s": compile_s,
             "seconds": time.perf_counter() - start - compile_s,

@@ -1,16 +1,26 @@
-"""The batch engine: blocks of runs integrated together, metrics reduced in the solve.
+"""The batch engine: one diffrax solve per block, metrics reduced inside it.
 
-A *block* is `block_size` runs laid along the trailing lane axis of one state
-(:mod:`ccdt_jax._dynamics._lanes`) and integrated by one diffrax solve whose adaptive
-step is shared: the error norm is the largest per-run RMS norm, so every run meets the
-tolerance. Blocks are fixed by run index, so a run's numbers do not depend on how
-blocks are grouped into chunks or spread over devices. Per-run DoS schedules are
-supported: the solve clips its steps at the union of the block's switch times.
+A *block* is `block_size` runs in lane layout (:mod:`ccdt_jax._dynamics._lanes`): the
+twin layer and the regulator solvers once per twin-layer configuration (shared lanes),
+the estimators, controllers and plants once per run (run lanes). One diffrax solve
+integrates the block with one adaptive step; its error norm is the largest per-run RMS
+norm over the run's own lanes and its configuration's shared lane, so every run meets
+the tolerance exactly as it would alone in the all-lanes layout. Blocks are fixed by run
+index, so a run's numbers do not depend on how blocks are grouped into chunks or spread
+over devices.
+
+Runs that cannot be integrated do not take their block down: a run whose gains imply a
+rate that an explicit solver cannot follow within `max_steps` is flagged `too_stiff` up
+front and frozen; a run that diverges is frozen and flagged `diverged`; and when a block
+still reaches `max_steps`, the runs that force its steps are found, flagged
+`max_steps_reached`, and the others are solved again without them
+(:class:`BlockEngine`).
 """
 
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import diffrax
@@ -19,166 +29,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._design import Design, estimator_riccati, synthesize
-from .._dynamics import (
-    ClosedLoopParams,
-    build_initial_state,
-    build_params,
-    lane_params,
-    lane_vector_field_t,
-    to_lanes,
-)
-from .._dynamics._lanes import _per_run_matvec
-from .._errors import ScenarioError
-from .._scenario import DoSSchedule, PeriodicDoS, Scenario
-from ._spec import SweepSpec
+from .._custom_types import Array, Int
+from .._dynamics import BlockState, lane_vector_field, per_lane_matvec, read_shared
+from .._metrics import settling_time, tail_max
+from ._blocks import BlockInputs, block_inputs
+from ._context import SweepContext
 
-STATUS_NAMES = ("ok", "max_steps_reached", "diverged", "solver_failed")
+STATUS_NAMES = ("ok", "max_steps_reached", "diverged", "solver_failed", "too_stiff")
+OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF = range(len(STATUS_NAMES))
 _DIVERGED_ABOVE = 1e100
-_STIFFER_THAN = 1e12  # runs whose gains imply faster rates are flagged, not integrated
-
-
-@dataclass
-class SweepContext:
-    """Host-side set-up shared by every block of a sweep."""
-
-    spec: SweepSpec
-    scenario: Scenario
-    design: Design
-    params: ClosedLoopParams
-    table: dict[str, np.ndarray]
-    ts: np.ndarray
-    jump_count: int
-    rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    @property
-    def n_runs(self) -> int:
-        return int(self.table["seed"].shape[0])
-
-
-def _schedule(scenario: Scenario, row: dict) -> DoSSchedule:
-    base = scenario.dos
-    if not any(k in row for k in ("dos_period", "dos_duration", "dos_start")):
-        return base
-    p = base.periodic or PeriodicDoS(0.0, 1.0, 0.0)
-    return DoSSchedule(
-        PeriodicDoS(row.get("dos_start", p.start), row.get("dos_period", p.period),
-                    row.get("dos_duration", p.duration)),
-        base.intervals,
-    )
-
-
-def check_run_budget(spec: SweepSpec, *, force: bool = False) -> None:
-    """A sweep larger than `engine.max_runs` is an error unless forced (``--yes``)."""
-    if spec.n_runs > spec.max_runs and not force:
-        raise ScenarioError(
-            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
-            "pass --yes to run it anyway"
-        )
-
-
-def prepare(spec: SweepSpec, *, force: bool = False) -> SweepContext:
-    """Validate the spec against its scenario and synthesize the base design.
-
-    Every DoS schedule the sweep will use is built here, so a bad one (a duration not
-    shorter than its period, say) is an error before any compute starts.
-    """
-    check_run_budget(spec, force=force)
-    scenario = spec.load_scenario()
-    design = synthesize(scenario)
-    table = spec.run_table()
-    t_final = scenario.simulation.t_final
-    dos_keys = [k for k in ("dos_period", "dos_duration", "dos_start") if k in table]
-    jump_count = scenario.dos.switch_times(t_final).shape[0]
-    if dos_keys:
-        combos = {tuple(float(table[k][i]) for k in dos_keys) for i in range(len(table["seed"]))}
-        for combo in combos:
-            try:
-                schedule = _schedule(scenario, dict(zip(dos_keys, combo)))
-                count = schedule.switch_times(t_final).shape[0]
-            except ScenarioError as exc:
-                raise ScenarioError(f"sweep DoS axes {dict(zip(dos_keys, combo))}: {exc}") from None
-            jump_count = max(jump_count, count)
-    jump_count *= 2 if dos_keys else 1  # a block may mix two schedules at a boundary
-    psi = float(np.linalg.norm(design.psi_bar, 2))
-    phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in design.followers)
-    rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
-    return SweepContext(spec, scenario, design, build_params(scenario, design), table,
-                        scenario.simulation.output_times, jump_count, rate_factors)
-
-
-def _theorem_G(ctx: SweepContext, mu2: float) -> np.ndarray:
-    d, g = ctx.design, ctx.scenario.gains
-    if d.G_source == "override":
-        return d.G
-    return mu2 * d.lambda_max_omega_inv_theta * estimator_riccati(
-        ctx.scenario.leaders.S, mu2, g.alpha1_tilde)
-
-
-def run_values(ctx: SweepContext, index: int) -> dict:
-    """The swept values of one run, with the scenario's values for the other axes."""
-    g = ctx.scenario.gains
-    row = {k: float(v[index]) for k, v in ctx.table.items() if k != "seed"}
-    values = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
-              "attack_scale": 1.0}
-    values.update(row)
-    values["seed"] = int(ctx.table["seed"][index])
-    scale = values["attack_scale"]
-    values["dbar"] = g.dbar if g.dbar is not None else ctx.design.dbar * scale
-    values["dos"] = _schedule(ctx.scenario, row)
-    return values
-
-
-def block_inputs(ctx: SweepContext, indices: np.ndarray):
-    """LaneParams, active-run mask, lane initial state and jump times for `indices`.
-
-    A short last block is padded with copies of its first run: a copy leaves the
-    block's largest per-run error, and so its steps, unchanged.
-    """
-    size = ctx.spec.block_size
-    padded = np.concatenate([indices, np.full(size - len(indices), indices[0])])
-    rows = [run_values(ctx, int(i)) for i in padded]
-    t_final = ctx.scenario.simulation.t_final
-    base = ctx.params
-    G_cache: dict[float, np.ndarray] = {}
-    Gs = []
-    for r in rows:
-        if r["mu2"] not in G_cache:
-            G_cache[r["mu2"]] = _theorem_G(ctx, r["mu2"])
-        Gs.append(G_cache[r["mu2"]])
-    switches = []
-    for r in rows:
-        times = r["dos"].switch_times(t_final)
-        pad = ctx.jump_count - times.shape[0]
-        switches.append(np.concatenate([times, np.full(pad, np.inf)]))
-    switches = np.stack(switches)
-    union = np.unique(switches[np.isfinite(switches)])
-    jump_ts = np.concatenate([union, t_final + 1.0 + np.arange(ctx.jump_count * 2 - union.size)])
-
-    def per_run(name):
-        return jnp.asarray(np.array([r[name] for r in rows]))
-
-    scales = np.array([r["attack_scale"] for r in rows])
-    batch = eqx.tree_at(
-        lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
-        base,
-        (per_run("mu1"), per_run("mu2"), per_run("mu3"), per_run("omega"), per_run("dbar"),
-         jnp.asarray(np.stack(Gs)), jnp.asarray(switches)),
-    )
-    batch = eqx.tree_at(
-        lambda p: tuple(g.attack_slope for g in p.groups), batch,
-        tuple(jnp.asarray(scales[:, None, None] * np.asarray(g.attack_slope)[None])
-              for g in base.groups),
-    )
-    batch = eqx.tree_at(
-        lambda p: tuple(g.attack_offset for g in p.groups), batch,
-        tuple(jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)
-              for g in base.groups),
-    )
-    states = [build_initial_state(ctx.scenario, base, r["seed"]) for r in rows]
-    y0 = to_lanes(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states))
-    active = jnp.asarray([stiffness_estimate(ctx, r) < _STIFFER_THAN for r in rows])
-    return lane_params(batch), active, y0, jnp.asarray(jump_ts)
+#: A run whose probe step at the block's end (a step that would cross the horizon in
+#: max_steps / 10 steps) has an error this many times the tolerance needs steps of at
+#: most about a quarter of that size (the error of Tsit5 grows as h⁵): it is one of
+#: the runs that force the block's steps down (see BlockEngine).
+_FORCES_STEPS_ABOVE = 100.0
+#: How many times a block is solved again without the runs that forced its steps.
+_MAX_RESOLVES = 2
 
 
 def _per_lane_sq(tree):
@@ -186,97 +52,262 @@ def _per_lane_sq(tree):
                for x in jax.tree_util.tree_leaves(tree))
 
 
-def _sane(y, active):
-    """Runs still worth integrating: active from the start (gains not absurdly stiff) and
-    finite and below 1e100 now."""
-    huge = sum(jnp.sum(jnp.reshape(~(jnp.abs(x) < _DIVERGED_ABOVE), (-1, x.shape[-1])), axis=0)
-               for x in jax.tree_util.tree_leaves(y))
-    return active & (huge == 0)
+def _lane_count(tree) -> int:
+    return sum(math.prod(x.shape[:-1]) for x in jax.tree_util.tree_leaves(tree))
 
 
-def _frozen_vector_field(t, y, args):
-    # A run that diverges, or whose gains make it absurdly stiff, is frozen (its rates set
-    # to zero) and flagged, so that it cannot stall the other runs of its block.
-    params, active = args
-    sane = _sane(y, active)
-    d = lane_vector_field_t(jnp.broadcast_to(t, (params.batch_size,)), y, params)
-    return jax.tree_util.tree_map(lambda x: jnp.where(sane, x, 0.0), d)
+class BlockNorm(eqx.Module):
+    """The block's error norm: max over runs of the RMS over the run's own state and its
+    configuration's shared state (the per-run RMS norm of the all-lanes layout)."""
+
+    configuration: Int[Array, " B"]
+    sharing: str = eqx.field(static=True)
+
+    def per_run(self, error: BlockState):
+        size = _lane_count(error.shared) + _lane_count(error.runs)
+        squares = (read_shared(_per_lane_sq(error.shared), self.configuration, self.sharing)
+                   + _per_lane_sq(error.runs))
+        return jnp.sqrt(squares / size)
+
+    def __call__(self, error: BlockState):
+        per_run = self.per_run(error)
+        return jnp.max(jnp.where(jnp.isfinite(per_run), per_run, 0.0))
 
 
-def stiffness_estimate(ctx: SweepContext, row: dict) -> float:
-    """A cheap upper estimate of the fastest rate of a run's linear parts, from its gains:
-    μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in :func:`prepare`)."""
-    psi, phi, psi_g = ctx.rate_factors
-    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi_g)
+def _bounded(tree):
+    """Per lane: every entry finite and below 1e100."""
+    bad = sum(jnp.sum(jnp.reshape(~(jnp.abs(x) < _DIVERGED_ABOVE), (-1, x.shape[-1])), axis=0)
+              for x in jax.tree_util.tree_leaves(tree))
+    return bad == 0
 
 
-def _block_norm(error):
-    size = sum(math.prod(x.shape[:-1]) for x in jax.tree_util.tree_leaves(error))
-    per_lane = jnp.sqrt(_per_lane_sq(error) / size)
-    return jnp.max(jnp.where(jnp.isfinite(per_lane), per_lane, 0.0))
+def alive(y: BlockState, args):
+    """(shared lanes, run lanes) still integrated: active, and bounded."""
+    params, run_active, shared_active = args
+    shared_ok = shared_active & _bounded(y.shared)
+    run_ok = run_active & _bounded(y.runs) & params.read_shared(shared_ok)
+    return shared_ok, run_ok
 
 
-def _observables(t, y, params):
-    """Per-lane norms saved at every output time: ‖e_i‖, ‖ε_i‖, ‖Υ̃‖ and ∫‖u_i‖²."""
-    N = params.adjacency.shape[0]
-    B = params.batch_size
-    leader_out = jnp.einsum("pq,kqb->kpb", params.R, y.leader_states)
-    target = jnp.einsum("ik,kpb->ipb", params.containment_weights, leader_out)
+def _freeze(tree, keep):
+    return jax.tree_util.tree_map(lambda x: jnp.where(keep, x, 0.0), tree)
+
+
+def block_field(t, y: BlockState, args) -> BlockState:
+    """:func:`lane_vector_field` with frozen lanes: a lane that diverged, or that this
+    solve does not integrate, has zero rates, so it cannot stall the others."""
+    params = args[0]
+    shared_ok, run_ok = alive(y, args)
+    d = lane_vector_field(t, y, params)
+    return BlockState(_freeze(d.shared, shared_ok), _freeze(d.runs, run_ok))
+
+
+def observables(t, y: BlockState, params):
+    """Per-run norms saved at every output time: ‖e_i‖, ‖ε_i‖ (N, B), and ‖Υ̃‖ per
+    shared lane (S,)."""
+    N, B = params.adjacency.shape[0], params.batch_size
+    read = params.read_shared
+    leader_out = jnp.einsum("pq,kqL->kpL", params.R, y.shared.leader_states)
+    target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_out))
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    ups_err = y.leader_model_estimate - upsilon[None, :, :, None]
+    ups_err = y.shared.leader_model_estimate - upsilon[None, :, :, None]
     e_norm = jnp.zeros((N, B))
     eps_norm = jnp.zeros((N, B))
-    energy = jnp.zeros((N, B))
-    for group, gs in zip(params.groups, y.groups):
+    zeta = y.runs.state_estimate
+    for group, gs, Y in zip(params.groups, y.runs.groups, y.shared.regulator_solution_estimate):
         idx = np.asarray(group.index)
-        n = group.state_size
         out = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state)
         e_norm = e_norm.at[idx].set(jnp.sqrt(jnp.sum((out - target[idx]) ** 2, axis=1)))
-        Pi = gs.regulator_solution_estimate[:, :n]
-        eps = gs.plant_state - _per_run_matvec(Pi, y.state_estimate[idx])
+        eps = gs.plant_state - per_lane_matvec(read(Y)[:, :group.state_size], zeta[idx])
         eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
-        energy = energy.at[idx].set(gs.control_energy)
     return {"e": e_norm, "eps": eps_norm,
-            "upsilon": jnp.sqrt(jnp.sum(ups_err**2, axis=(0, 1, 2))), "energy": energy}
+            "upsilon": jnp.sqrt(jnp.sum(ups_err**2, axis=(0, 1, 2)))}
+
+
+def _final(t, y: BlockState, args):
+    params = args[0]
+    N, B = params.adjacency.shape[0], params.batch_size
+    energy = jnp.zeros((N, B))
+    for group, gs in zip(params.groups, y.runs.groups):
+        energy = energy.at[np.asarray(group.index)].set(gs.control_energy)
+    return {"energy": energy, "alive": alive(y, args)[1], "y": y}
+
+
+def _probe(y: BlockState, t, args, rtol, atol, norm: BlockNorm, solver, h):
+    """Per run, the scaled error of one step of size h from y at t."""
+    term = diffrax.ODETerm(block_field)
+    state = solver.init(term, t, t + h, y, args)
+    y1, y_error, *_ = solver.step(term, t, t + h, y, args, state, False)
+    scale = jax.tree_util.tree_map(
+        lambda e, a, b: e / (atol + rtol * jnp.maximum(jnp.abs(a), jnp.abs(b))),
+        y_error, y, y1)
+    return norm.per_run(scale)
 
 
 @eqx.filter_jit
-def solve_block(params, active, y0, jump_ts, ts, rtol, atol, tail_start, settling_tolerance,
+def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolerance,
                 *, max_steps: int, solver: diffrax.AbstractSolver = diffrax.Tsit5()):
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
 
-    `solver` (static) is Tsit5; `benchmarks/step_profile.py` passes its competitors."""
+    **Returns:** `(metrics, status, num_steps, probe)`: the metrics of every run lane;
+    its status code (an index into `STATUS_NAMES`; lanes this solve did not integrate
+    are meaningless); the block's step count; and, per run, the scaled error of a probe
+    step from where the solve stopped, of the size that would cross the horizon in
+    `max_steps / 10` steps (large for the runs that force the block's steps down).
+
+    `solver` (static) is Tsit5; `benchmarks/step_profile.py` passes its competitors.
+    """
+    params = inputs.params
+    norm = BlockNorm(params.configuration, params.sharing)
     controller = diffrax.ClipStepSizeController(
-        diffrax.PIDController(rtol=rtol, atol=atol, norm=_block_norm), jump_ts=jump_ts)
+        diffrax.PIDController(rtol=rtol, atol=atol, norm=norm), jump_ts=inputs.jump_ts)
+    args = (params, inputs.run_active, inputs.shared_active)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_frozen_vector_field), solver, t0=ts[0], t1=ts[-1],
-        dt0=None, y0=y0, args=(params, active),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts,
-                                                      fn=lambda t, y, a: _observables(t, y, a[0])),
-                                    diffrax.SubSaveAt(t1=True,
-                                                      fn=lambda t, y, a: _sane(y, a[1]))]),
+        diffrax.ODETerm(block_field), solver, t0=ts[0], t1=ts[-1], dt0=None, y0=inputs.y0,
+        args=args,
+        saveat=diffrax.SaveAt(subs=[
+            diffrax.SubSaveAt(ts=ts, fn=lambda t, y, a: observables(t, y, a[0])),
+            diffrax.SubSaveAt(t1=True, fn=_final)]),
         stepsize_controller=controller, max_steps=max_steps, throw=False,
     )
-    obs, alive_at_end = sol.ys
-    in_tail = (ts >= tail_start)[:, None, None]
-    e, eps = obs["e"], obs["eps"]
-    above = obs["upsilon"] > settling_tolerance  # (T, B)
-    index = jnp.arange(ts.shape[0])[:, None]
-    last = jnp.max(jnp.where(above, index, -1), axis=0)
-    settle = jnp.where(last < 0, ts[0],
-                       jnp.where(last >= ts.shape[0] - 1, jnp.inf,
-                                 ts[jnp.minimum(last + 1, ts.shape[0] - 1)]))
+    obs, final = sol.ys
+    e = obs["e"]
+    settle = jax.vmap(settling_time, in_axes=(1, None, None))(obs["upsilon"], ts,
+                                                              settling_tolerance)
+    settle = jnp.broadcast_to(params.read_shared(settle), (params.batch_size,))
     metrics = {
-        "measured_ultimate_bound": jnp.max(jnp.where(in_tail, e, -jnp.inf), axis=0),
-        "epsilon_measured_bound": jnp.max(jnp.where(in_tail, eps, -jnp.inf), axis=0),
+        "measured_ultimate_bound": tail_max(e, ts, tail_start),
+        "epsilon_measured_bound": tail_max(obs["eps"], ts, tail_start),
         "max_containment_error": jnp.max(e, axis=0),
         "final_containment_error": e[-1],
         "leader_model_settling_time": settle,
-        "control_effort": obs["energy"][-1],
+        "control_effort": final["energy"][0],
     }
-    finite = jnp.all(jnp.isfinite(metrics["measured_ultimate_bound"]), axis=0) & alive_at_end[-1]
+    finite = jnp.all(jnp.isfinite(metrics["measured_ultimate_bound"]), axis=0)
+    finite = finite & final["alive"][0]
     result = sol.result
-    block_status = jnp.where(result == diffrax.RESULTS.successful, 0,
-                             jnp.where(result == diffrax.RESULTS.max_steps_reached, 1, 3))
-    status = jnp.where(block_status == 0, jnp.where(finite, 0, 2), block_status)
-    return metrics, status, sol.stats["num_steps"]
+    block_status = jnp.where(result == diffrax.RESULTS.successful, OK,
+                             jnp.where(result == diffrax.RESULTS.max_steps_reached, MAX_STEPS,
+                                       SOLVER_FAILED))
+    status = jnp.where(block_status == OK, jnp.where(finite, OK, DIVERGED), block_status)
+    y_end = jax.tree_util.tree_map(lambda x: x[0], final["y"])
+    h = (ts[-1] - ts[0]) * 10.0 / max_steps
+    t_end = jnp.minimum(sol.ts[1][0], ts[-1] - h)
+    probe = _probe(y_end, t_end, args, rtol, atol, norm, solver, h)
+    return metrics, status, sol.stats["num_steps"], probe
+
+
+@dataclass
+class BlockResult:
+    """The outcome of one block's runs (only the block's real runs, not its padding)."""
+
+    metrics: dict[str, np.ndarray]  # (n, N) or (n,)
+    status: np.ndarray  # (n,) int codes
+    num_steps: np.ndarray  # (n,)
+
+
+class BlockEngine:
+    """Compiles the block solve once per device, then solves blocks of a sweep.
+
+    **Arguments:**
+
+    - `ctx`: the prepared sweep.
+    - `devices`: the JAX devices to use; block k goes to device k mod len(devices)
+      (by its position in the sweep, so the device never depends on the chunking).
+    """
+
+    def __init__(self, ctx: SweepContext, devices):
+        import time
+
+        self.ctx = ctx
+        self.devices = list(devices)
+        sim = ctx.scenario.simulation
+        self.max_steps = sim.max_steps
+        self.tail = (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
+                     jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+        first = np.arange(0, min(ctx.block_size, ctx.n_runs))
+        sample, _ = block_inputs(ctx, first)
+        start = time.perf_counter()
+        self.compiled = [
+            solve_block.lower(*jax.device_put((sample,) + self.tail, d),
+                              max_steps=self.max_steps).compile()
+            for d in self.devices]
+        self.compile_s = time.perf_counter() - start
+        self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
+
+    def close(self):
+        for pool in self._threads:
+            pool.shutdown(wait=True)
+
+    def device_of(self, members: np.ndarray) -> int:
+        return int(members[0] // self.ctx.block_size) % len(self.devices)
+
+    def _launch(self, inputs: BlockInputs, device: int):
+        """Run the block's solve on `device`, in that device's own thread.
+
+        A call of the compiled solve returns only when the solve is done (XLA's CPU
+        client runs a while loop in the calling thread), so each device gets a thread
+        of its own; XLA drops the GIL while it computes, and the devices work at once.
+        """
+        def work():
+            placed = jax.device_put((inputs,) + self.tail, self.devices[device])
+            out = self.compiled[device](*placed, max_steps=self.max_steps)
+            return jax.tree_util.tree_map(np.asarray, out)
+
+        return self._threads[device].submit(work)
+
+    def dispatch(self, members: np.ndarray):
+        """Start the solve of the block of runs `members` (JAX dispatches it asynchronously)."""
+        inputs, stiff = block_inputs(self.ctx, members)
+        device = self.device_of(members)
+        launched = self._launch(inputs, device) if not np.all(stiff) else None
+        return members, inputs, stiff, device, launched
+
+    def collect(self, pending) -> BlockResult:
+        """Wait for a dispatched block and resolve its runs' statuses."""
+        members, inputs, stiff, device, launched = pending
+        n = len(members)
+        B = self.ctx.block_size
+        N = self.ctx.scenario.n_followers
+        metrics = _nan_metrics(N, B)
+        status = np.full(B, TOO_STIFF)
+        steps = np.zeros(B, dtype=np.int64)
+        todo = np.flatnonzero(~stiff)
+        for _attempt in range(_MAX_RESOLVES + 1):
+            if launched is None:
+                break
+            got, code, nsteps, probe = launched.result()
+            solved = todo
+            forcing = np.zeros(B, dtype=bool)
+            if len(solved) > 1 and np.any(code[solved] == MAX_STEPS):
+                # The block reached max_steps: the runs whose probe step fails by far
+                # are the ones forcing its steps down. They keep max_steps_reached; the
+                # others are solved again without them.
+                forcing[solved] = ~(probe[solved] <= _FORCES_STEPS_ABOVE)
+            keep = solved[~forcing[solved]] if forcing.any() else solved
+            for k, v in got.items():
+                metrics[k][..., keep] = v[..., keep]
+            status[keep] = code[keep]
+            steps[keep] = int(nsteps)
+            culprits = solved[forcing[solved]]
+            status[culprits] = MAX_STEPS
+            steps[culprits] = int(nsteps)
+            if not forcing.any() or len(keep) == 0 or _attempt == _MAX_RESOLVES:
+                break
+            todo = keep
+            launched = self._launch(inputs.only(todo), device)
+        for k in metrics:
+            metrics[k][..., status != OK] = np.nan
+        metrics = {k: (v[..., :n].T if v.ndim == 2 else v[:n]) for k, v in metrics.items()}
+        return BlockResult(metrics, status[:n], steps[:n])
+
+    def solve(self, members: np.ndarray) -> BlockResult:
+        return self.collect(self.dispatch(members))
+
+
+def _nan_metrics(N: int, B: int) -> dict[str, np.ndarray]:
+    per_follower = ("measured_ultimate_bound", "epsilon_measured_bound",
+                    "max_containment_error", "final_containment_error", "control_effort")
+    metrics = {k: np.full((N, B), np.nan) for k in per_follower}
+    metrics["leader_model_settling_time"] = np.full(B, np.nan)
+    return metrics

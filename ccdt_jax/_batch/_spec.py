@@ -33,9 +33,16 @@ AXES = {
     "seed": "seed of the initial-state draw",
 }
 _POSITIVE = {"mu1", "mu2", "mu3", "omega", "dos_period"}
-_DOS_AXES = ("dos_period", "dos_duration", "dos_start")
+DOS_AXES = ("dos_period", "dos_duration", "dos_start")
+#: The axes that change the twin layer and the regulator solvers (their configuration).
+TWIN_LAYER_AXES = DOS_AXES + ("mu1", "mu3")
 _SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine"}
-_ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs"}
+_ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs",
+                "share_twin_layer"}
+#: Runs integrated together when the spec does not say (a smaller sweep is one block).
+DEFAULT_BLOCK_SIZE = 128
+#: Runs per stored chunk when the spec does not say (rounded to a multiple of the block).
+DEFAULT_CHUNK_RUNS = 512
 
 
 @dataclass(frozen=True)
@@ -49,8 +56,13 @@ class SweepSpec:
     - `random_runs`, `random`: that many extra random draws per grid point, each axis
       in `random` drawn as ("uniform" | "loguniform", low, high); seeds count up.
     - `block_size`: runs integrated together with shared steps (fixed per spec, so
-      results do not depend on `chunk_size` or on the number of devices).
-    - `chunk_size`: runs per stored chunk (a multiple of `block_size`).
+      results do not depend on `chunk_size` or on the number of devices). Default:
+      128, or the number of runs when the sweep is smaller.
+    - `chunk_size`: runs per stored chunk (a multiple of `block_size`; default about 512).
+    - `share_twin_layer`: integrate the twin layer and the regulator solvers once per
+      twin-layer configuration (μ1, μ3, DoS) in a block rather than once per run. The
+      numbers agree to the solver tolerance; off is the all-lanes layout, kept to measure
+      against.
     - `save_trajectories`: run indices whose full trajectories are also written.
     - `max_runs`: refuse specs with more runs than this unless forced.
     """
@@ -61,11 +73,12 @@ class SweepSpec:
     random_runs: int = 0
     random: dict[str, tuple[str, float, float]] = field(default_factory=dict)
     random_seed: int = 0
-    block_size: int = 128
-    chunk_size: int = 512
+    block_size: int | None = None
+    chunk_size: int | None = None
     save_trajectories: tuple[int, ...] = ()
     max_runs: int = 1_000_000
     name: str = "sweep"
+    share_twin_layer: bool = True
 
     def __post_init__(self):
         for key in self.random:
@@ -102,6 +115,11 @@ class SweepSpec:
             _check_values(key, (low, high))
         if self.random and self.random_runs < 1:
             raise ScenarioError("[random] axes need runs >= 1")
+        if self.block_size is None:
+            object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
+        if self.chunk_size is None:
+            object.__setattr__(self, "chunk_size", self.block_size * max(
+                1, round(DEFAULT_CHUNK_RUNS / self.block_size)))
         if self.block_size < 1 or self.chunk_size < 1:
             raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
         if self.chunk_size % self.block_size:
@@ -124,17 +142,21 @@ class SweepSpec:
             "scenario": _scenario_identity(self.scenario), "overrides": list(self.overrides),
             "grid": self.grid, "random_runs": self.random_runs, "random": self.random,
             "random_seed": self.random_seed, "block_size": self.block_size,
+            "share_twin_layer": self.share_twin_layer, "layout": _LAYOUT_VERSION,
         }, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def run_table(self) -> dict[str, np.ndarray]:
         """One array per axis, one entry per run, in run order.
 
-        Grid axes vary slowest in the order given, with the DoS axes outermost so that
-        consecutive runs (one block) share their DoS schedule; random draws vary
-        fastest. Axes not swept are absent; `seed` is always present.
+        The axes that change the twin layer (the DoS axes, then μ1 and μ3) vary slowest,
+        so that consecutive runs (one block) share few twin-layer configurations; the
+        other grid axes follow in the order given, and random draws vary fastest. Axes
+        not swept are absent; `seed` is always present.
         """
-        names = sorted(self.grid, key=lambda k: (k not in _DOS_AXES, list(self.grid).index(k)))
+        order = list(self.grid)
+        names = sorted(order, key=lambda k: (TWIN_LAYER_AXES.index(k) if k in TWIN_LAYER_AXES
+                                             else len(TWIN_LAYER_AXES), order.index(k)))
         combos = list(itertools.product(*(self.grid[k] for k in names))) or [()]
         draws = max(1, self.random_runs)
         table = {k: np.repeat([c[i] for c in combos], draws) for i, k in enumerate(names)}
@@ -149,6 +171,11 @@ class SweepSpec:
             table["seed"] = np.arange(n, dtype=np.float64)
         table["seed"] = table["seed"].astype(np.int64)
         return table
+
+
+#: Bumped whenever the run order or the block layout changes, so that ``--resume``
+#: refuses a directory written by an older layout.
+_LAYOUT_VERSION = 2
 
 
 def is_scenario_axis(key: str) -> bool:
@@ -222,6 +249,12 @@ def _integer(value, where: str, minimum: int = 0) -> int:
     return int(value)
 
 
+def _boolean(value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise ScenarioError(f"{where} must be true or false, got {value!r}")
+    return value
+
+
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
     """Build a :class:`SweepSpec` from the tables of a sweep TOML file.
 
@@ -260,8 +293,12 @@ def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
     return SweepSpec(
         scenario=scenario, overrides=overrides, grid=grid, random_runs=runs,
         random=random_axes, random_seed=seed,
-        block_size=_integer(engine.get("block_size", 128), "engine.block_size", 1),
-        chunk_size=_integer(engine.get("chunk_size", 512), "engine.chunk_size", 1),
+        block_size=(None if "block_size" not in engine
+                    else _integer(engine["block_size"], "engine.block_size", 1)),
+        chunk_size=(None if "chunk_size" not in engine
+                    else _integer(engine["chunk_size"], "engine.chunk_size", 1)),
+        share_twin_layer=_boolean(engine.get("share_twin_layer", True),
+                                  "engine.share_twin_layer"),
         save_trajectories=tuple(_integer(i, "engine.save_trajectories")
                                 for i in engine.get("save_trajectories", ())),
         max_runs=_integer(engine.get("max_runs", 1_000_000), "engine.max_runs", 1),
@@ -283,8 +320,7 @@ def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec
         if n < 1:
             raise ScenarioError(f"--runs must be >= 1, got {n}")
         name = text if text in BUILTIN_SCENARIOS else path.stem
-        return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}",
-                         chunk_size=max(128, min(512, -(-n // 128) * 128)))
+        return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}")
     if not path.exists():
         raise ScenarioError(f"no sweep spec or scenario named {text!r}")
     try:

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
@@ -20,15 +19,8 @@ from .._errors import ScenarioError
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
-from ._engine import (
-    STATUS_NAMES,
-    SweepContext,
-    block_inputs,
-    check_run_budget,
-    prepare,
-    run_values,
-    solve_block,
-)
+from ._context import SweepContext, check_run_budget, prepare, run_values
+from ._engine import STATUS_NAMES, BlockEngine
 from ._spec import SweepSpec, is_scenario_axis, scenario_axes
 from ._store import combine, open_store, status_counts, write_chunk
 
@@ -63,44 +55,25 @@ def scenario_for_run(ctx: SweepContext, index: int):
     return load_scenario(ctx.spec.scenario, overrides, seed=values["seed"]), overrides
 
 
-def _compile_for_devices(ctx: SweepContext, devices, sample):
-    """One executable per device, compiled up front so compile time is measured apart."""
-    sim = ctx.scenario.simulation
-    compiled, start = [], time.perf_counter()
-    args = sample + (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
-                     jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
-    for device in devices:
-        placed = jax.device_put(args, device)
-        compiled.append(solve_block.lower(*placed, max_steps=sim.max_steps).compile())
-    return compiled, time.perf_counter() - start, args[len(sample):]
-
-
-def compute_chunk(ctx: SweepContext, compiled, tail, devices, indices: np.ndarray,
+def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
                   on_block=None) -> xr.Dataset:
-    """The results of the runs `indices` (one chunk), computed in blocks over `devices`.
+    """The results of the runs `indices` (one chunk), computed in blocks over the
+    engine's devices.
 
-    Blocks go to the devices round-robin by their position in the sweep, so which
-    device runs a block never depends on how the sweep is chunked or distributed.
+    Every block is dispatched before any is collected, so the devices work at once;
+    which device runs a block depends only on its position in the sweep.
     """
-    block = ctx.spec.block_size
-    blocks = [indices[i:i + block] for i in range(0, len(indices), block)]
-    pending = []
-    for members in blocks:
-        device_index = (members[0] // block) % len(devices)
-        inputs = jax.device_put(block_inputs(ctx, members) + tail, devices[device_index])
-        pending.append((members, compiled[device_index](
-            *inputs, max_steps=ctx.scenario.simulation.max_steps)))
+    block = ctx.block_size
+    pending = [engine.dispatch(indices[i:i + block]) for i in range(0, len(indices), block)]
     parts = []
-    for members, (metrics, status, steps) in pending:
-        n = len(members)
-        metrics = {k: np.asarray(v)[..., :n].T if np.ndim(v) == 2 else np.asarray(v)[:n]
-                   for k, v in metrics.items()}
-        parts.append((members, metrics, np.asarray(status)[:n], np.full(n, int(steps))))
+    for p in pending:
+        result = engine.collect(p)
+        parts.append(result)
         if on_block is not None:
-            on_block(n)
-    merged = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
-    return _chunk_dataset(ctx, indices, merged, np.concatenate([p[2] for p in parts]),
-                          np.concatenate([p[3] for p in parts]))
+            on_block(len(result.status))
+    merged = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
+    return _chunk_dataset(ctx, indices, merged, np.concatenate([p.status for p in parts]),
+                          np.concatenate([p.num_steps for p in parts]))
 
 
 def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
@@ -175,12 +148,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
                desc=f"sweep {spec.name}", dynamic_ncols=True)
     bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
     if todo:
-        first = np.arange(todo[0] * chunk, min(todo[0] * chunk + block, n_runs))
-        compiled, compile_s, tail = _compile_for_devices(ctx, devices, block_inputs(ctx, first))
+        engine = BlockEngine(ctx, devices)
+        compile_s = engine.compile_s
         steady_start = time.perf_counter()
         for c in todo:
             indices = np.arange(c * chunk, min((c + 1) * chunk, n_runs))
-            path = write_chunk(out, c, compute_chunk(ctx, compiled, tail, devices, indices,
+            path = write_chunk(out, c, compute_chunk(ctx, engine, indices,
                                                      on_block=bar.update))
             if on_chunk is not None:
                 on_chunk(c, path)

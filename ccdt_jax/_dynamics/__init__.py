@@ -1,12 +1,18 @@
 from ._dos import under_attack as under_attack
 from ._lanes import (
+    BlockState as BlockState,
     LaneGroup as LaneGroup,
     LaneParams as LaneParams,
-    from_lanes as from_lanes,
-    lane_control as lane_control,
+    RunGroupLaneState as RunGroupLaneState,
+    RunLaneState as RunLaneState,
+    SharedLaneState as SharedLaneState,
+    from_block_state as from_block_state,
     lane_params as lane_params,
-    lane_vector_field_t as lane_vector_field_t,
-    to_lanes as to_lanes,
+    lane_vector_field as lane_vector_field,
+    per_lane_matvec as per_lane_matvec,
+    read_shared as read_shared,
+    representatives as representatives,
+    to_block_state as to_block_state,
 )
 from ._params import (
     ClosedLoopParams as ClosedLoopParams,
@@ -28,6 +34,8 @@ from ._single_layer import (
 from ._vector_field import (
     ControlSignals as ControlSignals,
     adaptive_gain_rate as adaptive_gain_rate,
+    attack_signal as attack_signal,
+    attack_waveform as attack_waveform,
     closed_loop_rates as closed_loop_rates,
     control_signals as control_signals,
     regulator_solver_rate as regulator_solver_rate,

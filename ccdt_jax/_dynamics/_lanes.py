@@ -1,14 +1,30 @@
-"""The closed loop with the batch of runs as the trailing ("lane") axis of every array.
+"""The closed loop for a block of runs, laid out in lanes, with the twin layer shared.
 
-`jax.vmap` of :func:`vector_field` puts the batch first and turns every small matrix
-product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly
-(DESIGN: about 4 runs/s for Example 2). Here the same equations are written once more
-for a whole batch: products with matrices shared by the batch (A_i, B_i, C_i, K_i,
-P_iB_i, the adjacency) are single dots whose long free axis is the batch, and products
-of two per-run quantities (Π̂_iŜ_i, Ŝ_iζ_i, ...) are broadcast-multiply-sums that
-XLA fuses into loops vectorized along the contiguous batch axis.
+**Lanes.** `jax.vmap` of :func:`vector_field` puts the batch first and turns every small
+matrix product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly.
+Here the same equations are written for a whole block with the runs as the trailing
+("lane") axis of every array: products with matrices the block shares (A_i, B_i, C_i,
+K_i, P_iB_i, the adjacency) are single dots whose long free axis is the lanes, and
+products of two per-lane quantities (Π̂_iŜ_i, Ŝ_iζ_i, ...) are broadcast-multiply-sums
+that XLA fuses into loops along the contiguous lane axis.
 
-The two formulations are tested against each other to 1e-12.
+**Shared lanes.** The twin layer never reads the cyber-physical layer. The leaders
+(EQ1), the leader-model observers Υ̂_i (EQ15) and the regulator-equation solvers Π̂_i,
+Γ̂_i (EQ48) have rates that depend only on S, R, the graph, the DoS schedule, μ1, μ3 and
+their own initial values: not on x_i, ζ_i, ρ̂_i, the actuation attack, μ2, ω, d̄ or G.
+So the block state has two lane counts:
+
+- :class:`SharedLaneState`, one *shared lane* per distinct twin-layer configuration
+  (μ1, μ3, DoS schedule) in the block: one lane in a Monte Carlo sweep;
+- :class:`RunLaneState`, one *run lane* per run: ζ_i, x_i, ρ̂_i and the effort.
+
+Run lane r reads shared lane `configuration[r]`. How it reads is static
+(:attr:`LaneParams.sharing`): a broadcast when there is one shared lane, the identity when
+every run is its own configuration (the all-lanes layout, "sharing off"), a gather
+otherwise.
+
+The lane field is tested against the single-run field to 1e-12, with one and with
+several shared lanes.
 """
 
 from __future__ import annotations
@@ -18,10 +34,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import Array, Float
+from .._custom_types import Array, Float, Int
 from ._dos import under_attack
-from ._params import ClosedLoopParams, ClosedLoopState
-from ._vector_field import _neighbour_disagreement, attack_signal
+from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroupState
+from ._vector_field import _neighbour_disagreement, adaptive_gain_rate, attack_waveform
+
+#: How run lanes read their shared lane.
+SHARING_MODES = ("broadcast", "gather", "identity")
 
 
 class LaneGroup(eqx.Module):
@@ -50,50 +69,149 @@ class LaneGroup(eqx.Module):
 
 
 class LaneParams(eqx.Module):
-    """:class:`ClosedLoopParams` for a batch: gains (B,), G (q, q, B), DoS switch times
-    (switches, B), attack (g, m, B); the plant, graph and leader model are shared."""
+    """:class:`ClosedLoopParams` for a block.
+
+    - Per shared lane (S): `mu1`, `mu3`, `dos_switch_times` (switches, S).
+    - Per run lane (B): `mu2`, `omega`, `dbar`, `G` (q, q, B), the groups' attack
+      slopes and offsets (g, m, B), and `configuration`, the shared lane each run reads.
+    - Shared by the block: the leader model, the graph, the plant matrices, the DoS
+      link masks and the containment weights.
+    - `sharing` (static): "broadcast" (S = 1), "identity" (S = B, run r reads lane r)
+      or "gather".
+    """
 
     S: Float[Array, "q q"]
     R: Float[Array, "p q"]
     adjacency: Float[Array, "N N"]
     pinning: Float[Array, "N M"]
-    mu1: Float[Array, " B"]
+    mu1: Float[Array, " S"]
+    mu3: Float[Array, " S"]
+    dos_switch_times: Float[Array, "switches S"]
     mu2: Float[Array, " B"]
-    mu3: Float[Array, " B"]
     omega: Float[Array, " B"]
     dbar: Float[Array, " B"]
     G: Float[Array, "q q B"]
-    dos_switch_times: Float[Array, "switches B"]
+    configuration: Int[Array, " B"]
     containment_weights: Float[Array, "N M"]
     groups: tuple[LaneGroup, ...]
     dos_adjacency_mask: Float[Array, "N N"]
     dos_pinning_mask: Float[Array, "N M"]
     dos_cuts_every_link: bool = eqx.field(static=True, default=True)
+    sharing: str = eqx.field(static=True, default="identity")
 
     @property
     def batch_size(self) -> int:
+        return self.mu2.shape[-1]
+
+    @property
+    def shared_lanes(self) -> int:
         return self.mu1.shape[-1]
+
+    def read_shared(self, x: Float[Array, "... S"]) -> Float[Array, "... B"]:
+        """The shared-lane array `x` as each run lane sees it (a trailing axis of 1 or B)."""
+        return read_shared(x, self.configuration, self.sharing)
+
+
+class SharedLaneState(eqx.Module):
+    """The twin layer and the regulator solvers, one lane per configuration.
+
+    - `leader_states`: x_k (EQ1), (M, q, S).
+    - `leader_model_estimate`: Υ̂_i = [Ŝ_i; R̂_i] (EQ15), (N, p+q, q, S).
+    - `regulator_solution_estimate`: per group, Ŷ_i = [Π̂_i; Γ̂_i] (EQ48), (g, n+m, q, S).
+    """
+
+    leader_states: Float[Array, "M q S"]
+    leader_model_estimate: Float[Array, "N p+q q S"]
+    regulator_solution_estimate: tuple[Float[Array, "g n+m q S"], ...]
+
+
+class RunGroupLaneState(eqx.Module):
+    """One follower group's per-run state: x_i (EQ2), ρ̂_i (EQ65), ∫‖u_i‖² dt."""
+
+    plant_state: Float[Array, "g n B"]
+    adaptive_gain: Float[Array, "g B"]
+    control_energy: Float[Array, "g B"]
+
+
+class RunLaneState(eqx.Module):
+    """The per-run state: ζ_i (equation 200) and each group's CPL state."""
+
+    state_estimate: Float[Array, "N q B"]
+    groups: tuple[RunGroupLaneState, ...]
+
+
+class BlockState(eqx.Module):
+    """A block's state: `shared` lanes (configurations) and `runs` lanes."""
+
+    shared: SharedLaneState
+    runs: RunLaneState
+
+
+def read_shared(x: Float[Array, "... S"], configuration: Int[Array, " B"],
+                sharing: str) -> Float[Array, "... B"]:
+    """Shared lanes as the run lanes read them: a broadcast (x keeps its trailing axis
+    of 1), the identity, or a gather by `configuration`."""
+    if sharing in ("broadcast", "identity"):
+        return x
+    return jnp.take(x, configuration, axis=-1)
+
+
+def sharing_mode(configuration: np.ndarray, shared_lanes: int) -> str:
+    """The static way run lanes read shared lanes, from the host-side map."""
+    configuration = np.asarray(configuration)
+    if shared_lanes == 1:
+        return "broadcast"
+    if shared_lanes == configuration.shape[0] and np.array_equal(
+            configuration, np.arange(shared_lanes)):
+        return "identity"
+    return "gather"
 
 
 def _lanes(x):
     return jnp.moveaxis(jnp.asarray(x), 0, -1)
 
 
-def lane_params(batch: ClosedLoopParams) -> LaneParams:
+def _regulator_matrix(g):
+    """M_i = [[A_i, B_i], [C_i, 0]] of EQ48, stacked over a group."""
+    zeros = jnp.zeros(g.C.shape[:2] + (g.B.shape[2],))
+    return jnp.concatenate([jnp.concatenate([g.A, g.B], axis=2),
+                            jnp.concatenate([g.C, zeros], axis=2)], axis=1)
+
+
+def representatives(configuration: np.ndarray, shared_lanes: int) -> np.ndarray:
+    """For each shared lane, the first run that reads it; a lane that no run reads (the
+    padding of a block with fewer configurations) copies lane 0's first run."""
+    configuration = np.asarray(configuration)
+    first = np.full(shared_lanes, -1)
+    for run in range(configuration.shape[0] - 1, -1, -1):
+        first[configuration[run]] = run
+    return np.where(first < 0, first[0], first)
+
+
+def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None,
+                shared_lanes: int | None = None) -> LaneParams:
     """Lane layout of params whose per-run leaves carry a leading batch axis.
 
-    `batch` is a :class:`ClosedLoopParams` whose gains (μ1, μ2, μ3, ω, d̄), G and
-    group attack leaves have a leading batch axis, and whose other leaves are shared; its
-    DoS switch times are either shared (switches,) or per run (B, switches).
-    """
-    def regulator_matrix(g):  # M_i = [[A_i, B_i], [C_i, 0]] of EQ48, stacked
-        zeros = jnp.zeros(g.C.shape[:2] + (g.B.shape[2],))
-        return jnp.concatenate([jnp.concatenate([g.A, g.B], axis=2),
-                                jnp.concatenate([g.C, zeros], axis=2)], axis=1)
+    **Arguments:**
 
+    - `batch`: a :class:`ClosedLoopParams` whose gains (μ1, μ2, μ3, ω, d̄), G and group
+      attack leaves have a leading batch axis over the runs, and whose other leaves are
+      shared; its DoS switch times are either shared (switches,) or per run
+      (B, switches).
+    - `configuration`: the shared lane of each run (host integers); runs on one lane
+      must have the same μ1, μ3 and DoS schedule. Default: every run its own lane.
+    - `shared_lanes`: the number of shared lanes (default: ``max(configuration) + 1``).
+    """
+    B = int(np.shape(batch.mu2)[0])
+    configuration = np.arange(B) if configuration is None else np.asarray(configuration)
+    S = int(configuration.max()) + 1 if shared_lanes is None else int(shared_lanes)
+    first = representatives(configuration, S)
+    switches = (batch.dos_switch_times if jnp.ndim(batch.dos_switch_times) == 2
+                else jnp.broadcast_to(batch.dos_switch_times,
+                                      (B,) + batch.dos_switch_times.shape))
     groups = tuple(
         LaneGroup(index=g.index, has_sine=g.has_sine, A=g.A, B=g.B, C=g.C,
-                  M=regulator_matrix(g), K=g.K, PB=g.PB,
+                  M=_regulator_matrix(g), K=g.K, PB=g.PB,
                   attack_slope=_lanes(g.attack_slope), attack_offset=_lanes(g.attack_offset),
                   attack_amplitude=g.attack_amplitude, attack_frequency=g.attack_frequency,
                   attack_phase=g.attack_phase, attack_knot_times=g.attack_knot_times,
@@ -103,127 +221,188 @@ def lane_params(batch: ClosedLoopParams) -> LaneParams:
     )
     return LaneParams(
         S=batch.S, R=batch.R, adjacency=batch.adjacency, pinning=batch.pinning,
-        mu1=jnp.asarray(batch.mu1), mu2=jnp.asarray(batch.mu2), mu3=jnp.asarray(batch.mu3),
-        omega=jnp.asarray(batch.omega), dbar=jnp.asarray(batch.dbar), G=_lanes(batch.G),
-        dos_switch_times=_lanes(batch.dos_switch_times)
-        if jnp.ndim(batch.dos_switch_times) == 2
-        else jnp.broadcast_to(batch.dos_switch_times[:, None],
-                              batch.dos_switch_times.shape + (batch.mu1.shape[0],)),
+        mu1=jnp.asarray(batch.mu1)[first], mu3=jnp.asarray(batch.mu3)[first],
+        dos_switch_times=_lanes(jnp.asarray(switches)[first]),
+        mu2=jnp.asarray(batch.mu2), omega=jnp.asarray(batch.omega),
+        dbar=jnp.asarray(batch.dbar), G=_lanes(batch.G),
+        configuration=jnp.asarray(configuration, dtype=jnp.int32),
         containment_weights=batch.containment_weights, groups=groups,
         dos_adjacency_mask=batch.dos_adjacency_mask, dos_pinning_mask=batch.dos_pinning_mask,
         dos_cuts_every_link=batch.dos_cuts_every_link,
+        sharing=sharing_mode(configuration, S),
     )
 
 
-def to_lanes(states: ClosedLoopState) -> ClosedLoopState:
-    """Move the leading batch axis of every state leaf to the end."""
-    return jax.tree_util.tree_map(_lanes, states)
+def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = None,
+                   shared_lanes: int | None = None) -> BlockState:
+    """A block state from single-run states stacked on a leading batch axis.
+
+    Each shared lane takes the twin-layer and solver state of its first run.
+    """
+    B = int(states.state_estimate.shape[0])
+    configuration = np.arange(B) if configuration is None else np.asarray(configuration)
+    S = int(configuration.max()) + 1 if shared_lanes is None else int(shared_lanes)
+    first = representatives(configuration, S)
+    shared = SharedLaneState(
+        leader_states=_lanes(states.leader_states[first]),
+        leader_model_estimate=_lanes(states.leader_model_estimate[first]),
+        regulator_solution_estimate=tuple(_lanes(g.regulator_solution_estimate[first])
+                                          for g in states.groups),
+    )
+    runs = RunLaneState(
+        state_estimate=_lanes(states.state_estimate),
+        groups=tuple(RunGroupLaneState(_lanes(g.plant_state), _lanes(g.adaptive_gain),
+                                       _lanes(g.control_energy)) for g in states.groups),
+    )
+    return BlockState(shared, runs)
 
 
-def from_lanes(states: ClosedLoopState) -> ClosedLoopState:
-    """Move the trailing batch axis of every state leaf to the front."""
-    return jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, -1, 0), states)
+def from_block_state(block: BlockState, params: LaneParams) -> ClosedLoopState:
+    """The single-run states of every run lane, stacked on a leading batch axis."""
+    B = params.batch_size
+
+    def per_run(x):  # (..., S) -> (B, ...)
+        x = params.read_shared(x)
+        return jnp.moveaxis(jnp.broadcast_to(x, x.shape[:-1] + (B,)), -1, 0)
+
+    def runs(x):
+        return jnp.moveaxis(x, -1, 0)
+
+    groups = tuple(
+        FollowerGroupState(plant_state=runs(g.plant_state),
+                           regulator_solution_estimate=per_run(Y),
+                           adaptive_gain=runs(g.adaptive_gain),
+                           control_energy=runs(g.control_energy))
+        for g, Y in zip(block.runs.groups, block.shared.regulator_solution_estimate))
+    return ClosedLoopState(leader_states=per_run(block.shared.leader_states),
+                           leader_model_estimate=per_run(block.shared.leader_model_estimate),
+                           state_estimate=runs(block.runs.state_estimate), groups=groups)
 
 
 def _shared_matmul(M, X):
-    """Σ_j M[g, i, j] X[g, j, ..., B]: one dot per group, the batch as its long axis."""
+    """Σ_j M[g, i, j] X[g, j, ..., L]: one dot per group, the lanes as its long axis."""
     return jnp.einsum("gij,gj...->gi...", M, X)
 
 
-# Products of two per-run quantities are unrolled over their (small, static) contracted
-# axis: XLA's CPU backend fuses the chain of multiply-adds into one loop along the batch,
-# about 8x faster than a reduction over a middle axis or a batched dot_general.
+# Products of two per-lane quantities are unrolled over their (small, static) contracted
+# axis: XLA's CPU backend fuses the chain of multiply-adds into one loop along the lanes,
+# about 8x faster than a reduction over a middle axis or a batched dot_general. The
+# factors may have a trailing lane axis of 1 (a broadcast shared lane) or of B.
 
 
-def _per_run_matmul(X, Y):
-    """Σ_k X[g, i, k, B] Y[g, k, l, B]."""
+def per_lane_matmul(X, Y):
+    """Σ_k X[g, i, k, L] Y[g, k, l, L]."""
     return sum(X[:, :, k, None, :] * Y[:, None, k, :, :] for k in range(X.shape[2]))
 
 
-def _per_run_matmul_transposed(X, Y):
-    """Σ_k X[g, i, k, B] Y[g, l, k, B], i.e. X Yᵀ per run."""
+def per_lane_matmul_transposed(X, Y):
+    """Σ_k X[g, i, k, L] Y[g, l, k, L], i.e. X Yᵀ per lane."""
     return sum(X[:, :, k, None, :] * Y[:, None, :, k, :] for k in range(X.shape[2]))
 
 
-def _per_run_matvec(X, v):
-    """Σ_k X[g, i, k, B] v[g, k, B]."""
+def per_lane_matvec(X, v):
+    """Σ_k X[g, i, k, L] v[g, k, L]."""
     return sum(X[:, :, k, :] * v[:, None, k, :] for k in range(X.shape[2]))
 
 
+def lane_attack(t, group: LaneGroup) -> Float[Array, "g m B"]:
+    """χ_i(t) of EQ9 for every run: a per-run ramp plus the block's shared waveform."""
+    value = group.attack_slope * t + group.attack_offset
+    waveform = attack_waveform(t, group)
+    return value if waveform is None else value + waveform[..., None]
+
+
 def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):
-    """ε_i, B_iᵀP_iε_i, χ̂_i, u_i and χ_i for a group, batch last (EQ58–EQ65)."""
+    """ε_i, ‖B_iᵀP_iε_i‖, χ̂_i, u_i and χ_i of a group for every run (EQ58–EQ65).
+
+    `Y` is the group's [Π̂_i; Γ̂_i] as the run lanes read it (lane axis 1 or B).
+    """
     n = group.state_size
     Pi, Gamma = Y[:, :n], Y[:, n:]
-    eps = x - _per_run_matvec(Pi, zeta)
+    eps = x - per_lane_matvec(Pi, zeta)
     s_vec = jnp.einsum("gnm,gnb->gmb", group.PB, eps)
     s_norm = jnp.sqrt(jnp.sum(s_vec**2, axis=1))
     chi_hat = s_vec * (rho / (s_norm + omega[None, :]))[:, None, :]
-    u = _per_run_matvec(Gamma, zeta) + jnp.einsum("gmn,gnb->gmb", group.K, eps) - chi_hat
-    attack = attack_signal(t, group)
-    return eps, s_norm, chi_hat, u, attack
+    u = per_lane_matvec(Gamma, zeta) + jnp.einsum("gmn,gnb->gmb", group.K, eps) - chi_hat
+    return eps, s_norm, chi_hat, u, lane_attack(t, group)
 
 
-def lane_vector_field_t(t, state: ClosedLoopState, params: LaneParams) -> ClosedLoopState:
-    """:func:`vector_field` for a batch of runs in lane layout (batch on the last axis),
-    with one time per run, t of shape (B,)."""
+def _coupling(params: LaneParams, link, values, pinned_of):
+    """Σ_j d_ij(t)(v_j − v_i) + Σ_k d_ik(t)(v_k − v_i) with `link` (1 − DoS) per lane.
+
+    The couplings are linear in the link weights: the links DoS cuts are scaled by the
+    per-lane link state, the others (with `dos.edges`) are always up.
+    """
+    def part(A, P):
+        return _neighbour_disagreement(A, P, values, pinned_of(P))
+
+    lanes = (1,) * (values.ndim - 1) + (-1,)
+    if params.dos_cuts_every_link:
+        return link.reshape(lanes) * part(params.adjacency, params.pinning)
+    cut_A = params.adjacency * params.dos_adjacency_mask
+    cut_P = params.pinning * params.dos_pinning_mask
+    return (link.reshape(lanes) * part(cut_A, cut_P)
+            + part(params.adjacency - cut_A, params.pinning - cut_P))
+
+
+def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneState:
+    """d/dt of the shared lanes: leaders (EQ1), observers (EQ15), solvers (EQ48)."""
     q = params.S.shape[0]
-    link = 1.0 - jax.vmap(under_attack, in_axes=(0, 1))(t, params.dos_switch_times)
-    adjacency = params.adjacency
-    pinning = params.pinning
+    link = 1.0 - jax.vmap(under_attack, in_axes=(None, 1))(t, params.dos_switch_times)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
-
-    xk = state.leader_states  # (M, q, B)
-    d_leaders = jnp.einsum("ab,kbB->kaB", params.S, xk)
-
-    # The couplings are linear in the link weights: the links DoS cuts are scaled by
-    # the per-run link state, the others (with `dos.edges`) are always up.
-    def coupling_of(values, pinned_of):
-        def part(A, P):
-            return _neighbour_disagreement(A, P, values, pinned_of(P))
-
-        lanes = (1,) * (values.ndim - 1) + (-1,)
-        if params.dos_cuts_every_link:
-            return link.reshape(lanes) * part(adjacency, pinning)
-        cut_A, cut_P = adjacency * params.dos_adjacency_mask, pinning * params.dos_pinning_mask
-        return link.reshape(lanes) * part(cut_A, cut_P) + part(adjacency - cut_A,
-                                                               pinning - cut_P)
-
-    U = state.leader_model_estimate  # (N, p+q, q, B)
-    dU = params.mu1[None, None, None, :] * coupling_of(
-        U, lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
+    d_leaders = jnp.einsum("ab,kbL->kaL", params.S, shared.leader_states)
+    U = shared.leader_model_estimate  # (N, p+q, q, S)
+    dU = params.mu1[None, None, None, :] * _coupling(
+        params, link, U,
+        lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
     S_hat, R_hat = U[:, :q], U[:, q:]
-
-    zeta = state.state_estimate  # (N, q, B)
-    coupling = coupling_of(zeta, lambda P: jnp.einsum("ik,kaB->iaB", P, xk))
-    G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
-    d_zeta = _per_run_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
-
-    d_groups = []
-    for group, gs in zip(params.groups, state.groups):
+    d_Y = []
+    for group, Y in zip(params.groups, shared.regulator_solution_estimate):
         members = np.asarray(group.index)
         n = group.state_size
-        Sh, Rh, z = S_hat[members], R_hat[members], zeta[members]
-        Y = gs.regulator_solution_estimate  # (g, n+m, q, B)
-        eps, s_norm, chi_hat, u, attack = lane_control(
-            t, group, gs.plant_state, Y, gs.adaptive_gain, z, params.omega)
-        d_x = _shared_matmul(group.A, gs.plant_state) + _shared_matmul(group.B, u + attack)
+        Sh, Rh = S_hat[members], R_hat[members]
         # EQ48 as two shared products with M_i: E = M_iŶ − [Π̂Ŝ; R̂] and
         # Ŷ' = −μ3(M_iᵀE − [E1Ŝᵀ; 0]) (see regulator_solver_rate for the derivation).
-        Pi = Y[:, :n]
-        E = _shared_matmul(group.M, Y) - jnp.concatenate([_per_run_matmul(Pi, Sh), Rh], axis=1)
-        correction = _per_run_matmul_transposed(E[:, :n], Sh)
+        E = _shared_matmul(group.M, Y) - jnp.concatenate(
+            [per_lane_matmul(Y[:, :n], Sh), Rh], axis=1)
+        correction = per_lane_matmul_transposed(E[:, :n], Sh)
         zeros = jnp.zeros((correction.shape[0], Y.shape[1] - n) + correction.shape[2:])
-        d_Y = -params.mu3[None, None, None, :] * (
+        d_Y.append(-params.mu3[None, None, None, :] * (
             _shared_matmul(jnp.swapaxes(group.M, 1, 2), E)
-            - jnp.concatenate([correction, zeros], axis=1))
-        dbar = params.dbar[None, :]
-        ratio = jnp.where(dbar > 0, s_norm / jnp.where(dbar > 0, dbar, 1.0), 1.0)
-        d_rho = s_norm + 2.0 * params.omega[None, :] * jnp.minimum(1.0, ratio)
-        d_groups.append(type(gs)(
+            - jnp.concatenate([correction, zeros], axis=1)))
+    return SharedLaneState(d_leaders, dU, tuple(d_Y)), link
+
+
+def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneState:
+    """d/dt of the run lanes: estimators (equation 200), controllers (EQ58–EQ65), plants."""
+    q = params.S.shape[0]
+    read = params.read_shared
+    shared = state.shared
+    S_hat = read(shared.leader_model_estimate[:, :q])  # (N, q, q, 1 or B)
+    link = read(shared_link)
+    zeta = state.runs.state_estimate  # (N, q, B)
+    coupling = _coupling(params, link, zeta, lambda P: read(
+        jnp.einsum("ik,kaL->iaL", P, shared.leader_states)))
+    G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
+    d_zeta = per_lane_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
+    d_groups = []
+    for group, gs, Y in zip(params.groups, state.runs.groups,
+                            shared.regulator_solution_estimate):
+        members = np.asarray(group.index)
+        eps, s_norm, chi_hat, u, attack = lane_control(
+            t, group, gs.plant_state, read(Y), gs.adaptive_gain, zeta[members], params.omega)
+        d_x = _shared_matmul(group.A, gs.plant_state) + _shared_matmul(group.B, u + attack)
+        d_groups.append(RunGroupLaneState(
             plant_state=d_x,
-            regulator_solution_estimate=d_Y,
-            adaptive_gain=d_rho,
+            adaptive_gain=adaptive_gain_rate(s_norm, params.omega[None, :],
+                                             params.dbar[None, :]),
             control_energy=jnp.sum(u**2, axis=1),
         ))
-    return ClosedLoopState(leader_states=d_leaders, leader_model_estimate=dU,
-                           state_estimate=d_zeta, groups=tuple(d_groups))
+    return RunLaneState(d_zeta, tuple(d_groups))
+
+
+def lane_vector_field(t, state: BlockState, params: LaneParams) -> BlockState:
+    """:func:`vector_field` for a block of runs: the shared lanes once per configuration,
+    the run lanes once per run; t is the block's (scalar) time."""
+    d_shared, link = shared_rates(t, state.shared, params)
+    return BlockState(d_shared, run_rates(t, state, params, link))

@@ -52,27 +52,28 @@ def regulator_solver_rate(
     return jnp.concatenate([dPi, dGamma], axis=1)
 
 
-def attack_signal(t, group) -> Float[Array, "g m ..."]:
-    """χ_i(t) of every member (EQ9): ramp, plus sinusoid and knots where present.
-
-    `t` is a scalar (single run) or of shape (B,) (the lane layout, batch last); the
-    sinusoid and the knots are shared by a batch, the ramp may be per run.
-    """
-    t = jnp.asarray(t)
-    extra = (None,) * t.ndim
-    tt = t[(None, None) + (slice(None),) * t.ndim]
-    value = group.attack_slope * tt + group.attack_offset
+def attack_waveform(t, group) -> Float[Array, "g m"] | None:
+    """The part of χ_i(t) (EQ9) that a batch shares: the sinusoid and the piecewise-linear
+    knots, where any member has them (None when no member does)."""
+    value = None
     if group.has_sine:
-        value = value + group.attack_amplitude[(...,) + extra] * jnp.sin(
-            2 * jnp.pi * group.attack_frequency[(...,) + extra] * tt
-            + group.attack_phase[(...,) + extra])
+        value = group.attack_amplitude * jnp.sin(
+            2 * jnp.pi * group.attack_frequency * t + group.attack_phase)
     if group.attack_knot_times.shape[1]:
-        def member(times, values):  # (K,), (K, m) -> (m, ...)
+        def member(times, values):  # (K,), (K, m) -> (m,)
             return jnp.stack([jnp.interp(t, times, values[:, j])
                               for j in range(values.shape[1])])
 
-        value = value + jax.vmap(member)(group.attack_knot_times, group.attack_knot_values)
+        knots = jax.vmap(member)(group.attack_knot_times, group.attack_knot_values)
+        value = knots if value is None else value + knots
     return value
+
+
+def attack_signal(t: Scalar, group: FollowerGroup) -> Float[Array, "g m"]:
+    """χ_i(t) of every member (EQ9): the ramp, plus the sinusoid and knots where present."""
+    value = group.attack_slope * t + group.attack_offset
+    waveform = attack_waveform(t, group)
+    return value if waveform is None else value + waveform
 
 
 class ControlSignals(eqx.Module):

@@ -1,0 +1,128 @@
+"""A block's inputs, built on the host: its lane params, initial state, masks and jumps.
+
+A block is `block_size` consecutive runs. Its runs that share a twin-layer configuration
+(μ1, μ3, DoS schedule) share one shared lane (:mod:`ccdt_jax._dynamics._lanes`); every
+block of a sweep has `ctx.shared_lanes` of them, so one compiled program serves all.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._custom_types import Array, Bool, Float
+from .._dynamics import (
+    BlockState,
+    LaneParams,
+    build_initial_state,
+    lane_params,
+    representatives,
+    to_block_state,
+)
+from ._context import SweepContext, run_values, theorem_G, too_stiff
+
+
+class BlockInputs(eqx.Module):
+    """Everything one block's solve reads.
+
+    - `params`, `y0`: the block's :class:`LaneParams` and initial :class:`BlockState`.
+    - `run_active` (B,): runs to integrate; the others (flagged up front, or not part of
+      this solve) are frozen at their initial state.
+    - `shared_active` (S,): shared lanes that an active run reads.
+    - `jump_ts`: the union of the block's DoS switch times, padded past t_final.
+    """
+
+    params: LaneParams
+    y0: BlockState
+    run_active: Bool[Array, " B"]
+    shared_active: Bool[Array, " S"]
+    jump_ts: Float[Array, " jumps"]
+
+    def only(self, runs: np.ndarray) -> BlockInputs:
+        """The same block with only the lanes in `runs` active."""
+        keep = np.zeros(self.run_active.shape[0], dtype=bool)
+        keep[runs] = True
+        run_active = np.asarray(self.run_active) & keep
+        return eqx.tree_at(lambda b: (b.run_active, b.shared_active), self,
+                           (jnp.asarray(run_active),
+                            jnp.asarray(shared_readers(self.params, run_active))))
+
+
+def shared_readers(params: LaneParams, run_active: np.ndarray) -> np.ndarray:
+    """Shared lanes that at least one active run reads."""
+    read = np.zeros(params.shared_lanes, dtype=bool)
+    read[np.asarray(params.configuration)[np.asarray(run_active)]] = True
+    return read
+
+
+def block_layout(ctx: SweepContext, padded: np.ndarray) -> np.ndarray:
+    """The shared lane of each run of a (padded) block: its configurations numbered in
+    order of first appearance; every run its own lane when sharing is off."""
+    if not ctx.spec.share_twin_layer:
+        return np.arange(padded.shape[0])
+    _, first, local = np.unique(ctx.configuration[padded], return_index=True,
+                                return_inverse=True)
+    order = np.argsort(np.argsort(first))
+    return order[local.reshape(-1)]
+
+
+def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, np.ndarray]:
+    """The :class:`BlockInputs` of the runs `indices`, and which of them are flagged
+    `too_stiff` (not integrated).
+
+    A short last block is padded with copies of its first run: a copy leaves the block's
+    largest per-run error, and so its steps, unchanged.
+    """
+    size = ctx.block_size
+    indices = np.asarray(indices)
+    padded = np.concatenate([indices, np.full(size - len(indices), indices[0])])
+    rows = [run_values(ctx, int(i)) for i in padded]
+    t_final = ctx.scenario.simulation.t_final
+    base = ctx.params
+    G_cache: dict[float, np.ndarray] = {}
+    Gs = []
+    for r in rows:
+        if r["mu2"] not in G_cache:
+            G_cache[r["mu2"]] = theorem_G(ctx, r["mu2"])
+        Gs.append(G_cache[r["mu2"]])
+    configuration = block_layout(ctx, padded)
+    shared = ctx.shared_lanes
+    first = representatives(configuration, shared)
+    schedules = [rows[k]["dos"].switch_times(t_final) for k in first]
+    switches = np.stack([np.concatenate([s, np.full(ctx.jump_count - s.shape[0], np.inf)])
+                         for s in schedules])
+    union = np.unique(switches[np.isfinite(switches)])
+    jump_ts = np.concatenate([union, t_final + 1.0 + np.arange(ctx.jump_count - union.size)])
+
+    def per_run(name):
+        return jnp.asarray(np.array([r[name] for r in rows]))
+
+    scales = np.array([r["attack_scale"] for r in rows])
+    run_switches = switches[configuration]
+    batch = eqx.tree_at(
+        lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
+        base,
+        (per_run("mu1"), per_run("mu2"), per_run("mu3"), per_run("omega"), per_run("dbar"),
+         jnp.asarray(np.stack(Gs)), jnp.asarray(run_switches)),
+    )
+    batch = eqx.tree_at(
+        lambda p: tuple(g.attack_slope for g in p.groups), batch,
+        tuple(jnp.asarray(scales[:, None, None] * np.asarray(g.attack_slope)[None])
+              for g in base.groups),
+    )
+    batch = eqx.tree_at(
+        lambda p: tuple(g.attack_offset for g in p.groups), batch,
+        tuple(jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)
+              for g in base.groups),
+    )
+    params = lane_params(batch, configuration, shared)
+    states = [build_initial_state(ctx.scenario, base, r["seed"]) for r in rows]
+    y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
+                        configuration, shared)
+    stiff = np.array([too_stiff(ctx, r) for r in rows])
+    run_active = ~stiff
+    inputs = BlockInputs(params, y0, jnp.asarray(run_active),
+                         jnp.asarray(shared_readers(params, run_active)), jnp.asarray(jump_ts))
+    return inputs, stiff[: len(indices)]

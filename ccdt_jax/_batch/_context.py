@@ -1,0 +1,181 @@
+"""A sweep's host-side set-up: the scenario, its design, the run table and its layout.
+
+Everything here is numpy/scipy and runs once per sweep (and once per Dask worker), before
+any block is integrated. It also fixes what blocks look like: which runs share a
+twin-layer configuration (:func:`twin_layer_configurations`) and how many shared lanes
+a block needs, so that every block of a sweep runs the same compiled program.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._design import Design, estimator_riccati, synthesize
+from .._dynamics import ClosedLoopParams, build_params
+from .._errors import ScenarioError
+from .._scenario import DoSSchedule, PeriodicDoS, Scenario
+from ._spec import DOS_AXES, TWIN_LAYER_AXES, SweepSpec
+
+#: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
+#: fastest linear rate is λ needs at least λ·T/3.5 steps over a horizon T.
+_STABILITY_INTERVAL = 3.5
+#: A run is flagged `too_stiff` (not integrated) only when that bound exceeds max_steps
+#: by this factor; closer calls are integrated, and a block they stall is split.
+_TOO_STIFF_MARGIN = 10.0
+
+
+@dataclass
+class SweepContext:
+    """Host-side set-up shared by every block of a sweep.
+
+    - `table`: one array per swept axis, one entry per run (see `SweepSpec.run_table`).
+    - `configuration`: per run, the index of its twin-layer configuration (μ1, μ3, DoS).
+    - `shared_lanes`: the shared lanes of every block (the most configurations any block
+      holds; the block size when sharing is off).
+    - `jump_count`: the length of every block's padded list of DoS switch times.
+    - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for :func:`stiffness_estimate`.
+    """
+
+    spec: SweepSpec
+    scenario: Scenario
+    design: Design
+    params: ClosedLoopParams
+    table: dict[str, np.ndarray]
+    ts: np.ndarray
+    jump_count: int
+    configuration: np.ndarray
+    shared_lanes: int
+    rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.table["seed"].shape[0])
+
+    @property
+    def block_size(self) -> int:
+        return self.spec.block_size
+
+
+def schedule_of(scenario: Scenario, row: dict) -> DoSSchedule:
+    """The DoS schedule of a run whose swept values are `row`."""
+    base = scenario.dos
+    if not any(k in row for k in DOS_AXES):
+        return base
+    p = base.periodic or PeriodicDoS(0.0, 1.0, 0.0)
+    return DoSSchedule(
+        PeriodicDoS(row.get("dos_start", p.start), row.get("dos_period", p.period),
+                    row.get("dos_duration", p.duration)),
+        base.intervals,
+    )
+
+
+def check_run_budget(spec: SweepSpec, *, force: bool = False) -> None:
+    """A sweep larger than `engine.max_runs` is an error unless forced (``--yes``)."""
+    if spec.n_runs > spec.max_runs and not force:
+        raise ScenarioError(
+            f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "
+            "pass --yes to run it anyway"
+        )
+
+
+def twin_layer_configurations(table: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
+    """Per run, an index of its twin-layer configuration: runs with equal μ1, μ3 and DoS
+    axes share one (numbered in order of first appearance)."""
+    n = table["seed"].shape[0]
+    g = scenario.gains
+    defaults = {"mu1": g.mu1, "mu3": g.mu3}
+    columns = [np.asarray(table[k], dtype=float) if k in table
+               else np.full(n, defaults.get(k, 0.0)) for k in TWIN_LAYER_AXES]
+    keys = np.stack(columns, axis=1)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(np.argsort(first))  # renumber in order of first appearance
+    return order[inverse.reshape(-1)]
+
+
+def shared_lanes_per_block(configuration: np.ndarray, block: int) -> int:
+    """The most distinct configurations in any block of `block` consecutive runs."""
+    n = configuration.shape[0]
+    return max(np.unique(configuration[lo:lo + block]).shape[0] for lo in range(0, n, block))
+
+
+def prepare(spec: SweepSpec, *, force: bool = False) -> SweepContext:
+    """Validate the spec against its scenario and synthesize the base design.
+
+    Every DoS schedule the sweep will use is built here, so a bad one (a duration not
+    shorter than its period, say) is an error before any compute starts.
+    """
+    check_run_budget(spec, force=force)
+    scenario = spec.load_scenario()
+    design = synthesize(scenario)
+    table = spec.run_table()
+    t_final = scenario.simulation.t_final
+    dos_keys = [k for k in DOS_AXES if k in table]
+    configuration = twin_layer_configurations(table, scenario)
+    first_runs = np.unique(configuration, return_index=True)[1]
+    by_row: dict[tuple, np.ndarray] = {}
+    switches = []  # per configuration
+    for run in first_runs:
+        row = {k: float(table[k][run]) for k in dos_keys}
+        key = tuple(row.values())
+        if key not in by_row:
+            try:
+                by_row[key] = schedule_of(scenario, row).switch_times(t_final)
+            except ScenarioError as exc:
+                raise ScenarioError(f"sweep DoS axes {row}: {exc}") from None
+        switches.append(by_row[key])
+    block = spec.block_size
+    shared = shared_lanes_per_block(configuration, block) if spec.share_twin_layer else block
+    # A block's solve declares the union of its configurations' switch times.
+    jump_count = max(
+        np.unique(np.concatenate([switches[c] for c in np.unique(configuration[lo:lo + block])]
+                                 )).shape[0]
+        for lo in range(0, len(configuration), block))
+    jump_count = max(1, jump_count)
+    psi = float(np.linalg.norm(design.psi_bar, 2))
+    phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in design.followers)
+    rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
+    return SweepContext(spec, scenario, design, build_params(scenario, design), table,
+                        scenario.simulation.output_times, jump_count, configuration, shared,
+                        rate_factors)
+
+
+def theorem_G(ctx: SweepContext, mu2: float) -> np.ndarray:
+    """G at μ2: Theorem 2's G = μ2 λ_max(Ω⁻¹Θ) P̄2(μ2), or the scenario's override."""
+    d, g = ctx.design, ctx.scenario.gains
+    if d.G_source == "override":
+        return d.G
+    return mu2 * d.lambda_max_omega_inv_theta * estimator_riccati(
+        ctx.scenario.leaders.S, mu2, g.alpha1_tilde)
+
+
+def run_values(ctx: SweepContext, index: int) -> dict:
+    """The swept values of one run, with the scenario's values for the other axes."""
+    g = ctx.scenario.gains
+    row = {k: float(v[index]) for k, v in ctx.table.items() if k != "seed"}
+    values = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
+              "attack_scale": 1.0}
+    values.update(row)
+    values["seed"] = int(ctx.table["seed"][index])
+    scale = values["attack_scale"]
+    values["dbar"] = g.dbar if g.dbar is not None else ctx.design.dbar * scale
+    values["dos"] = schedule_of(ctx.scenario, row)
+    values["configuration"] = int(ctx.configuration[index])
+    return values
+
+
+def stiffness_estimate(ctx: SweepContext, row: dict) -> float:
+    """An estimate of the fastest rate of a run's linear parts, from its gains:
+    μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in :func:`prepare`)."""
+    psi, phi, psi_g = ctx.rate_factors
+    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi_g)
+
+
+def too_stiff(ctx: SweepContext, row: dict) -> bool:
+    """True when an explicit solver could not follow the run's fastest rate within
+    `max_steps` steps, by far: λ·T/3.5 > 10·max_steps (the run is flagged, not
+    integrated)."""
+    sim = ctx.scenario.simulation
+    steps_needed = stiffness_estimate(ctx, row) * sim.t_final / _STABILITY_INTERVAL
+    return not steps_needed <= _TOO_STIFF_MARGIN * sim.max_steps
