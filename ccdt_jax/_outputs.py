@@ -12,7 +12,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Float, Scalar
-from ._dynamics import ClosedLoopParams, ClosedLoopState, control_signals, under_attack
+from ._dynamics import (
+    BlockState,
+    ClosedLoopParams,
+    ClosedLoopState,
+    LaneParams,
+    control_signals,
+    per_lane_matvec,
+    under_attack,
+)
 
 
 class Observation(eqx.Module):
@@ -100,3 +108,43 @@ def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Obse
 def observe_trajectory(ts, states: ClosedLoopState, params: ClosedLoopParams) -> Observation:
     """:func:`observe` at every saved time (the leading axis of `states`)."""
     return jax.vmap(observe, in_axes=(0, 0, None))(ts, states, params)
+
+
+class LaneObservation(eqx.Module):
+    """What a block's metrics need, for every run lane at one time.
+
+    - `containment_error_squared`: ‖e_i‖² of EQ13 (N, B).
+    - `tracking_error_norm`: ‖ε_i‖ of EQ58 (N, B).
+    - `leader_model_error_norm`: ‖Υ̂ − Υ‖ over all followers, per shared lane (S,).
+    - `control_energy`: ∫₀ᵗ‖u_i‖² dt (N, B).
+    """
+
+    containment_error_squared: Float[Array, "N B"]
+    tracking_error_norm: Float[Array, "N B"]
+    leader_model_error_norm: Float[Array, " S"]
+    control_energy: Float[Array, "N B"]
+
+
+def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
+    """The :class:`LaneObservation` of a block state (the lane form of :func:`observe`)."""
+    N, B = params.adjacency.shape[0], params.batch_size
+    read = params.read_shared
+    shared, runs = state.shared, state.runs
+    leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)
+    target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_output))
+    upsilon = jnp.concatenate([params.S, params.R], axis=0)
+    upsilon_error = shared.leader_model_estimate - upsilon[None, :, :, None]
+    e_squared, eps_norm, energy = jnp.zeros((N, B)), jnp.zeros((N, B)), jnp.zeros((N, B))
+    for group, gs, Y in zip(params.groups, runs.groups, shared.regulator_solution_estimate):
+        idx, n = np.asarray(group.index), group.state_size
+        output = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state)
+        e_squared = e_squared.at[idx].set(jnp.sum((output - target[idx]) ** 2, axis=1))
+        eps = gs.plant_state - per_lane_matvec(read(Y)[:, :n], runs.state_estimate[idx])
+        eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
+        energy = energy.at[idx].set(gs.control_energy)
+    return LaneObservation(
+        containment_error_squared=e_squared,
+        tracking_error_norm=eps_norm,
+        leader_model_error_norm=jnp.sqrt(jnp.sum(upsilon_error**2, axis=(0, 1, 2))),
+        control_energy=energy,
+    )

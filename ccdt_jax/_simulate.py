@@ -1,13 +1,30 @@
-"""One solve of the closed loop; the only place diffrax is configured."""
+"""Solves of the closed loop: one run, or one block of runs; diffrax is configured here.
+
+- :func:`solve`: one run of the single-run vector field (``ccdt run``, held-out checks).
+- :func:`solve_lanes`: one block in lane layout with one shared adaptive step, whose
+  error norm is :class:`BlockNorm` (the sweep engine and the tuner).
+
+Both use Tsit5 with a PID controller clipped at the DoS switch times.
+"""
 
 from __future__ import annotations
 
+import math
+
 import diffrax
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
-from ._custom_types import Array, Float, ScalarLike
-from ._dynamics import ClosedLoopParams, ClosedLoopState, vector_field
+from ._custom_types import Array, Float, Int, ScalarLike
+from ._dynamics import (
+    BlockState,
+    ClosedLoopParams,
+    ClosedLoopState,
+    LaneParams,
+    read_shared,
+    vector_field,
+)
 
 
 def step_size_controller(params, rtol: ScalarLike, atol: ScalarLike):
@@ -66,5 +83,74 @@ def solve(
         stepsize_controller=step_size_controller(params, rtol, atol),
         max_steps=max_steps,
         throw=False,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
+    )
+
+
+def _per_lane_sq(tree):
+    return sum(jnp.sum(jnp.reshape(x, (-1, x.shape[-1])) ** 2, axis=0)
+               for x in jax.tree_util.tree_leaves(tree))
+
+
+def _lane_count(tree) -> int:
+    return sum(math.prod(x.shape[:-1]) for x in jax.tree_util.tree_leaves(tree))
+
+
+class BlockNorm(eqx.Module):
+    """A block's error norm: the largest per-run RMS norm, each run's taken over its own
+    run lanes and its configuration's shared lane. So a block with shared lanes steps
+    exactly as the all-lanes layout would, and every run meets the tolerance."""
+
+    configuration: Int[Array, " B"]
+    sharing: str = eqx.field(static=True)
+
+    def per_run(self, error: BlockState) -> Float[Array, " B"]:
+        size = _lane_count(error.shared) + _lane_count(error.runs)
+        squares = (read_shared(_per_lane_sq(error.shared), self.configuration, self.sharing)
+                   + _per_lane_sq(error.runs))
+        return jnp.sqrt(squares / size)
+
+    def __call__(self, error: BlockState):
+        per_run = self.per_run(error)
+        # A run that just overflowed is frozen at the next evaluation; it must not
+        # reject the step of the others.
+        return jnp.max(jnp.where(jnp.isfinite(per_run), per_run, 0.0))
+
+
+def solve_lanes(
+    field,
+    y0: BlockState,
+    args,
+    params: LaneParams,
+    saveat: diffrax.SaveAt,
+    *,
+    t0: ScalarLike,
+    t1: ScalarLike,
+    rtol: ScalarLike,
+    atol: ScalarLike,
+    jump_ts: Float[Array, " jumps"] | None,
+    max_steps: int,
+    checkpoints: int | None = None,
+    solver: diffrax.AbstractSolver = diffrax.Tsit5(),
+) -> diffrax.Solution:
+    """Integrate a block of runs in lane layout from t0 to t1 with one adaptive step.
+
+    **Arguments:**
+
+    - `field`: the block's vector field `field(t, y, args)`.
+    - `y0`: the block's :class:`BlockState`; `params`: its :class:`LaneParams` (for the
+      error norm); `args`: what `field` reads.
+    - `saveat`: what to save; `rtol`, `atol`: the tolerances of the per-run norm.
+    - `jump_ts`: the DoS switch times of the block (None when there are none).
+    - `max_steps`, `checkpoints`, `solver`: as in :func:`solve` (static).
+
+    **Returns:** a `diffrax.Solution`; it never throws: read `sol.result`.
+    """
+    norm = BlockNorm(params.configuration, params.sharing)
+    controller = diffrax.ClipStepSizeController(
+        diffrax.PIDController(rtol=rtol, atol=atol, norm=norm), jump_ts=jump_ts)
+    return diffrax.diffeqsolve(
+        diffrax.ODETerm(field), solver, t0=t0, t1=t1, dt0=None, y0=y0, args=args,
+        saveat=saveat, stepsize_controller=controller, max_steps=max_steps, throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
     )

@@ -12,6 +12,7 @@ import scipy.linalg
 
 import ccdt_jax as cj
 from ccdt_jax._cli import main
+from ccdt_jax._dynamics import to_block_state
 from ccdt_jax._errors import ScenarioError
 from ccdt_jax._tune import (
     Objective,
@@ -24,7 +25,7 @@ from ccdt_jax._tune import (
     run_losses,
     run_terms,
 )
-from ccdt_jax._tune._loss import gains_of, with_attack_slopes
+from ccdt_jax._tune._loss import gains_of, training_lanes
 
 
 def test_newton_kleinman_care_matches_scipy():
@@ -65,15 +66,14 @@ def test_gradient_matches_central_differences_on_example2():
     spec = TuneSpec(scenario="example2", batch_size=1, rtol=1e-10, atol=1e-10,
                     max_steps=200_000)
     problem = build_problem(spec)
-    y0 = jax.tree_util.tree_map(lambda a: a[0], problem.y0)
-    slopes = tuple(s[0] for s in problem.slopes)
-    objective = Objective(jnp.asarray(0.03), jnp.asarray(7000.0), jnp.asarray(0.5),
+    y0 = to_block_state(problem.y0, np.zeros(1, dtype=int))  # a block of one run
+    objective = Objective(jnp.asarray([0.03]), jnp.asarray([7000.0]), jnp.asarray(0.5),
                           jnp.asarray(0.05), jnp.asarray(100.0))
 
     def loss(log_mu):
         variables = eqx.tree_at(lambda v: v.log_mu, problem.variables, log_mu)
-        params = with_attack_slopes(apply_variables(variables, problem.setup), slopes)
-        return run_losses(run_terms(params, y0, problem.setup), objective)
+        params = training_lanes(apply_variables(variables, problem.setup), problem.slopes)
+        return run_losses(run_terms(params, y0, problem.setup), objective)[0]
 
     x = problem.variables.log_mu
     grad = np.asarray(jax.jit(jax.grad(loss))(x))
@@ -86,9 +86,11 @@ def test_gradient_matches_central_differences_on_example2():
 
 def test_gradient_split_over_two_devices_equals_one_device():
     assert len(jax.local_devices()) >= 2
-    spec = TuneSpec(scenario="example1", batch_size=2, overrides=("t_final=3",))
+    # Three runs in blocks of two: a full block and a padded one, on one device or two.
+    spec = TuneSpec(scenario="example1", batch_size=3, overrides=("t_final=3",))
     problem = build_problem(spec)
     terms = ShardedBatch(problem, problem.devices[:1]).terms(problem.variables)
+    assert terms.soft_bound.shape == (3,)
     objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
                           jnp.asarray(0.5), jnp.asarray(0.05), jnp.asarray(100.0))
     results = [ShardedBatch(problem, devices).value_and_grad(problem.variables, objective)

@@ -19,7 +19,6 @@ still reaches `max_steps`, the runs that force its steps are found, flagged
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -29,9 +28,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import Array, Int
-from .._dynamics import BlockState, lane_vector_field, per_lane_matvec, read_shared
+from .._dynamics import BlockState, lane_vector_field
 from .._metrics import settling_time, tail_max
+from .._outputs import observe_lanes
+from .._simulate import BlockNorm, solve_lanes
 from ._blocks import BlockInputs, block_inputs
 from ._context import SweepContext
 
@@ -45,33 +45,6 @@ _DIVERGED_ABOVE = 1e100
 _FORCES_STEPS_ABOVE = 100.0
 #: How many times a block is solved again without the runs that forced its steps.
 _MAX_RESOLVES = 2
-
-
-def _per_lane_sq(tree):
-    return sum(jnp.sum(jnp.reshape(x, (-1, x.shape[-1])) ** 2, axis=0)
-               for x in jax.tree_util.tree_leaves(tree))
-
-
-def _lane_count(tree) -> int:
-    return sum(math.prod(x.shape[:-1]) for x in jax.tree_util.tree_leaves(tree))
-
-
-class BlockNorm(eqx.Module):
-    """The block's error norm: max over runs of the RMS over the run's own state and its
-    configuration's shared state (the per-run RMS norm of the all-lanes layout)."""
-
-    configuration: Int[Array, " B"]
-    sharing: str = eqx.field(static=True)
-
-    def per_run(self, error: BlockState):
-        size = _lane_count(error.shared) + _lane_count(error.runs)
-        squares = (read_shared(_per_lane_sq(error.shared), self.configuration, self.sharing)
-                   + _per_lane_sq(error.runs))
-        return jnp.sqrt(squares / size)
-
-    def __call__(self, error: BlockState):
-        per_run = self.per_run(error)
-        return jnp.max(jnp.where(jnp.isfinite(per_run), per_run, 0.0))
 
 
 def _bounded(tree):
@@ -102,35 +75,15 @@ def block_field(t, y: BlockState, args) -> BlockState:
     return BlockState(_freeze(d.shared, shared_ok), _freeze(d.runs, run_ok))
 
 
-def observables(t, y: BlockState, params):
-    """Per-run norms saved at every output time: ‖e_i‖, ‖ε_i‖ (N, B), and ‖Υ̃‖ per
-    shared lane (S,)."""
-    N, B = params.adjacency.shape[0], params.batch_size
-    read = params.read_shared
-    leader_out = jnp.einsum("pq,kqL->kpL", params.R, y.shared.leader_states)
-    target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_out))
-    upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    ups_err = y.shared.leader_model_estimate - upsilon[None, :, :, None]
-    e_norm = jnp.zeros((N, B))
-    eps_norm = jnp.zeros((N, B))
-    zeta = y.runs.state_estimate
-    for group, gs, Y in zip(params.groups, y.runs.groups, y.shared.regulator_solution_estimate):
-        idx = np.asarray(group.index)
-        out = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state)
-        e_norm = e_norm.at[idx].set(jnp.sqrt(jnp.sum((out - target[idx]) ** 2, axis=1)))
-        eps = gs.plant_state - per_lane_matvec(read(Y)[:, :group.state_size], zeta[idx])
-        eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
-    return {"e": e_norm, "eps": eps_norm,
-            "upsilon": jnp.sqrt(jnp.sum(ups_err**2, axis=(0, 1, 2)))}
+def _observables(t, y: BlockState, args):
+    obs = observe_lanes(y, args[0])
+    return {"e": jnp.sqrt(obs.containment_error_squared), "eps": obs.tracking_error_norm,
+            "upsilon": obs.leader_model_error_norm}
 
 
 def _final(t, y: BlockState, args):
-    params = args[0]
-    N, B = params.adjacency.shape[0], params.batch_size
-    energy = jnp.zeros((N, B))
-    for group, gs in zip(params.groups, y.runs.groups):
-        energy = energy.at[np.asarray(group.index)].set(gs.control_energy)
-    return {"energy": energy, "alive": alive(y, args)[1], "y": y}
+    return {"energy": observe_lanes(y, args[0]).control_energy, "alive": alive(y, args)[1],
+            "y": y}
 
 
 def _probe(y: BlockState, t, args, rtol, atol, norm: BlockNorm, solver, h):
@@ -158,18 +111,12 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     `solver` (static) is Tsit5; `benchmarks/step_profile.py` passes its competitors.
     """
     params = inputs.params
-    norm = BlockNorm(params.configuration, params.sharing)
-    controller = diffrax.ClipStepSizeController(
-        diffrax.PIDController(rtol=rtol, atol=atol, norm=norm), jump_ts=inputs.jump_ts)
     args = (params, inputs.run_active, inputs.shared_active)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(block_field), solver, t0=ts[0], t1=ts[-1], dt0=None, y0=inputs.y0,
-        args=args,
-        saveat=diffrax.SaveAt(subs=[
-            diffrax.SubSaveAt(ts=ts, fn=lambda t, y, a: observables(t, y, a[0])),
-            diffrax.SubSaveAt(t1=True, fn=_final)]),
-        stepsize_controller=controller, max_steps=max_steps, throw=False,
-    )
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_observables),
+                                  diffrax.SubSaveAt(t1=True, fn=_final)])
+    sol = solve_lanes(block_field, inputs.y0, args, params, saveat, t0=ts[0], t1=ts[-1],
+                      rtol=rtol, atol=atol, jump_ts=inputs.jump_ts, max_steps=max_steps,
+                      solver=solver)
     obs, final = sol.ys
     e = obs["e"]
     settle = jax.vmap(settling_time, in_axes=(1, None, None))(obs["upsilon"], ts,
@@ -193,6 +140,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     y_end = jax.tree_util.tree_map(lambda x: x[0], final["y"])
     h = (ts[-1] - ts[0]) * 10.0 / max_steps
     t_end = jnp.minimum(sol.ts[1][0], ts[-1] - h)
+    norm = BlockNorm(params.configuration, params.sharing)
     probe = _probe(y_end, t_end, args, rtol, atol, norm, solver, h)
     return metrics, status, sol.stats["num_steps"], probe
 
@@ -228,10 +176,13 @@ class BlockEngine:
         first = np.arange(0, min(ctx.block_size, ctx.n_runs))
         sample, _ = block_inputs(ctx, first)
         start = time.perf_counter()
-        self.compiled = [
-            solve_block.lower(*jax.device_put((sample,) + self.tail, d),
-                              max_steps=self.max_steps).compile()
-            for d in self.devices]
+
+        def compile_for(device):
+            return solve_block.lower(*jax.device_put((sample,) + self.tail, device),
+                                     max_steps=self.max_steps).compile()
+
+        with ThreadPoolExecutor(max_workers=len(self.devices)) as pool:  # at once
+            self.compiled = list(pool.map(compile_for, self.devices))
         self.compile_s = time.perf_counter() - start
         self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
 

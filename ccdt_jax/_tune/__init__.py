@@ -19,16 +19,17 @@ from ._loss import (
     apply_variables as apply_variables,
     run_losses as run_losses,
     run_terms as run_terms,
+    training_lanes as training_lanes,
 )
 from ._lqr import care_newton_kleinman as care_newton_kleinman
 from ._result import TuneResult as TuneResult, tune as tune
 from ._spec import TuneSpec as TuneSpec, load_tune_spec as load_tune_spec
 from ._tuner import (
     ShardedBatch as ShardedBatch,
+    block_terms as block_terms,
+    block_value_and_grad as block_value_and_grad,
     build_problem as build_problem,
     make_optimizer as make_optimizer,
-    shard_terms as shard_terms,
-    shard_value_and_grad as shard_value_and_grad,
     train as train,
     tuned_scenario as tuned_scenario,
 )

@@ -4,6 +4,10 @@ Pure functions of unconstrained variables. The set-up (numpy/scipy synthesis, th
 training batch) is done once by the driver; everything here is traced, and the
 gradient flows through the whole diffrax solve of the double-layer loop.
 
+The training runs of a step share μ1, μ3, the DoS schedule and the leaders, so they
+share the twin layer: a block of training runs is one lane-layout solve with one shared
+lane (:mod:`ccdt_jax._dynamics._lanes`), forward and backward.
+
 The surrogate of a run's measured ultimate bound max_{i, t ∈ tail} ‖e_i(t)‖ is the
 power mean (mean_{i, t ∈ tail} ‖e_i(t)‖^p)^{1/p}: smooth, homogeneous of degree one (so its
 logarithm does not care about the bound's scale) and approaching the maximum as the
@@ -17,11 +21,12 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .._custom_types import Array, Float, Scalar
-from .._dynamics import ClosedLoopParams, ClosedLoopState
-from .._outputs import observe_trajectory
-from .._simulate import solve
+from .._custom_types import Array, Bool, Float, Scalar
+from .._dynamics import BlockState, ClosedLoopParams, LaneParams, lane_params, lane_vector_field
+from .._outputs import observe_lanes
+from .._simulate import solve_lanes
 from ._lqr import care_newton_kleinman
 
 #: The gains the tuner always moves, in this order.
@@ -95,12 +100,23 @@ def apply_variables(variables: TuningVariables, setup: TuningSetup) -> ClosedLoo
     return params
 
 
-def with_attack_slopes(params: ClosedLoopParams,
-                       slopes: tuple[Float[Array, "g m"], ...]) -> ClosedLoopParams:
-    """`params` with every group's actuation-attack slopes replaced (EQ9)."""
-    groups = tuple(eqx.tree_at(lambda g: g.attack_slope, group, s)
+def training_lanes(params: ClosedLoopParams,
+                   slopes: tuple[Float[Array, "B g m"], ...]) -> LaneParams:
+    """A block of training runs in lane layout: `params` for every run, with each run's
+    actuation-attack slopes (EQ9), all on one shared lane (traced, differentiable)."""
+    B = slopes[0].shape[0]
+
+    def each(x):
+        return jnp.broadcast_to(x, (B,) + jnp.shape(x))
+
+    batch = eqx.tree_at(lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G), params,
+                        tuple(each(x) for x in (params.mu1, params.mu2, params.mu3,
+                                                params.omega, params.dbar, params.G)))
+    groups = tuple(eqx.tree_at(lambda g: (g.attack_slope, g.attack_offset), group,
+                               (s, each(group.attack_offset)))
                    for group, s in zip(params.groups, slopes))
-    return eqx.tree_at(lambda p: p.groups, params, groups)
+    batch = eqx.tree_at(lambda p: p.groups, batch, groups)
+    return lane_params(batch, np.zeros(B, dtype=int), 1)
 
 
 class RunTerms(eqx.Module):
@@ -108,8 +124,8 @@ class RunTerms(eqx.Module):
 
     - `soft_bound`: the run's soft bound (mean_{i, t ∈ tail} ‖e_i(t)‖^p)^{1/p}.
     - `effort`: Σ_i ∫₀^{t_f} ‖u_i‖² dt.
-    - `num_steps`, `failed`: how the solve went (a failed solve poisons the loss with
-      NaN, which the driver reports).
+    - `num_steps`, `failed`: how the solve of the run's block went (a failed solve
+      poisons the loss with NaN, which the driver reports).
     """
 
     soft_bound: Scalar
@@ -118,22 +134,37 @@ class RunTerms(eqx.Module):
     failed: Scalar
 
 
-def run_terms(params: ClosedLoopParams, y0: ClosedLoopState, setup: TuningSetup) -> RunTerms:
-    """Solve one run over [0, t_final] and reduce its tail to the objective's terms."""
-    sol = solve(params, y0, setup.tail_times, setup.rtol, setup.atol, t0=0.0,
-                max_steps=setup.max_steps, checkpoints=setup.checkpoints)
-    obs = observe_trajectory(sol.ts, sol.ys, params)
+def _training_field(t, y, params):
+    return lane_vector_field(t, y, params)
+
+
+def _squared_errors(t, y, params):
+    return observe_lanes(y, params).containment_error_squared
+
+
+def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup) -> RunTerms:
+    """Solve a block of training runs over [0, t_final] and reduce each run's tail to the
+    objective's terms (one entry per run lane)."""
+    jumps = params.dos_switch_times.reshape(-1)
+    saveat = diffrax.SaveAt(subs=[
+        diffrax.SubSaveAt(ts=setup.tail_times, fn=_squared_errors),
+        diffrax.SubSaveAt(t1=True, fn=lambda t, y, p: observe_lanes(y, p).control_energy)])
+    sol = solve_lanes(_training_field, y0, params, params, saveat, t0=0.0,
+                      t1=setup.tail_times[-1], rtol=setup.rtol, atol=setup.atol,
+                      jump_ts=jumps if jumps.shape[0] else None, max_steps=setup.max_steps,
+                      checkpoints=setup.checkpoints)
+    squared, energy = sol.ys  # (T, N, B), (1, N, B)
     # ‖e‖ via a guarded square root: its gradient stays finite where e = 0 exactly.
-    squared = jnp.sum(obs.containment_error**2, axis=-1)
     log_norm = 0.5 * jnp.log(jnp.where(squared > 0, squared, 1.0))
     log_norm = jnp.where(squared > 0, log_norm, -jnp.inf)
     p = setup.sharpness
-    log_mean_power = jax.nn.logsumexp(p * log_norm) - jnp.log(log_norm.size)
-    failed = sol.result != diffrax.RESULTS.successful
+    per_run = log_norm.shape[0] * log_norm.shape[1]
+    log_mean_power = jax.nn.logsumexp(p * log_norm, axis=(0, 1)) - jnp.log(per_run)
+    failed = jnp.broadcast_to(sol.result != diffrax.RESULTS.successful, log_mean_power.shape)
     return RunTerms(
         soft_bound=jnp.where(failed, jnp.nan, jnp.exp(log_mean_power / p)),
-        effort=jnp.where(failed, jnp.nan, jnp.sum(obs.control_energy[-1])),
-        num_steps=sol.stats["num_steps"],
+        effort=jnp.where(failed, jnp.nan, jnp.sum(energy[0], axis=0)),
+        num_steps=jnp.broadcast_to(sol.stats["num_steps"], log_mean_power.shape),
         failed=failed,
     )
 
@@ -158,12 +189,23 @@ class Objective(eqx.Module):
     effort_weight: Scalar
     effort_budget: Scalar
     budget_penalty: Scalar
+    measure_references: Bool[Array, ""] = eqx.field(default_factory=lambda: jnp.asarray(False))
 
 
 def run_losses(terms: RunTerms, objective: Objective) -> Float[Array, " b"]:
-    """loss_b of every run in `terms` (see :class:`Objective`)."""
-    relative_effort = terms.effort / objective.reference_effort
+    """loss_b of every run in `terms` (see :class:`Objective`).
+
+    With `measure_references` the references are this pass's own values, held constant
+    (so the loss is 0 and its gradient is that of loss_b with B⁰, E⁰ fixed at them):
+    the first step measures them without a solve of its own.
+    """
+    own = objective.measure_references
+    reference_bound = jnp.where(own, jax.lax.stop_gradient(terms.soft_bound),
+                                objective.reference_bound)
+    reference_effort = jnp.where(own, jax.lax.stop_gradient(terms.effort),
+                                 objective.reference_effort)
+    relative_effort = terms.effort / reference_effort
     excess = jnp.maximum(relative_effort - 1.0 - objective.effort_budget, 0.0)
-    return (jnp.log(terms.soft_bound / objective.reference_bound)
+    return (jnp.log(terms.soft_bound / reference_bound)
             + objective.effort_weight * (relative_effort - 1.0)
             + objective.budget_penalty * excess**2)

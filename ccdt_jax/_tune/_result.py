@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import shlex
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -136,6 +137,15 @@ class TuneResult:
         return out
 
 
+def _at_once(*jobs):
+    """Run each job in its own thread; results in job order. XLA drops the GIL while it
+    computes, so the jobs' solves run at once on the CPU, and all on the default device,
+    so they share one compiled program."""
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
+        futures = [pool.submit(job) for job in jobs]
+        return [f.result() for f in futures]
+
+
 def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
          optimizer: optax.GradientTransformation | None = None, progress: bool = True,
          on_step=None) -> TuneResult:
@@ -161,10 +171,11 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
                                                      progress=progress, on_step=on_step)
     tuned = tuned_scenario(problem, variables)
     held_start = time.perf_counter()
-    heldout_paper, run_paper = heldout_evaluation(problem.scenario, spec.heldout_seeds,
-                                                  progress=progress, label="paper gains")
-    heldout_tuned, run_tuned = heldout_evaluation(tuned, spec.heldout_seeds,
-                                                  progress=progress, label="tuned gains")
+    (heldout_paper, run_paper), (heldout_tuned, run_tuned) = _at_once(
+        lambda: heldout_evaluation(problem.scenario, spec.heldout_seeds, progress=progress,
+                                   label="paper gains"),
+        lambda: heldout_evaluation(tuned, spec.heldout_seeds, progress=progress,
+                                   label="tuned gains"))
     timings = dict(timings, heldout_s=time.perf_counter() - held_start,
                    wall_s=time.perf_counter() - start)
     examples: dict[str, RunResult] = {"paper": run_paper, "tuned": run_tuned}

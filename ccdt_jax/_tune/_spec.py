@@ -35,6 +35,9 @@ class TuneSpec:
     - `batch_size` runs, with initial-state seeds `train_seed`, `train_seed` + 1, ...
       and every attack slope scaled by a factor drawn uniformly from `attack_scale`.
     - `heldout_seeds`: the seeds of the held-out evaluation; never trained on.
+    - `block_size`: training runs integrated together in one lane-layout solve that
+      shares their twin layer; the blocks are fixed by run, and spread over the CPU
+      devices, so the numbers do not depend on how many devices there are.
 
     **The objective** (see :class:`Objective`)
 
@@ -69,6 +72,7 @@ class TuneSpec:
     tune_lqr_weights: bool = False
     enforce_theorem_bounds: bool = False
     batch_size: int = 4
+    block_size: int = 2
     train_seed: int = 1000
     attack_scale: tuple[float, float] = (0.5, 1.5)
     heldout_seeds: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7)
@@ -92,7 +96,7 @@ class TuneSpec:
     def __post_init__(self):
         if not self.name:
             object.__setattr__(self, "name", f"{Path(self.scenario).stem}-tune")
-        for key in ("batch_size", "steps", "patience", "max_steps"):
+        for key in ("batch_size", "block_size", "steps", "patience", "max_steps"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ScenarioError(f"tune.{key} must be a positive integer, got {value!r}")

@@ -22,7 +22,7 @@ import numpy as np
 import optax
 
 from .._design import Design, synthesize
-from .._dynamics import build_initial_state, build_params
+from .._dynamics import build_initial_state, build_params, to_block_state
 from .._errors import ScenarioError, SolveError
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
@@ -35,7 +35,7 @@ from ._loss import (
     gains_of,
     run_losses,
     run_terms,
-    with_attack_slopes,
+    training_lanes,
 )
 from ._spec import TuneSpec
 
@@ -82,12 +82,6 @@ class TrainingProblem:
     slopes: tuple  # per group, (batch, g, m)
     devices: list
     notes: list = field(default_factory=list)
-
-
-def _devices_for(batch: int):
-    devices = jax.local_devices()
-    count = max(d for d in range(1, len(devices) + 1) if batch % d == 0)
-    return devices[:count]
 
 
 def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingProblem:
@@ -144,91 +138,109 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingP
         for group in params.groups
     )
     return TrainingProblem(scenario, design, setup, variables, y0, slopes,
-                           _devices_for(spec.batch_size), notes)
+                           jax.local_devices(), notes)
 
 
-def _shard_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> RunTerms:
-    params = apply_variables(variables, setup)
-    return jax.vmap(lambda y, s: run_terms(with_attack_slopes(params, s), y, setup))(y0, slopes)
-
-
-@eqx.filter_jit
-def shard_terms(variables, setup, y0, slopes) -> RunTerms:
-    """:class:`RunTerms` of a shard of training runs (batch axis 0), no gradient."""
-    return _shard_terms(variables, setup, y0, slopes)
+def _block_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> RunTerms:
+    params = training_lanes(apply_variables(variables, setup), slopes)
+    return run_terms(params, y0, setup)
 
 
 @eqx.filter_jit
-def shard_value_and_grad(variables, setup, y0, slopes, objective: Objective):
-    """Σ_b loss_b over a shard, its parts, and its gradient through the diffrax solves."""
+def block_terms(variables, setup, y0, slopes) -> RunTerms:
+    """:class:`RunTerms` of one block of training runs, no gradient."""
+    return _block_terms(variables, setup, y0, slopes)
+
+
+@eqx.filter_jit
+def block_value_and_grad(variables, setup, y0, slopes, objective: Objective, weight):
+    """Σ_b weight_b loss_b over a block, its parts, and its gradient through the solve."""
 
     def total(variables):
-        terms = _shard_terms(variables, setup, y0, slopes)
-        return jnp.sum(run_losses(terms, objective)), terms
+        terms = _block_terms(variables, setup, y0, slopes)
+        return jnp.sum(weight * run_losses(terms, objective)), terms
 
     return jax.value_and_grad(total, has_aux=True)(variables)
 
 
 class ShardedBatch:
-    """The training batch split into one shard per device, placed there once.
+    """The training batch as blocks of `block_size` runs, each one lane-layout solve
+    whose runs share the twin layer, spread over the devices round-robin.
 
-    Each device integrates its own runs in its own while loop; the loss is a mean of
-    per-run terms, so the devices never talk inside a solve and the gradient is the
-    host-side sum of the per-device gradients.
+    Blocks are fixed by run (a short last block is padded with copies of its first run,
+    weighted zero), so the numbers do not depend on the number of devices. Each device
+    runs its blocks in its own thread; the loss is a mean of per-run terms, so the
+    devices never talk inside a solve and the gradient is the host-side sum.
     """
 
-    def __init__(self, problem: TrainingProblem, devices):
+    def __init__(self, problem: TrainingProblem, devices, block_size: int = 2):
         self.devices = list(devices)
-        n = len(self.devices)
+        batch = int(problem.y0.state_estimate.shape[0])
+        block = min(block_size, batch)
+        self.blocks = []  # (runs, padded indices, weights, device index)
+        for k, lo in enumerate(range(0, batch, block)):
+            runs = np.arange(lo, min(lo + block, batch))
+            padded = np.concatenate([runs, np.full(block - len(runs), runs[0])])
+            weight = (np.arange(block) < len(runs)).astype(float)
+            self.blocks.append((runs, padded, weight, k % len(self.devices)))
+        self.placed = []
+        for runs, padded, weight, d in self.blocks:
+            y0 = to_block_state(jax.tree_util.tree_map(lambda a: a[padded], problem.y0),
+                                np.zeros(block, dtype=int), 1)
+            slopes = tuple(s[padded] for s in problem.slopes)
+            self.placed.append(jax.device_put((problem.setup, y0, slopes, jnp.asarray(weight)),
+                                              self.devices[d]))
 
-        def part(tree, k):
-            return jax.tree_util.tree_map(lambda a: a.reshape((n, -1) + a.shape[1:])[k], tree)
+    def _each_block(self, fn):
+        """fn(block index, device) for every block, each device's blocks in its own thread.
 
-        self.shards = [jax.device_put((problem.setup, part(problem.y0, k),
-                                       part(problem.slopes, k)), d)
-                       for k, d in enumerate(self.devices)]
-        self._part = part
-
-    def _each_device(self, fn, *per_device_args):
-        """fn(device, shard, *args) on every device at once, results in device order.
-
-        A call of a jitted solve returns only when it is done here (measured: two
-        devices dispatched in turn take twice as long), so each device gets a thread;
-        XLA drops the GIL while it computes.
+        A call of a jitted solve returns only when it is done here (XLA's CPU client
+        runs a while loop in the calling thread), so each device gets a thread; XLA
+        drops the GIL while it computes.
         """
-        calls = [(d, shard) + tuple(a[k] for a in per_device_args)
-                 for k, (d, shard) in enumerate(zip(self.devices, self.shards))]
-        if len(calls) == 1:
-            return [fn(*calls[0])]
-        with ThreadPoolExecutor(max_workers=len(calls)) as pool:
-            return list(pool.map(lambda c: fn(*c), calls))
+        def device_work(d):
+            return [(k, fn(k, self.devices[d])) for k, b in enumerate(self.blocks) if b[3] == d]
+
+        used = sorted({b[3] for b in self.blocks})
+        if len(used) == 1:
+            done = device_work(used[0])
+        else:
+            with ThreadPoolExecutor(max_workers=len(used)) as pool:
+                done = [item for part in pool.map(device_work, used) for item in part]
+        return [out for _, out in sorted(done, key=lambda item: item[0])]
+
+    def _gather(self, per_block_terms) -> RunTerms:
+        return jax.tree_util.tree_map(
+            lambda *a: np.concatenate([np.asarray(x)[: len(b[0])]
+                                       for x, b in zip(a, self.blocks)]), *per_block_terms)
 
     def terms(self, variables) -> RunTerms:
-        outs = self._each_device(
-            lambda d, shard: jax.block_until_ready(
-                shard_terms(jax.device_put(variables, d), *shard)))
-        return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
-                                      *outs)
+        outs = self._each_block(lambda k, d: jax.block_until_ready(block_terms(
+            jax.device_put(variables, d), *self.placed[k][:3])))
+        return self._gather(outs)
 
     def value_and_grad(self, variables, objective: Objective):
         """(mean loss, RunTerms of every run, mean gradient)."""
-        locals_ = [self._objective_shard(objective, k) for k in range(len(self.devices))]
-        outs = self._each_device(
-            lambda d, shard, local: jax.block_until_ready(shard_value_and_grad(
-                jax.device_put(variables, d), *shard, jax.device_put(local, d))), locals_)
-        batch = sum(int(np.asarray(o[0][1].effort).shape[0]) for o in outs)
+        def work(k, d):
+            local = self._objective_block(objective, k)
+            setup, y0, slopes, weight = self.placed[k]
+            return jax.block_until_ready(block_value_and_grad(
+                jax.device_put(variables, d), setup, y0, slopes, jax.device_put(local, d),
+                weight))
+
+        outs = self._each_block(work)
+        batch = sum(len(b[0]) for b in self.blocks)
         loss = sum(float(o[0][0]) for o in outs) / batch
-        terms = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
-                                       *[o[0][1] for o in outs])
+        terms = self._gather([o[0][1] for o in outs])
         grads = jax.tree_util.tree_map(lambda *g: sum(np.asarray(x) for x in g) / batch,
                                        *[o[1] for o in outs])
         return loss, terms, jax.tree_util.tree_map(jnp.asarray, grads)
 
-    def _objective_shard(self, objective: Objective, k: int) -> Objective:
-        n = len(self.devices)
-        split = lambda a: a.reshape(n, -1)[k]  # noqa: E731
+    def _objective_block(self, objective: Objective, k: int) -> Objective:
+        padded = self.blocks[k][1]
         return eqx.tree_at(lambda o: (o.reference_bound, o.reference_effort), objective,
-                           (split(objective.reference_bound), split(objective.reference_effort)))
+                           (jnp.asarray(np.asarray(objective.reference_bound)[padded]),
+                            jnp.asarray(np.asarray(objective.reference_effort)[padded])))
 
 
 def _gains_dict(problem: TrainingProblem, variables: TuningVariables) -> dict:
@@ -269,18 +281,13 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
     non-finite (a diverged solve) never costs what was already found.
     """
     optimizer = optimizer if optimizer is not None else make_optimizer(spec)
-    batch = ShardedBatch(problem, problem.devices)
-    start = time.perf_counter()
-    terms = batch.terms(problem.variables)
-    forward_s = time.perf_counter() - start
-    if not np.all(np.isfinite(terms.soft_bound)):
-        raise SolveError("the training solve at the starting gains did not finish "
-                         f"(steps per run {np.asarray(terms.num_steps).tolist()}, max_steps "
-                         f"{spec.max_steps}); loosen tune.rtol or raise tune.max_steps")
-    objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
-                          *(jnp.asarray(float(v)) for v in (spec.effort_weight,
-                                                            spec.effort_budget,
-                                                            spec.budget_penalty)))
+    batch = ShardedBatch(problem, problem.devices, spec.block_size)
+    weights = tuple(jnp.asarray(float(v)) for v in (spec.effort_weight, spec.effort_budget,
+                                                    spec.budget_penalty))
+    n = int(problem.y0.state_estimate.shape[0])
+    # Step 0 measures the references B⁰, E⁰ in the same pass as its gradient.
+    objective = Objective(jnp.ones(n), jnp.ones(n), *weights,
+                          measure_references=jnp.asarray(True))
     variables = problem.variables
     opt_state = optimizer.init(variables)
     history, best = [], (math.inf, variables)
@@ -293,6 +300,13 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
         step_s = time.perf_counter() - t0
         if first_gradient_s is None:
             first_gradient_s = step_s
+            if not np.all(np.isfinite(terms.soft_bound)):
+                raise SolveError(
+                    "the training solve at the starting gains did not finish (steps per run "
+                    f"{np.asarray(terms.num_steps).tolist()}, max_steps {spec.max_steps}); "
+                    "loosen tune.rtol or raise tune.max_steps")
+            objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
+                                  *weights)
         grad_norm = float(optax.tree.norm(grads))
         record = {"step": step, "loss": loss,
                   "largest_soft_bound": float(np.max(terms.soft_bound)),
@@ -329,6 +343,6 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
         variables = optax.apply_updates(variables, updates)
     if bar is not None:
         bar.close()
-    timings = {"forward_s": forward_s, "first_gradient_s": first_gradient_s,
+    timings = {"first_gradient_s": first_gradient_s,
                "train_s": time.perf_counter() - train_start, "devices": len(problem.devices)}
     return best[1], history, stop_reason, timings
