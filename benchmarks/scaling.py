@@ -65,36 +65,24 @@ def measure(n_followers: int, repeats: int) -> dict:
 
 
 def measure_engine(n_followers: int, block: int) -> dict:
-    from ccdt_jax._batch import SweepSpec, block_inputs, solve_block
-    from ccdt_jax._batch._engine import SweepContext
+    from ccdt_jax._batch import BlockEngine, SweepSpec, prepare
 
     scenario = cj.random_scenario(n_followers, seed=11, state_sizes=(2, 3, 4),
                                   leader_state_size=2, edges_per_follower=2,
                                   simulation=cj.SimulationSettings(t_final=1.0, dt_output=0.05))
-    design = cj.synthesize(scenario)
     spec = SweepSpec(scenario="(in memory)", grid={"seed": tuple(range(block))},
                      block_size=block, chunk_size=block)
-    ctx = SweepContext(spec, scenario, design, cj.build_params(scenario, design),
-                       spec.run_table(), scenario.simulation.output_times,
-                       scenario.dos.switch_times(1.0).shape[0])
-    sim = scenario.simulation
-    args = block_inputs(ctx, np.arange(block)) + (
-        jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
-        jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+    engine = BlockEngine(prepare(spec, scenario=scenario), jax.local_devices()[:1])
+    engine.solve(np.arange(block))
     start = time.perf_counter()
-    compiled = solve_block.lower(*args, max_steps=100_000).compile()
-    compile_s = time.perf_counter() - start
-    out = compiled(*args, max_steps=100_000)
-    jax.block_until_ready(out)
-    start = time.perf_counter()
-    out = compiled(*args, max_steps=100_000)
-    jax.block_until_ready(out)
+    result = engine.solve(np.arange(block))
     elapsed = time.perf_counter() - start
-    steps = int(out[2])
+    engine.close()
+    steps = int(result.num_steps.max())
     edges = int(np.count_nonzero(scenario.graph.adjacency)
                 + np.count_nonzero(scenario.graph.pinning))
     return {"N": n_followers, "edges_plus_agents": edges + n_followers,
-            "compile_s": compile_s, "steps": steps,
+            "compile_s": engine.compile_s, "steps": steps,
             "us_per_run_step": elapsed / (steps * block) * 1e6}
 
 

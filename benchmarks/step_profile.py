@@ -12,22 +12,25 @@ Three measurements on one scenario (Example 2 by default), in one process:
    by stability (Tsit5's real stability interval is about 3.5/|λ|). The ratio is the
    ceiling on the step-count gain of an integrator that treats the compensator
    implicitly while keeping the same accuracy.
-3. **The cost of a Tsit5 step, in vector-field evaluations**, for a block of runs in
-   lane layout: diffrax's Tsit5, an unrolled Tsit5 whose stage inputs are materialized
-   through `lax.cond` (XLA's CPU fusion otherwise duplicates each stage's
-   seven-array linear combination into every consumer), and Euler (one evaluation),
-   with fixed steps, with and without dense output for `SaveAt(ts)`, best of
-   `--repeats` interleaved runs.
-4. **The engine's own block solve** (adaptive, jump-clipped, observables saved at every
-   output time) with diffrax's Tsit5 against the materialized one: runs/s, best of
-   `--repeats` interleaved, and the largest relative difference of the metrics.
+3. **The cost of a Tsit5 step, in vector-field evaluations**, for a block of runs on one
+   shared twin-layer lane: Euler (one evaluation) of the shared lanes alone, of the run
+   lanes alone and of both; diffrax's Tsit5 with the plain field, with the engine's
+   frozen-lane field and with the observables saved at every output time; and an
+   unrolled Tsit5 whose stage inputs are materialized through `lax.cond`; fixed steps,
+   best of `--repeats` interleaved runs.
+4. **The engine's own block solve** (adaptive, jump-clipped), whole and without its
+   per-step extras (the observables at every output time, the frozen-lane check at
+   every evaluation), and with sharing off: runs/s and µs per step on one device.
+6. **Block size** (`blocks`): one device's runs/s against the block size.
+7. **Tolerance** (`tolerance`): steps, and the metrics' error against the same block at
+   rtol 1e-11, at rtol 1e-6, 1e-7 and 1e-8.
 
 5. **An implicit-explicit integrator** (`--sections imex`, a few minutes): diffrax's
    KenCarp5 with the compensator term −B_iχ̂_i of the plant implicit and everything else
    explicit, against Tsit5, for one run: steps and accuracy against Tsit5 at rtol 1e-11.
 
-Run:  python benchmarks/step_profile.py [--scenario example2] [--block 64] [--repeats 3]
-                                        [--sections stiffness,steps,cost,engine,imex]
+Run:  python benchmarks/step_profile.py [--scenario example2] [--block 128] [--repeats 3]
+        [--sections stiffness,steps,cost,engine,blocks,tolerance,imex] [--block-sizes ...]
 """
 
 from __future__ import annotations
@@ -44,9 +47,12 @@ from jax.flatten_util import ravel_pytree
 
 import ccdt_jax as cj
 from ccdt_jax._batch import SweepSpec, block_inputs, prepare, solve_block
-from ccdt_jax._dynamics import lane_vector_field_t
+from ccdt_jax._batch._engine import block_field
+from ccdt_jax._dynamics import BlockState, lane_vector_field
+from ccdt_jax._dynamics._lanes import run_rates, shared_rates
 from ccdt_jax._dynamics._vector_field import control_signals
-from ccdt_jax._outputs import observe_trajectory
+from ccdt_jax._outputs import observe_lanes, observe_trajectory
+from ccdt_jax._simulate import solve_lanes
 
 # --- 1. the stiffness, by state block ------------------------------------------------
 
@@ -153,78 +159,157 @@ class MaterializedTsit5(diffrax.AbstractAdaptiveSolver):
             diffrax.RESULTS.successful
 
 
-def step_costs(scenario_name, block, repeats, horizon=5.0, dt=0.01):
-    spec = SweepSpec(scenario=scenario_name, random_runs=block, block_size=block,
-                     chunk_size=block, name="profile")
+def _profile_block(scenario_name, block, share=True):
+    spec = SweepSpec(scenario=scenario_name, grid={"seed": tuple(range(block))},
+                     block_size=block, chunk_size=block, share_twin_layer=share,
+                     name="profile")
     ctx = prepare(spec)
-    params, _, y0, _ = block_inputs(ctx, np.arange(block))
-    steps = int(round(horizon / dt))
-    ts = jnp.linspace(0.0, horizon, steps + 1)
+    inputs, _ = block_inputs(ctx, np.arange(block))
+    return ctx, inputs
 
-    def field(t, y, p):
-        return lane_vector_field_t(jnp.broadcast_to(t, (block,)), y, p)
 
-    def solver_run(solver, dense):
-        saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: y.state_estimate[0]) if dense
-                  else diffrax.SaveAt(t1=True))
-
-        @jax.jit
-        def run(y, p):
-            return diffrax.diffeqsolve(diffrax.ODETerm(field), solver, 0.0, horizon, dt, y, p,
-                                       saveat=saveat, max_steps=steps + 10).ys
-        return run
-
-    competitors = {
-        "Euler (1 evaluation)": solver_run(diffrax.Euler(), False),
-        "diffrax.Tsit5": solver_run(diffrax.Tsit5(), False),
-        "Tsit5, materialized stages": solver_run(MaterializedTsit5(), False),
-        "Tsit5, materialized stages and rates": solver_run(MaterializedTsit5(True), False),
-        "diffrax.Tsit5, SaveAt(ts)": solver_run(diffrax.Tsit5(), True),
-        "Tsit5, materialized stages, SaveAt(ts)": solver_run(MaterializedTsit5(), True),
-    }
+def _best_of(competitors, repeats, *args):
     for run in competitors.values():
-        jax.block_until_ready(run(y0, params))
+        jax.block_until_ready(run(*args))
     best = {name: np.inf for name in competitors}
     for _ in range(repeats):  # interleaved, so that drifts of the machine hit all alike
         for name, run in competitors.items():
             start = time.perf_counter()
-            jax.block_until_ready(run(y0, params))
+            out = jax.block_until_ready(run(*args))
             best[name] = min(best[name], time.perf_counter() - start)
+    return best, out
+
+
+def step_costs(scenario_name, block, repeats, horizon=5.0, dt=0.01):
+    """The cost of a fixed step, and of one evaluation of each part of the lane field."""
+    _, inputs = _profile_block(scenario_name, block)
+    steps = int(round(horizon / dt))
+    ts = jnp.linspace(0.0, horizon, steps + 1)
+    args = (inputs.params, inputs.run_active, inputs.shared_active)
+
+    def plain(t, y, a):
+        return lane_vector_field(t, y, a[0])
+
+    def shared_only(t, y, a):
+        d_shared, _ = shared_rates(t, y.shared, a[0])
+        return BlockState(d_shared, jax.tree_util.tree_map(jnp.zeros_like, y.runs))
+
+    def runs_only(t, y, a):
+        link = jnp.ones((a[0].shared_lanes,))
+        return BlockState(jax.tree_util.tree_map(jnp.zeros_like, y.shared),
+                          run_rates(t, y, a[0], link))
+
+    def solver_run(field, solver, dense):
+        saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: observe_lanes(y, a[0]))
+                  if dense else diffrax.SaveAt(t1=True))
+
+        @jax.jit
+        def run(y, a):
+            return diffrax.diffeqsolve(diffrax.ODETerm(field), solver, 0.0, horizon, dt, y, a,
+                                       saveat=saveat, max_steps=steps + 10).ys
+        return run
+
+    competitors = {
+        "Euler, shared lanes only (1 evaluation)": solver_run(shared_only, diffrax.Euler(), False),
+        "Euler, run lanes only (1 evaluation)": solver_run(runs_only, diffrax.Euler(), False),
+        "Euler (1 evaluation)": solver_run(plain, diffrax.Euler(), False),
+        "diffrax.Tsit5": solver_run(plain, diffrax.Tsit5(), False),
+        "diffrax.Tsit5, frozen-lane field (the engine's)": solver_run(block_field,
+                                                                      diffrax.Tsit5(), False),
+        "diffrax.Tsit5, observables at every output time": solver_run(plain, diffrax.Tsit5(),
+                                                                      True),
+        "Tsit5, materialized stages": solver_run(plain, MaterializedTsit5(), False),
+    }
+    best, _ = _best_of(competitors, repeats, inputs.y0, args)
     euler = best["Euler (1 evaluation)"]
     return {name: {"us_per_run_step": t / steps / block * 1e6, "evaluations": t / euler}
             for name, t in best.items()}
 
 
 def engine_solves(scenario_name, block, repeats):
-    spec = SweepSpec(scenario=scenario_name, random_runs=block, block_size=block,
-                     chunk_size=block, name="profile")
-    ctx = prepare(spec)
+    """The engine's adaptive block solve, whole and without its per-step extras."""
+    ctx, inputs = _profile_block(scenario_name, block)
     sim = ctx.scenario.simulation
-    inputs = block_inputs(ctx, np.arange(block))
-    tail_start = sim.t_final * (1.0 - sim.tail_fraction)
-    args = inputs + (jnp.asarray(ctx.ts), sim.rtol, sim.atol, tail_start,
-                     sim.settling_tolerance)
-    solvers = {"diffrax.Tsit5": diffrax.Tsit5(),
-               "Tsit5, materialized stages": MaterializedTsit5(),
-               "Tsit5, materialized stages and rates": MaterializedTsit5(True)}
-    compiled = {name: solve_block.lower(*args, max_steps=sim.max_steps, solver=s).compile()
-                for name, s in solvers.items()}
-    best, metrics, steps = {name: np.inf for name in solvers}, {}, {}
-    for _ in range(repeats):
-        for name, run in compiled.items():
-            start = time.perf_counter()
-            m, _, n = run(*args, max_steps=sim.max_steps, solver=solvers[name])
-            jax.block_until_ready(m)
-            best[name] = min(best[name], time.perf_counter() - start)
-            metrics[name], steps[name] = m, int(n)
-    ref = metrics["diffrax.Tsit5"]
+    ts = jnp.asarray(ctx.ts)
+    tail = (ts, jnp.asarray(sim.rtol), jnp.asarray(sim.atol), jnp.asarray(sim.tail_start),
+            jnp.asarray(sim.settling_tolerance))
+    args = (inputs.params, inputs.run_active, inputs.shared_active)
+
+    def plain(t, y, a):
+        return lane_vector_field(t, y, a[0])
+
+    def variant(field, save):
+        saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: observe_lanes(y, a[0])) if save
+                  else diffrax.SaveAt(t1=True))
+
+        @jax.jit
+        def run(inputs):
+            sol = solve_lanes(field, inputs.y0, args, inputs.params, saveat, t0=ts[0],
+                              t1=ts[-1], rtol=sim.rtol, atol=sim.atol, jump_ts=inputs.jump_ts,
+                              max_steps=sim.max_steps)
+            return sol.stats["num_steps"]
+        return run
+
+    unshared_ctx, unshared = _profile_block(scenario_name, block, share=False)
+    competitors = {
+        "the engine's solve_block (all of it)": lambda i: solve_block(
+            i, *tail, max_steps=sim.max_steps)[2],
+        "frozen-lane field, observables saved": variant(block_field, True),
+        "frozen-lane field, nothing saved": variant(block_field, False),
+        "plain lane field, observables saved": variant(plain, True),
+        "plain lane field, nothing saved": variant(plain, False),
+    }
+    best, _ = _best_of(competitors, repeats, inputs)
+    steps = {name: int(run(inputs)) for name, run in competitors.items()}
+    off = {"sharing off: the engine's solve_block": lambda i: solve_block(
+        i, *tail, max_steps=sim.max_steps)[2]}
+    best_off, n_off = _best_of(off, 1, unshared)
+    best.update(best_off)
+    steps.update({name: int(n_off) for name in off})
+    whole = best["the engine's solve_block (all of it)"]
+    return {name: {"runs_per_s": block / t, "steps": steps[name],
+                   "us_per_step": t / steps[name] * 1e6, "share": t / whole}
+            for name, t in best.items()}
+
+
+def block_sizes(scenario_name, sizes):
+    """Runs/s of one device's block solve against the block size (shared twin layer)."""
     out = {}
-    for name in solvers:
-        diff = max(float(np.max(np.abs(np.asarray(metrics[name][k]) - np.asarray(ref[k]))
-                                / np.maximum(np.abs(np.asarray(ref[k])), 1e-300)))
-                   for k in ("measured_ultimate_bound", "control_effort"))
-        out[name] = {"runs_per_s": block / best[name], "steps": steps[name],
-                     "speed-up": best["diffrax.Tsit5"] / best[name], "max_rel_diff": diff}
+    for block in sizes:
+        ctx, inputs = _profile_block(scenario_name, block)
+        sim = ctx.scenario.simulation
+        tail = (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
+                jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+        best, result = _best_of({block: lambda i: solve_block(i, *tail,
+                                                              max_steps=sim.max_steps)},
+                                1, inputs)
+        out[block] = {"runs_per_s": block / best[block], "steps": int(result[2])}
+    return out
+
+
+def tolerances(scenario_name, block, rtols=(1e-6, 1e-7, 1e-8), reference=1e-11):
+    """Steps and the metrics' error against the same block at a tight tolerance."""
+    results = {}
+    for rtol in rtols + (reference,):
+        ctx, inputs = _profile_block(scenario_name, block)
+        sim = ctx.scenario.simulation
+        tail = (jnp.asarray(ctx.ts), jnp.asarray(rtol), jnp.asarray(rtol),
+                jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+        start = time.perf_counter()
+        metrics, _, steps, _ = jax.block_until_ready(
+            solve_block(inputs, *tail, max_steps=sim.max_steps))
+        results[rtol] = (metrics, int(steps), time.perf_counter() - start)
+    ref = results[reference][0]
+    out = {}
+    for rtol in rtols:
+        m, steps, _ = results[rtol]
+        out[rtol] = {
+            "steps": steps,
+            "final_error": float(np.max(np.abs(np.asarray(m["final_containment_error"])
+                                               - np.asarray(ref["final_containment_error"])))),
+            "bound_error": float(np.max(np.abs(np.asarray(m["measured_ultimate_bound"])
+                                               / np.asarray(ref["measured_ultimate_bound"])
+                                               - 1)))}
     return out
 
 
@@ -294,13 +379,15 @@ def imex_against_tsit5(scenario, rtols=(1e-6,)):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="example2")
-    parser.add_argument("--block", type=int, default=64)
+    parser.add_argument("--block", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--sections", default="stiffness,steps,cost,engine",
-                        help="comma-separated, of stiffness, steps, cost, engine, imex")
+    parser.add_argument("--block-sizes", type=int, nargs="+", default=[32, 64, 128, 256, 512])
+    parser.add_argument("--sections", default="stiffness,steps,cost,engine,blocks,tolerance",
+                        help="comma-separated, of stiffness, steps, cost, engine, blocks, "
+                             "tolerance, imex")
     args = parser.parse_args()
     sections = set(args.sections.split(","))
-    unknown = sections - {"stiffness", "steps", "cost", "engine", "imex"}
+    unknown = sections - {"stiffness", "steps", "cost", "engine", "blocks", "tolerance", "imex"}
     if unknown:
         parser.error(f"unknown sections {sorted(unknown)}")
     scenario = cj.load_scenario(args.scenario)
@@ -312,6 +399,21 @@ def main():
         print_costs(args)
     if "engine" in sections:
         print_engine(args)
+    if "blocks" in sections:
+        print(f"\nOne device's block solve against the block size ({args.scenario}, twin "
+              "layer shared)\n")
+        print("| block | runs/s | steps |")
+        print("|---|---|---|")
+        for block, r in block_sizes(args.scenario, args.block_sizes).items():
+            print(f"| {block} | {r['runs_per_s']:.1f} | {r['steps']} |")
+    if "tolerance" in sections:
+        print(f"\nThe engine's block of {args.block} at each rtol (= atol), against the same "
+              "block at rtol 1e-11\n")
+        print("| rtol | steps | max \\|Δ‖e_i(t_f)‖\\| | max ΔUB rel. |")
+        print("|---|---|---|---|")
+        for rtol, r in tolerances(args.scenario, args.block).items():
+            print(f"| {rtol:g} | {r['steps']} | {r['final_error']:.1e} | "
+                  f"{r['bound_error']:.1e} |")
     if "imex" in sections:
         print(f"\nOne run of {args.scenario}: IMEX against Tsit5, errors against Tsit5 at "
               "rtol 1e-11 (target: |Δ‖e_i(t_f)‖| ≤ 1e-6, bounds within 0.5 %)\n")
@@ -352,7 +454,7 @@ def print_steps(scenario):
 
 
 def print_costs(args):
-    print(f"\nCost of one fixed step for a block of {args.block} runs, "
+    print(f"\nCost of one fixed step for a block of {args.block} runs on one shared lane, "
           f"best of {args.repeats}\n")
     costs = step_costs(args.scenario, args.block, args.repeats)
     print("| step | µs per run-step | × one evaluation |")
@@ -362,12 +464,13 @@ def print_costs(args):
 
 
 def print_engine(args):
-    print(f"\nThe engine's block solve ({args.block} runs, adaptive), best of {args.repeats}\n")
-    print("| solver | runs/s | steps | speed-up | max rel. diff of bounds and effort |")
+    print(f"\nThe engine's adaptive block solve ({args.block} runs, one device), and what its "
+          f"per-step extras cost; best of {args.repeats}\n")
+    print("| solve | runs/s | steps | µs per step | time / the engine's |")
     print("|---|---|---|---|---|")
     for name, r in engine_solves(args.scenario, args.block, args.repeats).items():
-        print(f"| {name} | {r['runs_per_s']:.2f} | {r['steps']} | {r['speed-up']:.2f} | "
-              f"{r['max_rel_diff']:.1e} |")
+        print(f"| {name} | {r['runs_per_s']:.2f} | {r['steps']} | {r['us_per_step']:.0f} | "
+              f"{r['share']:.2f} |")
 
 
 if __name__ == "__main__":

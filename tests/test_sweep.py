@@ -258,3 +258,33 @@ def test_bad_scenario_field_axes_fail_before_compute(tmp_path, grid, message):
     with pytest.raises(cj.ScenarioError, match=message):
         run_sweep(_spec(grid=grid), tmp_path / "bad", progress=False)
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_twin_layer_axes_vary_slowest_so_blocks_hold_few_configurations():
+    spec = SweepSpec(scenario="example1", grid={"mu2": (1.0, 2.0), "mu1": (1.5, 3.0),
+                                                "seed": (0, 1)})
+    table = spec.run_table()
+    np.testing.assert_array_equal(table["mu1"], [1.5] * 4 + [3.0] * 4)
+    np.testing.assert_array_equal(table["mu2"], [1.0, 1.0, 2.0, 2.0] * 2)
+    ctx = prepare(dataclasses.replace(spec, block_size=4, chunk_size=4))
+    np.testing.assert_array_equal(ctx.configuration, [0] * 4 + [1] * 4)
+    assert ctx.shared_lanes == 1  # each block of four runs shares one twin layer
+
+
+def test_a_small_sweep_is_one_block_of_its_own_size():
+    assert load_sweep_spec("example2", runs=4).block_size == 4
+    assert load_sweep_spec("example2", runs=1000).block_size == 128
+    spec = load_sweep_spec("example2", runs=300)
+    assert spec.chunk_size % spec.block_size == 0
+
+
+def test_sharing_the_twin_layer_changes_no_number_beyond_the_tolerance(tmp_path):
+    grid = {"mu1": (1.5, 3.0), "mu2": (0.5, 1.0), "seed": (0, 1, 2)}
+    spec = _spec(grid=grid, block_size=12, chunk_size=12)  # two configurations per block
+    assert prepare(spec).shared_lanes == 2
+    shared = run_sweep(spec, tmp_path / "s", progress=False)
+    alone = run_sweep(dataclasses.replace(spec, share_twin_layer=False), tmp_path / "a",
+                      progress=False)
+    for key, value in _numbers(shared.dataset).items():
+        np.testing.assert_allclose(value, _numbers(alone.dataset)[key], rtol=1e-5,
+                                   err_msg=key)

@@ -100,14 +100,21 @@ def shared_lanes_per_block(configuration: np.ndarray, block: int) -> int:
     return max(np.unique(configuration[lo:lo + block]).shape[0] for lo in range(0, n, block))
 
 
-def prepare(spec: SweepSpec, *, force: bool = False) -> SweepContext:
+def prepare(spec: SweepSpec, *, force: bool = False,
+            scenario: Scenario | None = None) -> SweepContext:
     """Validate the spec against its scenario and synthesize the base design.
 
     Every DoS schedule the sweep will use is built here, so a bad one (a duration not
-    shorter than its period, say) is an error before any compute starts.
+    shorter than its period, say) is an error before any compute starts. `scenario`
+    sweeps a scenario built in Python instead of loading `spec.scenario` (whose
+    `overrides` must then be empty).
     """
     check_run_budget(spec, force=force)
-    scenario = spec.load_scenario()
+    if scenario is None:
+        scenario = spec.load_scenario()
+    elif spec.overrides:
+        raise ScenarioError("prepare(scenario=...) takes the scenario as it is; apply the "
+                            "spec's overrides to it first")
     design = synthesize(scenario)
     table = spec.run_table()
     t_final = scenario.simulation.t_final

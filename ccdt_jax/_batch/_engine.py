@@ -187,8 +187,9 @@ class BlockEngine:
         self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
 
     def close(self):
+        """Stop the device threads; blocks queued but not started are dropped."""
         for pool in self._threads:
-            pool.shutdown(wait=True)
+            pool.shutdown(wait=False, cancel_futures=True)
 
     def device_of(self, members: np.ndarray) -> int:
         return int(members[0] // self.ctx.block_size) % len(self.devices)

@@ -55,16 +55,17 @@ def scenario_for_run(ctx: SweepContext, index: int):
     return load_scenario(ctx.spec.scenario, overrides, seed=values["seed"]), overrides
 
 
-def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
-                  on_block=None) -> xr.Dataset:
-    """The results of the runs `indices` (one chunk), computed in blocks over the
-    engine's devices.
-
-    Every block is dispatched before any is collected, so the devices work at once;
-    which device runs a block depends only on its position in the sweep.
-    """
+def dispatch_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray):
+    """Start every block of the chunk `indices` on the engine's devices (no waiting)."""
     block = ctx.block_size
-    pending = [engine.dispatch(indices[i:i + block]) for i in range(0, len(indices), block)]
+    return indices, [engine.dispatch(indices[i:i + block])
+                     for i in range(0, len(indices), block)]
+
+
+def finish_chunk(ctx: SweepContext, engine: BlockEngine, dispatched,
+                 on_block=None) -> xr.Dataset:
+    """Wait for a dispatched chunk's blocks and assemble its dataset."""
+    indices, pending = dispatched
     parts = []
     for p in pending:
         result = engine.collect(p)
@@ -74,6 +75,17 @@ def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
     merged = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
     return _chunk_dataset(ctx, indices, merged, np.concatenate([p.status for p in parts]),
                           np.concatenate([p.num_steps for p in parts]))
+
+
+def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
+                  on_block=None) -> xr.Dataset:
+    """The results of the runs `indices` (one chunk), computed in blocks over the
+    engine's devices.
+
+    Every block is dispatched before any is collected, so the devices work at once;
+    which device runs a block depends only on its position in the sweep.
+    """
+    return finish_chunk(ctx, engine, dispatch_chunk(ctx, engine, indices), on_block)
 
 
 def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
@@ -151,13 +163,24 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
         engine = BlockEngine(ctx, devices)
         compile_s = engine.compile_s
         steady_start = time.perf_counter()
-        for c in todo:
-            indices = np.arange(c * chunk, min((c + 1) * chunk, n_runs))
-            path = write_chunk(out, c, compute_chunk(ctx, engine, indices,
-                                                     on_block=bar.update))
-            if on_chunk is not None:
-                on_chunk(c, path)
-            computed += len(indices)
+
+        def dispatch(c):
+            return dispatch_chunk(ctx, engine, np.arange(c * chunk, min((c + 1) * chunk,
+                                                                        n_runs)))
+
+        try:
+            upcoming = dispatch(todo[0])
+            for k, c in enumerate(todo):
+                # The next chunk is queued on the devices before this one is written, so
+                # they never wait for the disk or for the host's set-up of a block.
+                current, upcoming = upcoming, dispatch(todo[k + 1]) if k + 1 < len(todo) else None
+                path = write_chunk(out, c, finish_chunk(ctx, engine, current,
+                                                        on_block=bar.update))
+                if on_chunk is not None:
+                    on_chunk(c, path)
+                computed += len(current[0])
+        finally:
+            engine.close()
         steady_s = time.perf_counter() - steady_start
     else:
         steady_s = 0.0
