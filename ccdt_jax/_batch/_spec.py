@@ -118,8 +118,9 @@ class SweepSpec:
         if self.block_size is None:
             object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
         if self.chunk_size is None:
-            object.__setattr__(self, "chunk_size", self.block_size * max(
-                1, round(DEFAULT_CHUNK_RUNS / self.block_size)))
+            blocks = max(1, min(round(DEFAULT_CHUNK_RUNS / self.block_size),
+                                -(-self.n_runs // self.block_size)))
+            object.__setattr__(self, "chunk_size", self.block_size * blocks)
         if self.block_size < 1 or self.chunk_size < 1:
             raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
         if self.chunk_size % self.block_size:

@@ -154,7 +154,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     n_chunks = math.ceil(n_runs / chunk)
     done = set(open_store(out, spec.fingerprint(), n_chunks, resume=resume))
     todo = [c for c in range(n_chunks) if c not in done]
-    devices = jax.local_devices()[: devices or None]
+    # No more devices than blocks: a device that gets no block is not compiled for.
+    devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
     compile_s, computed = 0.0, 0
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name}", dynamic_ncols=True)
