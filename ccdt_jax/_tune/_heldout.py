@@ -8,6 +8,7 @@ prints for that seed.
 from __future__ import annotations
 
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -18,29 +19,41 @@ from .._scenario import Scenario
 
 
 def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
-                       label: str = "") -> tuple[dict, RunResult]:
+                       label: str = "", threads: int = 1) -> tuple[dict, RunResult]:
     """The measured ultimate bounds and control effort of plain runs on `seeds`.
+
+    `threads` runs that many seeds at once (XLA drops the GIL while it solves; a run's
+    numbers do not depend on the thread).
 
     **Returns:** the summary (largest bound over followers and seeds, mean effort,
     the theoretical bounds, a per-seed table) and the first seed's :class:`RunResult`
     (for figures).
     """
     design = synthesize(scenario)
-    per_seed, first = [], None
-    for seed in seeds:
+
+    def one(seed):
         try:
             result = run(scenario, seed=seed, design=design)
         except SolveError as exc:
             result = exc.result
-        first = result if first is None else first
-        per_seed.append({
+        row = {
             "seed": int(seed), "status": result.status,
             "measured_ultimate_bound": [float(v) for v in result.metrics.measured_ultimate_bound],
             "control_effort": float(np.sum(result.metrics.control_effort)),
-        })
+        }
         if progress:
             print(f"ccdt: held-out {label} seed {seed}: largest bound "
-                  f"{max(per_seed[-1]['measured_ultimate_bound']):.4g}", file=sys.stderr)
+                  f"{max(row['measured_ultimate_bound']):.4g}", file=sys.stderr)
+        return row, result
+
+    seeds = list(seeds)
+    first = one(seeds[0])  # compiles, once, before any thread needs it
+    if threads > 1 and len(seeds) > 1:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            rest = list(pool.map(one, seeds[1:]))
+    else:
+        rest = [one(seed) for seed in seeds[1:]]
+    per_seed = [row for row, _ in [first] + rest]
     bounds = np.array([r["measured_ultimate_bound"] for r in per_seed])
     return {
         "largest_measured_bound": float(np.max(bounds)),
@@ -48,5 +61,4 @@ def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
         "measured_ultimate_bound_per_follower": np.max(bounds, axis=0).tolist(),
         "theoretical_bound": [float(v) for v in design.error_bounds],
         "per_seed": per_seed,
-    }, first
-
+    }, first[1]

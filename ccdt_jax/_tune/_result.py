@@ -16,7 +16,7 @@ import numpy as np
 import optax
 
 from .._run import RunResult
-from .._scenario import Scenario
+from .._scenario import Scenario, load_scenario
 from ._heldout import heldout_evaluation
 from ._loss import GAIN_NAMES
 from ._spec import TuneSpec
@@ -137,15 +137,6 @@ class TuneResult:
         return out
 
 
-def _at_once(*jobs):
-    """Run each job in its own thread; results in job order. XLA drops the GIL while it
-    computes, so the jobs' solves run at once on the CPU, and all on the default device,
-    so they share one compiled program."""
-    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:
-        futures = [pool.submit(job) for job in jobs]
-        return [f.result() for f in futures]
-
-
 def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
          optimizer: optax.GradientTransformation | None = None, progress: bool = True,
          on_step=None) -> TuneResult:
@@ -166,16 +157,21 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
 
     optimizer = optimizer if optimizer is not None else make_optimizer(spec)
     start = time.perf_counter()
+    if scenario is None:
+        scenario = load_scenario(spec.scenario, spec.overrides)
     problem = build_problem(spec, scenario)
-    variables, history, stop_reason, timings = train(problem, spec, optimizer=optimizer,
-                                                     progress=progress, on_step=on_step)
-    tuned = tuned_scenario(problem, variables)
-    held_start = time.perf_counter()
-    (heldout_paper, run_paper), (heldout_tuned, run_tuned) = _at_once(
-        lambda: heldout_evaluation(problem.scenario, spec.heldout_seeds, progress=progress,
-                                   label="paper gains"),
-        lambda: heldout_evaluation(tuned, spec.heldout_seeds, progress=progress,
-                                   label="tuned gains"))
+    with ThreadPoolExecutor(max_workers=1) as background:
+        # The held-out runs at the scenario's own gains do not depend on the training:
+        # they run beside it, mostly while the gradient compiles.
+        paper = background.submit(heldout_evaluation, problem.scenario, spec.heldout_seeds)
+        variables, history, stop_reason, timings = train(
+            problem, spec, optimizer=optimizer, progress=progress, on_step=on_step)
+        tuned = tuned_scenario(problem, variables)
+        held_start = time.perf_counter()
+        heldout_tuned, run_tuned = heldout_evaluation(
+            tuned, spec.heldout_seeds, progress=progress, label="tuned gains",
+            threads=len(problem.devices))
+        heldout_paper, run_paper = paper.result()
     timings = dict(timings, heldout_s=time.perf_counter() - held_start,
                    wall_s=time.perf_counter() - start)
     examples: dict[str, RunResult] = {"paper": run_paper, "tuned": run_tuned}
