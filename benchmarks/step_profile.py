@@ -400,20 +400,15 @@ def main():
     if "engine" in sections:
         print_engine(args)
     if "blocks" in sections:
-        print(f"\nOne device's block solve against the block size ({args.scenario}, twin "
-              "layer shared)\n")
-        print("| block | runs/s | steps |")
-        print("|---|---|---|")
-        for block, r in block_sizes(args.scenario, args.block_sizes).items():
-            print(f"| {block} | {r['runs_per_s']:.1f} | {r['steps']} |")
+        _table(f"One device's block solve against the block size ({args.scenario}, twin layer "
+               "shared)", ["block", "runs/s", "steps"],
+               [(block, f"{r['runs_per_s']:.1f}", r["steps"])
+                for block, r in block_sizes(args.scenario, args.block_sizes).items()])
     if "tolerance" in sections:
-        print(f"\nThe engine's block of {args.block} at each rtol (= atol), against the same "
-              "block at rtol 1e-11\n")
-        print("| rtol | steps | max \\|Δ‖e_i(t_f)‖\\| | max ΔUB rel. |")
-        print("|---|---|---|---|")
-        for rtol, r in tolerances(args.scenario, args.block).items():
-            print(f"| {rtol:g} | {r['steps']} | {r['final_error']:.1e} | "
-                  f"{r['bound_error']:.1e} |")
+        _table(f"The engine's block of {args.block} at each rtol (= atol), against the same "
+               "block at rtol 1e-11", ["rtol", "steps", "max \\|Δ‖e_i(t_f)‖\\|", "max ΔUB rel."],
+               [(f"{rtol:g}", r["steps"], f"{r['final_error']:.1e}", f"{r['bound_error']:.1e}")
+                for rtol, r in tolerances(args.scenario, args.block).items()])
     if "imex" in sections:
         print(f"\nOne run of {args.scenario}: IMEX against Tsit5, errors against Tsit5 at "
               "rtol 1e-11 (target: |Δ‖e_i(t_f)‖| ≤ 1e-6, bounds within 0.5 %)\n")
@@ -422,6 +417,14 @@ def main():
         for r in imex_against_tsit5(scenario):
             print(f"| {r['solver']} | {r['rtol']:g} | {r['accepted']} | {r['rejected']} | "
                   f"{r['final_error']:.1e} | {r['bound_error']:.1e} | {r['wall_s']:.2f} |")
+
+
+def _table(title, header, rows):
+    print(f"\n{title}\n")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for row in rows:
+        print("| " + " | ".join(str(v) for v in row) + " |")
 
 
 def print_stiffness(scenario, name):
