@@ -39,6 +39,28 @@ def _enable_compilation_cache() -> None:
         pass
 
 
+def _writable_out(path: Path) -> str | None:
+    """Why `path` cannot be an output directory, or None; it is created if need be.
+
+    Checked before any compute, so that nothing computed is lost to a bad --out."""
+    import tempfile
+
+    if path.exists() and not path.is_dir():
+        return f"--out {path} is a file, not a directory"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        return f"cannot write to --out {path}: {exc.strerror or exc}"
+    return None
+
+
+def _num(value, width: int) -> str:
+    """A number for a table, or a dash where there is none (a run that is not ok)."""
+    return f"{'—':>{width}}" if value is None else f"{value:{width}.6g}"
+
+
 def _print_table(summary: dict) -> None:
     rows = zip(summary["followers"], summary["measured_ultimate_bound"],
                summary["theoretical_bound"], summary["epsilon_measured_bound"],
@@ -49,8 +71,12 @@ def _print_table(summary: dict) -> None:
     print(f"{'follower':>9} {'max|e_i| tail':>14} {'bound e_i':>11} {'max|eps_i| tail':>16} "
           f"{'bound eps_i':>12}  within")
     for name, e, eb, eps, epsb in rows:
-        inside = "yes" if (e is not None and eb is not None and e <= eb) else "no"
-        print(f"{name:>9} {e:14.6g} {eb:11.6g} {eps:16.6g} {epsb:12.6g}  {inside}")
+        inside = ("—" if e is None else
+                  "yes" if (eb is not None and e <= eb) else "no")
+        print(f"{name:>9} {_num(e, 14)} {_num(eb, 11)} {_num(eps, 16)} {_num(epsb, 12)}  "
+              f"{inside}")
+    if summary["status"] != "ok":
+        print(f"no measured bounds: the run ended with status {summary['status']}")
     mu = summary["mu_bounds"]
     gains = summary["gains"]
     mu1_bound = "unbounded" if mu["mu1"] is None else f"{mu['mu1']:.4g}"
@@ -58,9 +84,13 @@ def _print_table(summary: dict) -> None:
           f"mu3 = {gains['mu3']:.4g} (Theorem 3 asks > "
           + ", ".join("inf" if v is None else f"{v:.4g}" for v in mu["mu3"]) + ")")
     settle = summary["leader_model_settling_time"]
-    print(f"||Upsilon_tilde|| < {summary['settling_tolerance']:g} after "
-          f"{'never' if settle is None else f'{settle:.4g} s'}; "
-          f"control effort {summary['control_effort']:.6g}")
+    effort = summary["control_effort"]
+    if settle is None:
+        settle = "never" if summary["status"] == "ok" else "—"  # inf, or not measured
+    else:
+        settle = f"{settle:.4g} s"
+    print(f"||Upsilon_tilde|| < {summary['settling_tolerance']:g} after {settle}; "
+          f"control effort {'—' if effort is None else f'{effort:.6g}'}")
     stats = summary["solver_stats"]
     print(f"{stats['num_steps']} steps ({stats['num_rejected_steps']} rejected); compile "
           f"{stats['compile_s']:.2f} s, solve {stats['solve_s']:.2f} s")
@@ -82,8 +112,11 @@ def _cmd_run(args) -> int:
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
     out = Path(args.out) if args.out else Path("runs") / scenario.name
+    if problem := _writable_out(out):
+        return _fail(args, problem, 2)
     _enable_compilation_cache()
-    _log(not quiet, f"{scenario.name}: compiling and solving {scenario.n_followers} followers "
+    n = scenario.n_followers
+    _log(not quiet, f"{scenario.name}: compiling and solving {n} {_plural(n, 'follower')} "
                     f"over {scenario.simulation.t_final:g} s")
     start = time.perf_counter()
     error = None
@@ -124,16 +157,23 @@ def _cmd_sweep(args) -> int:
     from ._errors import ScenarioError
 
     try:
+        for flag, value in (("--block-size", args.block_size), ("--chunk-size", args.chunk_size),
+                            ("--devices", args.devices), ("--runs", args.runs)):
+            if value is not None and value < 1:
+                raise ScenarioError(f"{flag} must be >= 1, got {value}")
         spec = load_sweep_spec(args.spec, runs=args.runs)
-        if args.block_size or args.chunk_size:
+        if args.block_size is not None or args.chunk_size is not None:
             import dataclasses
 
-            block = args.block_size or spec.block_size
-            chunk = args.chunk_size or max(spec.chunk_size // block, 1) * block
+            block = args.block_size if args.block_size is not None else spec.block_size
+            chunk = (args.chunk_size if args.chunk_size is not None
+                     else max(spec.chunk_size // block, 1) * block)
             spec = dataclasses.replace(spec, block_size=block, chunk_size=chunk)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
     out = Path(args.out) if args.out else Path("sweeps_out") / spec.name
+    if problem := _writable_out(out):
+        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
                     f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
@@ -150,6 +190,10 @@ def _cmd_sweep(args) -> int:
                                progress=not quiet)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
+    except KeyboardInterrupt as exc:  # SweepInterrupted says how many chunks are safe
+        message = str(exc) or (f"interrupted; the chunks written to {out} are safe, and "
+                               "the same command with --resume continues")
+        return _fail(args, message, 130)
     figures = []
     if not args.no_figures:
         from ._plots import plot_sweep
@@ -168,12 +212,30 @@ def _cmd_sweep(args) -> int:
         print("status: " + ", ".join(f"{k} {v}" for k, v in stats["status_counts"].items()))
         print(f"wall {stats['wall_s']:.1f} s, compile {stats['compile_s']:.1f} s, "
               + (f"{rate:.2f} runs/s steady" if rate else "nothing new computed"))
-        ratio = result.dataset["bound_ratio"].values
-        inside = np.mean(ratio <= 1.0) * 100
-        print(f"measured/theoretical bound: median {np.nanmedian(ratio):.3f}, max "
-              f"{np.nanmax(ratio):.3f}; {inside:.1f} % of runs inside every bound")
+        _print_bound_ratios(result.dataset)
         print(f"results: {stats['output']}")
     return 0
+
+
+def _print_bound_ratios(dataset) -> None:
+    """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out."""
+    from ._batch._store import left_out
+
+    ok = dataset["status"].values.astype(str) == "ok"
+    ratio = dataset["bound_ratio"].values[ok]
+    count, why = left_out(dataset)
+    note = f" ({count} {_plural(count, 'run')} left out: {why})" if count else ""
+    if ratio.size == 0:
+        print(f"measured/theoretical bound: no run finished ok{note}")
+        return
+    inside = np.mean(ratio <= 1.0) * 100
+    print(f"measured/theoretical bound over {ratio.size} ok {_plural(ratio.size, 'run')}: "
+          f"median {np.median(ratio):.3f}, max {np.max(ratio):.3f}; {inside:.1f} % inside "
+          f"every bound{note}")
+
+
+def _plural(n: int, word: str) -> str:
+    return word if n == 1 else word + "s"
 
 
 def _cmd_tune(args) -> int:
@@ -186,6 +248,8 @@ def _cmd_tune(args) -> int:
     from ._tune import load_tune_spec, tune
 
     try:
+        if args.devices is not None and args.devices < 1:
+            raise ScenarioError(f"--devices must be >= 1, got {args.devices}")
         spec = load_tune_spec(args.spec)
         changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size))
                    if v is not None}
@@ -195,6 +259,8 @@ def _cmd_tune(args) -> int:
     except ScenarioError as exc:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     out = Path(args.out) if args.out else Path("tune_out") / spec.name
+    if problem := _writable_out(out):
+        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: tuning {spec.scenario} over a batch of {spec.batch_size} "
                     f"runs, at most {spec.steps} steps or {spec.max_wall_s:g} s; held-out "
@@ -252,6 +318,8 @@ def _cmd_compare(args) -> int:
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
     out = Path(args.out) if args.out else Path("compare_out") / f"{scenario.name}-{args.attack}"
+    if problem := _writable_out(out):
+        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
                     f"'{args.attack}'")
@@ -360,9 +428,22 @@ def _fail(args, message: str, code: int) -> int:
     return code
 
 
+class _UsageError(Exception):
+    """A bad command line (argparse's error), raised so that `main` can answer in JSON."""
+
+    def __init__(self, message: str, usage: str):
+        super().__init__(message)
+        self.usage = usage
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: {message}", self.format_usage())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ccdt", description=_DESCRIPTION,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="ccdt", description=_DESCRIPTION,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="simulate one scenario and write figures and netCDF")
@@ -471,7 +552,15 @@ def _set_cpu_devices(count: int | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        if "--json" in argv:
+            print(json.dumps({"error": str(exc), "status": "error"}))
+        sys.stderr.write(exc.usage)
+        print(f"ccdt: error: {exc}", file=sys.stderr)
+        return 2
     if args.command in ("sweep", "tune"):
         _set_cpu_devices(args.devices)
     return args.func(args)

@@ -15,3 +15,8 @@ MALFORMED_INPUT = (TypeError, ValueError, AttributeError, KeyError, IndexError, 
 
 class SolveError(RuntimeError):
     """A solve diverged, produced non-finite values or ran out of steps."""
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by Ctrl-C; the chunks written so far are safe and ``--resume``
+    continues from them. The message says how many and where."""

@@ -26,26 +26,64 @@ def _norms(x, axes):
     return np.sqrt(np.nansum(np.asarray(x) ** 2, axis=axes))
 
 
+#: Up to this many followers each gets its own colour and legend entry; beyond it the
+#: lines share a colour scale and only the worst few are named.
+_NAMED_FOLLOWERS = 10
+_WORST_NAMED = 3
+
+
 def _colors(n):
-    cmap = plt.get_cmap("tab10")
-    return [cmap(i % 10) for i in range(n)]
+    if n <= _NAMED_FOLLOWERS:
+        cmap = plt.get_cmap("tab10")
+        return [cmap(i % 10) for i in range(n)]
+    cmap = plt.get_cmap("viridis")
+    return [cmap(i / max(n - 1, 1)) for i in range(n)]
+
+
+def _named(series, n):
+    """The followers a legend names: all of them, or the worst few by their largest value."""
+    if n <= _NAMED_FOLLOWERS:
+        return list(range(n))
+    peak = np.nanmax(np.where(np.isfinite(series), series, np.nan), axis=0)
+    order = np.argsort(np.where(np.isfinite(peak), -peak, np.inf))
+    return sorted(order[:_WORST_NAMED].tolist())
+
+
+def _legend(ax, n):
+    """Inside the axes for a few entries, outside to the right for more."""
+    if n <= 6:
+        ax.legend(fontsize=8, ncol=2, loc="best")
+    else:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+
+
+def _follower_scale(fig, ax, n):
+    if n > _NAMED_FOLLOWERS:
+        mappable = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, n - 1))
+        fig.colorbar(mappable, ax=ax, label="follower index", pad=0.01)
 
 
 def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=False):
     ts = result.ts
     obs = result.observation
     names = [f.name for f in result.scenario.followers]
-    fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
+    n = len(names)
+    named = _named(series, n)
+    fig, ax = plt.subplots(figsize=(7.5 if n <= 6 else 9.0, 4.2), constrained_layout=True)
     _shade_dos(ax, ts, obs.under_attack)
     if tail:
         ax.axvspan(result.scenario.simulation.tail_start, ts[-1], color="0.5", alpha=0.08,
                    lw=0, label="tail window")
-    for i, (name, color) in enumerate(zip(names, _colors(len(names)))):
-        ax.plot(ts, series[:, i], color=color, lw=1.3, label=name)
-        if bounds is not None:
+    for i, (name, color) in enumerate(zip(names, _colors(n))):
+        labelled = i in named
+        ax.plot(ts, series[:, i], color=color, lw=1.3 if labelled else 0.7,
+                label=(name if n <= _NAMED_FOLLOWERS else f"{name} (among the worst)")
+                if labelled else None, zorder=3 if labelled else 2)
+        if bounds is not None and labelled:
             ax.axhline(bounds[i], color=color, ls="--", lw=1.0)
     if bounds is not None:
-        ax.plot([], [], "k--", lw=1.0, label="theoretical bound")
+        ax.plot([], [], "k--", lw=1.0, label="theoretical bound"
+                + ("" if n <= _NAMED_FOLLOWERS else " (of the named)"))
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("t [s]")
@@ -53,7 +91,8 @@ def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=
     ax.set_title(title)
     ax.set_xlim(ts[0], ts[-1])
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, ncol=2, loc="best")
+    _legend(ax, len(named) + 3)
+    _follower_scale(fig, ax, n)
     return fig
 
 
@@ -84,6 +123,10 @@ def _outputs_figure(result):
     names = [f.name for f in result.scenario.followers]
     leaders = list(result.scenario.leaders.names)
     colors = _colors(len(names))
+    many = len(names) > _NAMED_FOLLOWERS
+
+    def label(name):  # beyond a few followers the colour scale names them
+        return None if many else name
     snapshots = np.unique(np.linspace(0, len(ts) - 1, 4).astype(int))
     if p == 2:
         fig, ax = plt.subplots(figsize=(6.5, 6), constrained_layout=True)
@@ -95,7 +138,7 @@ def _outputs_figure(result):
             ax.plot(yl[:, k, 0], yl[:, k, 1], "k--", lw=1.0, label="leaders" if k == 0 else None)
             ax.plot(*yl[-1, k], "ks", ms=6)
         for i, (name, c) in enumerate(zip(names, colors)):
-            ax.plot(y[:, i, 0], y[:, i, 1], color=c, lw=1.2, label=name)
+            ax.plot(y[:, i, 0], y[:, i, 1], color=c, lw=1.2, label=label(name))
             ax.plot(*y[0, i], "s", mfc="none", mec=c, ms=6)
             ax.plot(*y[-1, i], "s", color=c, ms=6)
         ax.set_xlabel("$y_1$")
@@ -111,7 +154,7 @@ def _outputs_figure(result):
             ax.plot(*yl[:, k].T, "k--", lw=1.0, label="leaders" if k == 0 else None)
             ax.scatter(*yl[-1, k], color="k", marker="s")
         for i, (name, c) in enumerate(zip(names, colors)):
-            ax.plot(*y[:, i].T, color=c, lw=1.2, label=name)
+            ax.plot(*y[:, i].T, color=c, lw=1.2, label=label(name))
             ax.scatter(*y[0, i], facecolors="none", edgecolors=[c], marker="s")
             ax.scatter(*y[-1, i], color=c, marker="s")
         ax.set_xlabel("$y_1$")
@@ -124,13 +167,15 @@ def _outputs_figure(result):
             ax.fill_between(ts, yl[:, :, j].min(axis=1), yl[:, :, j].max(axis=1),
                             color="tab:blue", alpha=0.15, label="leaders' range")
             for i, (name, c) in enumerate(zip(names, colors)):
-                ax.plot(ts, y[:, i, j], color=c, lw=1.1, label=name)
+                ax.plot(ts, y[:, i, j], color=c, lw=1.1, label=label(name))
             ax.set_ylabel(f"$y_{j + 1}$")
         axes[-1, 0].set_xlabel("t [s]")
         ax = axes[0, 0]
     ax.set_title("Outputs: followers (solid), leaders (dashed) and the leaders' convex hull\n"
                  "hollow squares: start, filled: end", fontsize=9)
-    ax.legend(fontsize=8, loc="best")
+    _legend(ax, 3 if many else len(names) + 2)
+    if many:
+        _follower_scale(fig, ax, len(names))
     return fig
 
 
@@ -190,8 +235,11 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     inside = np.mean(values <= 1.0) * 100 if values.size else float("nan")
     ax.set_xlabel(r"measured / theoretical ultimate bound, $\max_{tail}\|e_i\| / \bar e_i$")
     ax.set_ylabel("followers × runs")
+    statuses, counts = np.unique(np.asarray(dataset["status"]).astype(str), return_counts=True)
+    dropped = ", ".join(f"{c} {k}" for k, c in zip(statuses, counts) if k != "ok")
     ax.set_title(f"{dataset.attrs.get('sweep', 'sweep')}: {ok.sum()} ok runs, "
-                 f"{inside:.1f} % of followers inside their bound")
+                 f"{inside:.1f} % of followers inside their bound"
+                 + (f"\nleft out: {dropped}" if dropped else ""), fontsize=10)
     ax.legend()
     path = out_dir / "ratio_histogram.png"
     fig.savefig(path, dpi=110)
@@ -222,7 +270,9 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
                                 color="w", fontsize=8)
             ax.set_xlabel(a)
             ax.set_ylabel(b)
-            ax.set_title("worst measured/theoretical bound over the other axes")
+            ax.set_title("worst measured/theoretical bound over the other axes"
+                         + (f"\n(ok runs only; left out: {dropped}; blank: none ok)"
+                            if dropped else ""), fontsize=10)
             fig.colorbar(mesh, ax=ax)
             path = out_dir / f"heatmap_{a}_{b}.png"
             fig.savefig(path, dpi=110)

@@ -152,6 +152,10 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     metrics = run_metrics(sol.ts, observation, sim.tail_start, sim.settling_tolerance)
     observation, metrics = jax.tree_util.tree_map(np.asarray, (observation, metrics))
     status = _status(sol, observation)
+    if status != "ok":
+        # A run that did not finish never shows a number that looks like a result: its
+        # metrics are NaN (null in JSON); its partial trajectories are kept.
+        metrics = jax.tree_util.tree_map(lambda a: np.full(np.shape(a), np.nan), metrics)
     stats = {
         "num_steps": int(sol.stats["num_steps"]),
         "num_accepted_steps": int(sol.stats["num_accepted_steps"]),

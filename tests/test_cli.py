@@ -89,3 +89,97 @@ def test_hull_helpers_handle_degenerate_and_general_leader_sets():
     tetra = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [0.1, 0.1, 0.1]], float)
     assert len(_hull_faces(tetra)) == 4
     assert len(_hull_faces(tetra[:3])) == 1
+
+
+def test_a_run_that_did_not_finish_shows_no_bound(tmp_path, capsys):
+    # It reported a perfect bound [0, 0, 0, 0] before.
+    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=1", "--out",
+                 str(tmp_path), "--json", "--no-figures"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 3 and summary["status"] == "max_steps_reached"
+    for key in ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
+                "control_effort_per_follower"):
+        assert summary[key] == [None] * 4, key
+    assert summary["control_effort"] is None and summary["leader_model_settling_time"] is None
+    assert np.all(np.isnan(load_run(tmp_path / "trajectories.nc")["measured_ultimate_bound"]))
+    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=1", "--out",
+                 str(tmp_path), "--no-figures"])
+    printed = capsys.readouterr().out
+    assert code == 3 and "no measured bounds" in printed
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "example1", "--seed", "abc"], "invalid int value: 'abc'"),
+    (["sweep", "example1", "--block-size", "0"], "--block-size must be >= 1"),
+    (["sweep", "example1", "--chunk-size", "0"], "--chunk-size must be >= 1"),
+    (["tune", "example1", "--devices", "0"], "--devices must be >= 1"),
+    (["run", "."], "is a directory, not a scenario TOML file"),
+    (["sweep", "."], "is a directory"),
+    (["run", "example1", "--set", "dt_output=1e-12"], "at most 200,001 are allowed"),
+    (["run", "example1", "--set", "followers.0.A=[[1.0]]"], "A is 1×1, B is 2×2"),
+    (["bogus"], "invalid choice"),
+])
+def test_every_error_under_json_is_one_object_with_exit_2(argv, message, capsys, tmp_path):
+    code = main(argv + ["--json", "--out", str(tmp_path / "o")] if argv != ["bogus"]
+                else argv + ["--json"])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 2 and len(out) == 1
+    error = json.loads(out[0])["error"]
+    assert message in error
+    assert "malformed value" not in error and "ScenarioError" not in error
+
+
+def test_a_binary_scenario_file_is_a_clear_error(tmp_path, capsys):
+    path = tmp_path / "scenario.toml"
+    path.write_bytes(bytes(range(256)))
+    assert main(["run", str(path), "--json"]) == 2
+    assert "not UTF-8 text" in json.loads(capsys.readouterr().out)["error"]
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "compare"])
+def test_an_unusable_out_fails_before_any_compute(command, tmp_path, capsys):
+    file = tmp_path / "a_file"
+    file.write_text("x")
+    extra = ["--runs", "2"] if command == "sweep" else []
+    for out, message in ((file, "is a file, not a directory"),
+                         (file / "below", "cannot write to --out")):
+        code = main([command, "example1", "--out", str(out), "--json"] + extra)
+        assert code == 2
+        assert message in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_a_sweep_summary_leaves_out_runs_that_are_not_ok(tmp_path, capsys):
+    path = tmp_path / "spec.toml"
+    path.write_text('scenario = "example1"\nset = ["t_final=1.0"]\n[axes]\n'
+                    'mu3 = [6.0, 1e9]\nseed = { count = 2 }\n')
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 0
+    printed = capsys.readouterr().out
+    assert "over 2 ok runs" in printed and "(2 runs left out: 2 too_stiff)" in printed
+
+
+def test_one_follower_is_not_followers(tmp_path, capsys):
+    import ccdt_jax as cj
+    from ccdt_jax._scenario import scenario_to_toml
+
+    scenario = cj.random_scenario(1, seed=2, simulation=cj.SimulationSettings(t_final=1.0))
+    path = tmp_path / "one.toml"
+    path.write_text(scenario_to_toml(scenario))
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--no-figures"]) == 0
+    err = capsys.readouterr().err
+    assert "1 follower over" in err and "1 followers" not in err
+
+
+def test_figures_of_many_followers_name_only_the_worst(tmp_path):
+    import ccdt_jax as cj
+    from ccdt_jax._plots import _time_figure
+
+    scenario = cj.random_scenario(50, seed=3, simulation=cj.SimulationSettings(
+        t_final=1.0, dt_output=0.05))
+    result = cj.run(scenario, check=False)
+    series = np.linalg.norm(result.observation.containment_error, axis=-1)
+    fig = _time_figure(result, series, "e", "many followers", bounds=result.design.error_bounds)
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert len(labels) <= 6 and sum("among the worst" in t for t in labels) == 3
+    worst = np.argsort(-np.nanmax(series, axis=0))[:3]
+    assert {f"F{i + 1} (among the worst)" for i in worst} <= set(labels)
+    assert len(fig.axes) == 2  # the plot and its follower colour scale

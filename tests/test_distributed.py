@@ -54,6 +54,14 @@ def test_dask_sweep_equals_the_in_process_sweep(tmp_path, client):
     assert remote.stats["dask"]["workers"] == 2
     assert (tmp_path / "dask" / "results.zarr").is_dir()
     assert done_chunks(tmp_path / "dask") == [0, 1, 2]
+    import warnings
+
+    import xarray as xr
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "falling back to non-consolidated" warning
+        store = xr.open_zarr(tmp_path / "dask" / "results.zarr", consolidated=True)
+    assert store.sizes["run"] == 24
 
 
 def flaky_task(spec, index, out):

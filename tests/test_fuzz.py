@@ -90,7 +90,10 @@ def test_set_overrides_fail_clearly(item):
 
 axis_names = st.sampled_from(["mu1", "mu2", "mu3", "omega", "seed", "attack_scale",
                               "dos_period", "dos_duration", "dos_start", "mu4",
-                              "followers.0.attack.slope", "fdi.0.bias", "dos.random.seed"])
+                              "followers.0.attack.slope", "fdi.0.bias", "dos.random.seed",
+                              # aliases of the named axes: naming one field twice is an error
+                              "gains.mu1", "gains.omega", "initial.seed",
+                              "dos.periodic.period"])
 axis_specs = st.one_of(st.lists(scalars, max_size=4),
                        st.dictionaries(st.sampled_from(["values", "linspace", "logspace",
                                                         "count", "start", "step"]),
@@ -100,7 +103,8 @@ axis_specs = st.one_of(st.lists(scalars, max_size=4),
 @SETTINGS
 @given(st.dictionaries(axis_names, axis_specs, max_size=3),
        st.dictionaries(st.sampled_from(["block_size", "chunk_size", "max_runs",
-                                        "save_trajectories", "workers"]), values, max_size=2),
+                                        "save_trajectories", "workers", "share_twin_layer"]),
+                       st.one_of(values, st.integers(-3, 3)), max_size=2),
        st.dictionaries(st.sampled_from(["runs", "seed", "mu1", "omega"]), values, max_size=2),
        st.one_of(st.just("example1"), scalars))
 def test_sweep_specs_parse_or_fail_clearly(axes, engine, random, scenario):
@@ -135,3 +139,24 @@ def test_the_fuzzers_reach_valid_inputs_too():
     spec_from_dict({"scenario": "example1", "axes": {"mu1": [1.0, 2.0]}})
     with pytest.raises(cj.ScenarioError, match="unknown sweep axis 'mu4'"):
         spec_from_dict({"scenario": "example1", "axes": {"mu4": [1.0]}})
+    with pytest.raises(cj.ScenarioError, match="name the same field"):
+        spec_from_dict({"scenario": "example1", "axes": {"mu1": [1.0], "gains.mu1": [2.0]}})
+
+
+simulation_keys = st.sampled_from(["t_final", "dt_output", "rtol", "max_steps", "tail_fraction"])
+positive_numbers = st.one_of(st.floats(1e-15, 1e6), st.integers(-2, 10**7), scalars)
+
+
+@SETTINGS
+@given(st.dictionaries(simulation_keys, positive_numbers, min_size=1, max_size=3))
+def test_simulation_settings_are_accepted_or_refused_before_any_allocation(settings_):
+    # dt_output = 1e-12 once tried to allocate 14.6 TiB of saved times: now every accepted
+    # setting has a bounded output grid.
+    data = copy.deepcopy(BASE)
+    data.setdefault("simulation", {}).update(settings_)
+
+    def build(d):
+        scenario = scenario_from_dict(d)
+        assert scenario.simulation.output_times.size <= 200_001
+
+    _accepts_or_clear_error(build, data)

@@ -288,3 +288,55 @@ def test_sharing_the_twin_layer_changes_no_number_beyond_the_tolerance(tmp_path)
     for key, value in _numbers(shared.dataset).items():
         np.testing.assert_allclose(value, _numbers(alone.dataset)[key], rtol=1e-5,
                                    err_msg=key)
+
+
+def test_without_a_seed_axis_every_run_uses_the_scenario_seed(tmp_path):
+    # A gain grid used to give every point different initial states (seed = run index).
+    spec = _spec(grid={"mu2": (0.5, 1.0)}, overrides=SHORT + ("seed=5",), block_size=2,
+                 chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "g", progress=False).dataset
+    np.testing.assert_array_equal(ds["seed"].values, [5, 5])
+    single = cj.run(cj.load_scenario("example1", list(SHORT) + ["seed=5", "mu2=1.0"]))
+    np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=1),
+                               single.metrics.measured_ultimate_bound, rtol=1e-4)
+    # A scenario-field axis (one sub-sweep per value) follows the same rule.
+    variants = run_sweep(_spec(grid={"followers.0.attack.offset": (0.0, 0.1)},
+                               overrides=SHORT + ("seed=5",), block_size=1, chunk_size=1),
+                         tmp_path / "v", progress=False).dataset
+    np.testing.assert_array_equal(variants["seed"].values, [5, 5])
+
+
+def test_one_field_named_by_two_axes_is_an_error():
+    with pytest.raises(cj.ScenarioError, match="'mu1' and 'gains.mu1' name the same field"):
+        _spec(grid={"mu1": (1.0, 2.0), "gains.mu1": (3.0, 4.0)})
+    with pytest.raises(cj.ScenarioError, match="name the same field"):
+        _spec(grid={"seed": (0, 1), "initial.seed": (2.0,)})
+
+
+def test_ctrl_c_prints_one_line_keeps_the_chunks_and_resume_finishes(tmp_path, capsys,
+                                                                      monkeypatch):
+    from ccdt_jax._batch import _sweep
+
+    path = tmp_path / "spec.toml"
+    path.write_text('scenario = "example1"\nset = ["t_final=1.0"]\n[axes]\n'
+                    'seed = { count = 8 }\n[engine]\nblock_size = 2\nchunk_size = 2\n')
+    out = tmp_path / "o"
+    real, calls = _sweep.write_chunk, []
+
+    def interrupted_after_one(*args):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(_sweep, "write_chunk", interrupted_after_one)
+    code = main(["sweep", str(path), "--out", str(out), "--json", "--no-figures"])
+    captured = capsys.readouterr()
+    assert code == 130
+    assert json.loads(captured.out)["error"].startswith("interrupted: 1 of 4 chunks are safe")
+    assert "Traceback" not in captured.err and "--resume" in captured.err
+    monkeypatch.setattr(_sweep, "write_chunk", real)
+    assert main(["sweep", str(path), "--out", str(out), "--json", "--no-figures",
+                 "--resume"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["resumed_chunks"] == 1 and report["status_counts"] == {"ok": 8}

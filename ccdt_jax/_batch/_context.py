@@ -116,7 +116,7 @@ def prepare(spec: SweepSpec, *, force: bool = False,
         raise ScenarioError("prepare(scenario=...) takes the scenario as it is; apply the "
                             "spec's overrides to it first")
     design = synthesize(scenario)
-    table = spec.run_table()
+    table = spec.run_table(default_seed=scenario.initial.seed)
     t_final = scenario.simulation.t_final
     dos_keys = [k for k in DOS_AXES if k in table]
     configuration = twin_layer_configurations(table, scenario)

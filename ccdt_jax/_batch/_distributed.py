@@ -14,7 +14,6 @@ one thread each (``threads_per_worker=1``): the engine is single-threaded per de
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 import uuid
@@ -23,12 +22,19 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .._errors import ScenarioError
+from .._errors import ScenarioError, SweepInterrupted
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
-from ._store import status_counts
-from ._zarr_store import create_or_reopen, failed_rows, open_results, write_region
+from ._store import layout_of, status_counts, sweep_lock
+from ._zarr_store import (
+    consolidate,
+    create_or_reopen,
+    done_chunks,
+    failed_rows,
+    open_results,
+    write_region,
+)
 
 _PER_FOLLOWER = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
                  "final_containment_error", "control_effort")
@@ -94,24 +100,31 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
 
     **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
     """
-    from distributed import as_completed
-    from tqdm import tqdm
-
-    from ._sweep import SweepResult
-
     if scenario_axes(spec):
         raise ScenarioError("scenario-field sweep axes (dotted paths) run in-process only for "
                             "now; drop --dask-local/--scheduler or the axis "
                             f"{sorted(scenario_axes(spec))[0]!r}")
     if retries < 0:
         raise ScenarioError(f"--retries must be >= 0, got {retries}")
-    start = time.perf_counter()
     ctx = prepare(spec, force=force)  # every bad input fails here, before any task
     out = Path(out)
+    with sweep_lock(out):
+        return _run_on(client, ctx, spec, out, resume=resume, progress=progress,
+                       retries=retries, task=task)
+
+
+def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    from ._sweep import SweepResult
+
+    start = time.perf_counter()
     n_runs, chunk = ctx.n_runs, spec.chunk_size
-    n_chunks = math.ceil(n_runs / chunk)
+    layout = layout_of(n_runs, chunk, spec.block_size)
+    n_chunks = layout["chunks"]
     rows = template(ctx)
-    done = set(create_or_reopen(out, rows, spec.fingerprint(), chunk, resume=resume))
+    done = set(create_or_reopen(out, rows, spec.fingerprint(), layout, resume=resume))
     todo = [c for c in range(n_chunks) if c not in done]
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name} on dask", dynamic_ncols=True)
@@ -120,18 +133,24 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
     futures = {client.submit(task, spec, c, str(out), retries=retries, pure=False,
                              key=f"ccdt-{spec.name}-chunk-{c}-{token}"): c for c in todo}
     infos, failures = [], {}
-    for future in as_completed(futures):
-        c = futures[future]
-        size = min(chunk, n_runs - c * chunk)
-        try:
-            infos.append(future.result())
-        except Exception as exc:  # noqa: BLE001 - any failure of a task is reported
-            reason = f"{type(exc).__name__}: {exc}"
-            failures[c] = reason
-            part = rows.isel(run=slice(c * chunk, c * chunk + size))
-            write_region(out, c, c * chunk, failed_rows(part, type(exc).__name__), failed=True)
-        bar.update(size)
+    try:
+        for future in as_completed(futures):
+            c = futures[future]
+            size = min(chunk, n_runs - c * chunk)
+            try:
+                infos.append(future.result())
+            except Exception as exc:  # noqa: BLE001 - any failure of a task is reported
+                failures[c] = f"{type(exc).__name__}: {exc}"
+                part = rows.isel(run=slice(c * chunk, c * chunk + size))
+                write_region(out, c, c * chunk, failed_rows(part), failed=failures[c])
+            bar.update(size)
+    except KeyboardInterrupt:
+        bar.close()
+        raise SweepInterrupted(
+            f"interrupted: {len(done_chunks(out))} of {n_chunks} chunks are safe in {out}; "
+            "run the same command with --resume to continue") from None
     bar.close()
+    consolidate(out)
     dataset = open_results(out)
     dataset.attrs.update(spec_fingerprint=spec.fingerprint(), scenario=ctx.scenario.name,
                          sweep=spec.name, block_size=spec.block_size, chunk_size=chunk,

@@ -11,14 +11,13 @@ import difflib
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .._errors import MALFORMED_INPUT, ScenarioError
-from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, spec_header
+from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, read_toml_file, spec_header
 
 #: The quantities a sweep can vary, with what each one means.
 AXES = {
@@ -32,6 +31,11 @@ AXES = {
     "dos_start": "start t0 of the periodic DoS",
     "seed": "seed of the initial-state draw",
 }
+#: The scenario field that each named axis sets (two axes may not set one field).
+AXIS_FIELDS = {"mu1": "gains.mu1", "mu2": "gains.mu2", "mu3": "gains.mu3",
+               "omega": "gains.omega", "dos_period": "dos.periodic.period",
+               "dos_duration": "dos.periodic.duration", "dos_start": "dos.periodic.start",
+               "seed": "initial.seed"}
 _POSITIVE = {"mu1", "mu2", "mu3", "omega", "dos_period"}
 DOS_AXES = ("dos_period", "dos_duration", "dos_start")
 #: The axes that change the twin layer and the regulator solvers (their configuration).
@@ -54,7 +58,9 @@ class SweepSpec:
     - `scenario`: a built-in name or a TOML path; `overrides`: ``key=value`` strings.
     - `grid`: axis name → values; the runs are their Cartesian product.
     - `random_runs`, `random`: that many extra random draws per grid point, each axis
-      in `random` drawn as ("uniform" | "loguniform", low, high); seeds count up.
+      in `random` drawn as ("uniform" | "loguniform", low, high).
+    - Without a `seed` axis every run uses the scenario's own seed (`initial.seed`, or
+      ``set = ["seed=5"]``); a `seed` axis varies it.
     - `block_size`: runs integrated together with shared steps (fixed per spec, so
       results do not depend on `chunk_size` or on the number of devices). Default:
       128, or the number of runs when the sweep is smaller.
@@ -95,6 +101,13 @@ class SweepSpec:
                 raise ScenarioError(f"unknown sweep axis '{key}'{suggestion}; known axes: "
                                     + ", ".join(sorted(AXES)) + ", or a dotted scenario "
                                     "field such as followers.0.attack.amplitude")
+        seen: dict[str, str] = {}
+        for key in list(self.grid) + list(self.random):
+            field_ = AXIS_FIELDS.get(key, key)
+            if field_ in seen:
+                raise ScenarioError(f"sweep axes {seen[field_]!r} and {key!r} name the same "
+                                    f"field ({field_}); keep one of them")
+            seen[field_] = key
         both = set(self.grid) & set(self.random)
         if both:
             raise ScenarioError(f"axis {sorted(both)[0]!r} is both a grid axis and random")
@@ -147,8 +160,12 @@ class SweepSpec:
         }, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    def run_table(self) -> dict[str, np.ndarray]:
+    def run_table(self, default_seed: int = 0) -> dict[str, np.ndarray]:
         """One array per axis, one entry per run, in run order.
+
+        Without a `seed` axis every run draws its initial states with `default_seed`
+        (the scenario's `initial.seed`), so a grid's points differ only in the swept
+        values.
 
         The axes that change the twin layer (the DoS axes, then μ1 and μ3) vary slowest,
         so that consecutive runs (one block) share few twin-layer configurations; the
@@ -169,14 +186,14 @@ class SweepSpec:
             else:
                 table[key] = np.exp(rng.uniform(np.log(low), np.log(high), n))
         if "seed" not in table:
-            table["seed"] = np.arange(n, dtype=np.float64)
+            table["seed"] = np.full(n, default_seed, dtype=np.float64)
         table["seed"] = table["seed"].astype(np.int64)
         return table
 
 
 #: Bumped whenever the run order or the block layout changes, so that ``--resume``
 #: refuses a directory written by an older layout.
-_LAYOUT_VERSION = 2
+_LAYOUT_VERSION = 3
 
 
 def is_scenario_axis(key: str) -> bool:
@@ -264,6 +281,8 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
     """
     try:
         return _spec_from_dict(data, base_dir)
+    except ScenarioError:
+        raise  # already names what is wrong (a ScenarioError is a ValueError too)
     except MALFORMED_INPUT as exc:
         raise ScenarioError(f"malformed sweep spec: {type(exc).__name__}: {exc}") from None
 
@@ -324,10 +343,7 @@ def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec
         return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}")
     if not path.exists():
         raise ScenarioError(f"no sweep spec or scenario named {text!r}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path} is not valid TOML: {exc}") from None
+    data = read_toml_file(path, "sweep spec")
     spec = spec_from_dict(data, base_dir=path.parent)
     if runs is not None:
         raise ScenarioError("--runs applies to a scenario, not to a sweep spec "
@@ -337,6 +353,6 @@ def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec
 
 def _peek(path: Path) -> dict:
     try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError:
+        return read_toml_file(path)
+    except ScenarioError:
         return {}

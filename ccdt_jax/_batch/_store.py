@@ -1,14 +1,22 @@
 """Sweep results on disk: one netCDF file per finished chunk, then one combined file.
 
 A chunk is written to a temporary name and renamed into place once complete, so a
-chunk file that exists is whole; the manifest records the spec's fingerprint so that
-``--resume`` never mixes results of two different specs. Nothing finished is redone.
+chunk file that exists is whole; the manifest records the spec's fingerprint and the
+layout (chunk size, block size, runs), so that ``--resume`` never mixes results of two
+different specs or two layouts, and never writes a run twice. A resume verifies the
+chunks it trusts and recomputes any that does not open or does not hold its runs. A
+directory is written by one process at a time (:func:`sweep_lock`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import shutil
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,14 +25,74 @@ import xarray as xr
 from .._errors import ScenarioError
 
 MANIFEST = "manifest.json"
+LOCK = ".lock"
 
 
 def chunk_path(out: Path, index: int) -> Path:
     return out / "chunks" / f"chunk_{index:06d}.nc"
 
 
-def open_store(out: Path, fingerprint: str, n_chunks: int, *, resume: bool) -> list[int]:
-    """Create or reopen a sweep directory; returns the chunks already finished."""
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write a small file durably: a temporary name, fsync, then an atomic rename."""
+    tmp = path.with_name(path.name + ".partial")
+    with open(tmp, "w") as handle:
+        handle.write(text)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def sweep_lock(out: Path):
+    """Hold `out`'s lock while a sweep writes it; a second writer is refused.
+
+    The lock is an ``flock`` on ``out/.lock``: the operating system releases it when
+    its holder exits, however it exits, so a killed sweep never leaves a stale lock.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    handle = open(out / LOCK, "a+")
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            raise ScenarioError(
+                f"{out} is being written by another ccdt sweep (pid {holder}); wait for it "
+                "to finish, or choose another --out") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(str(os.getpid()))
+        handle.flush()
+        yield
+    finally:
+        handle.close()  # closing releases the lock
+
+
+def layout_of(n_runs: int, chunk_size: int, block_size: int) -> dict:
+    return {"runs": int(n_runs), "chunk_size": int(chunk_size), "block_size": int(block_size),
+            "chunks": -(-int(n_runs) // int(chunk_size))}
+
+
+def check_layout(out: Path, old: dict, layout: dict) -> None:
+    """A resume must use the layout the sweep was started with."""
+    for key, flag in (("chunk_size", "--chunk-size"), ("block_size", "--block-size"),
+                      ("runs", "the spec's runs")):
+        if key in old and old[key] != layout[key]:
+            raise ScenarioError(
+                f"{out} was started with {key.replace('_', ' ')} {old[key]} "
+                f"({old.get('chunks', '?')} chunks), not {layout[key]}; --resume must use the "
+                f"same layout: drop {flag} or pass the value it was started with")
+
+
+def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,
+               log=None) -> list[int]:
+    """Create or reopen a sweep directory; returns the chunks already finished and sound.
+
+    On a resume, every finished chunk is verified (it opens, and holds exactly its runs
+    and the expected variables); one that is not is moved to ``chunks/corrupt/`` and
+    recomputed, and `log` is told.
+    """
     manifest = out / MANIFEST
     if manifest.exists():
         old = json.loads(manifest.read_text())
@@ -38,19 +106,56 @@ def open_store(out: Path, fingerprint: str, n_chunks: int, *, resume: bool) -> l
                 f"{out} holds a different sweep (spec fingerprint {old.get('fingerprint')} "
                 f"!= {fingerprint}); refusing to mix their results"
             )
+        check_layout(out, old, layout)
     (out / "chunks").mkdir(parents=True, exist_ok=True)
-    _atomic_write(manifest, json.dumps({"fingerprint": fingerprint, "chunks": n_chunks}))
-    return finished_chunks(out)
+    if not manifest.exists():
+        atomic_write_text(manifest, json.dumps({"fingerprint": fingerprint, **layout}))
+    sound = []
+    for index in finished_chunks(out):
+        if index >= layout["chunks"]:
+            continue  # cannot happen with a checked layout; never combined
+        problem = chunk_problem(out, index, layout) if resume else None
+        if problem is None:
+            sound.append(index)
+            continue
+        corrupt = out / "chunks" / "corrupt"
+        corrupt.mkdir(exist_ok=True)
+        target = corrupt / f"{chunk_path(out, index).name}.{int(time.time())}"
+        shutil.move(str(chunk_path(out, index)), target)
+        (log or _stderr)(f"chunk {index} is unusable ({problem}); moved to {target}, "
+                         "recomputing it")
+    return sound
+
+
+def _stderr(message: str) -> None:
+    print(f"ccdt: {message}", file=sys.stderr, flush=True)
+
+
+#: What every chunk file holds (besides the swept axes' coordinates).
+CHUNK_VARIABLES = ("measured_ultimate_bound", "theoretical_bound", "epsilon_measured_bound",
+                   "epsilon_theoretical_bound", "max_containment_error",
+                   "final_containment_error", "control_effort", "leader_model_settling_time",
+                   "bound_ratio", "status", "num_steps", "dbar")
+
+
+def chunk_problem(out: Path, index: int, layout: dict) -> str | None:
+    """Why chunk `index` cannot be trusted, or None when it opens and holds its runs."""
+    start = index * layout["chunk_size"]
+    expected = np.arange(start, min(start + layout["chunk_size"], layout["runs"]))
+    try:
+        ds = xr.load_dataset(chunk_path(out, index), engine="netcdf4")
+    except Exception as exc:  # noqa: BLE001 - any failure to read it means recompute
+        return f"{type(exc).__name__}: {exc}"
+    missing = [name for name in CHUNK_VARIABLES if name not in ds.variables]
+    if missing:
+        return f"missing variables {missing}"
+    if "run" not in ds.coords or not np.array_equal(ds["run"].values, expected):
+        return f"it does not hold runs {expected[0]}..{expected[-1]}"
+    return None
 
 
 def finished_chunks(out: Path) -> list[int]:
     return sorted(int(p.stem.split("_")[1]) for p in (out / "chunks").glob("chunk_*.nc"))
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def write_chunk(out: Path, index: int, dataset: xr.Dataset) -> Path:
@@ -64,13 +169,21 @@ def write_chunk(out: Path, index: int, dataset: xr.Dataset) -> Path:
     return path
 
 
-def combine(out: Path, attrs: dict) -> xr.Dataset:
-    """All finished chunks as one Dataset over the `run` dimension, in run order."""
-    files = sorted((out / "chunks").glob("chunk_*.nc"))
-    parts = [xr.load_dataset(p, engine="netcdf4") for p in files]
+def combine(out: Path, attrs: dict, layout: dict) -> xr.Dataset:
+    """All chunks as one Dataset over the `run` dimension, in run order; every run of the
+    sweep exactly once, or an error that names what is missing or doubled."""
+    parts = [xr.load_dataset(chunk_path(out, c), engine="netcdf4")
+             for c in range(layout["chunks"]) if chunk_path(out, c).exists()]
     if not parts:
         raise ScenarioError(f"{out} has no finished chunks")
     dataset = xr.concat(parts, dim="run").sortby("run")
+    runs = dataset["run"].values
+    if not np.array_equal(runs, np.arange(layout["runs"])):
+        values, counts = np.unique(runs, return_counts=True)
+        doubled = values[counts > 1][:5].tolist()
+        missing = np.setdiff1d(np.arange(layout["runs"]), runs)[:5].tolist()
+        raise ScenarioError(f"{out}: the chunks do not hold every run exactly once "
+                            f"(doubled {doubled}, missing {missing}); rerun with --resume")
     dataset.attrs.update(attrs)
     return dataset
 
@@ -86,3 +199,10 @@ def to_grid(dataset: xr.Dataset, axes: list[str]) -> xr.Dataset:
 def status_counts(dataset: xr.Dataset) -> dict[str, int]:
     values, counts = np.unique(dataset["status"].values.astype(str), return_counts=True)
     return {str(v): int(c) for v, c in zip(values, counts)}
+
+
+def left_out(dataset: xr.Dataset) -> tuple[int, str]:
+    """How many runs are not `ok` (and so left out of every summary), and why, as
+    ``(count, "2 diverged, 1 too_stiff")``."""
+    counts = {k: v for k, v in status_counts(dataset).items() if k != "ok"}
+    return sum(counts.values()), ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))

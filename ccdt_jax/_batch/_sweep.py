@@ -15,14 +15,14 @@ import numpy as np
 import xarray as xr
 
 from .._design import synthesize
-from .._errors import ScenarioError
+from .._errors import ScenarioError, SweepInterrupted
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
 from ._context import SweepContext, check_run_budget, prepare, run_values
 from ._engine import STATUS_NAMES, BlockEngine
 from ._spec import SweepSpec, is_scenario_axis, scenario_axes
-from ._store import combine, open_store, status_counts, write_chunk
+from ._store import combine, layout_of, open_store, status_counts, sweep_lock, write_chunk
 
 
 @dataclass
@@ -141,18 +141,33 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     sub-sweep in ``variants/``, combined at the end (see :func:`_run_variants`).
 
     **Returns:** a :class:`SweepResult`.
+
+    **Raises:** :class:`ScenarioError` for bad input (before anything is written) and
+    when another process is writing `out`; :class:`SweepInterrupted` on Ctrl-C, after
+    which ``resume=True`` continues from the chunks already written.
     """
+    if scenario_axes(spec):
+        with sweep_lock(Path(out)):
+            return _run_variants(spec, Path(out), resume=resume, force=force,
+                                 progress=progress, devices=devices, on_chunk=on_chunk)
+    ctx = prepare(spec, force=force)  # every bad input fails here, before anything is written
+    out = Path(out)
+    with sweep_lock(out):
+        return _run_prepared(ctx, spec, out, resume=resume, progress=progress,
+                             devices=devices, on_chunk=on_chunk)
+
+
+def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, progress,
+                  devices, on_chunk) -> SweepResult:
     from tqdm import tqdm
 
-    if scenario_axes(spec):
-        return _run_variants(spec, Path(out), resume=resume, force=force, progress=progress,
-                             devices=devices, on_chunk=on_chunk)
     start = time.perf_counter()
-    ctx = prepare(spec, force=force)
-    out = Path(out)
     n_runs, block, chunk = ctx.n_runs, spec.block_size, spec.chunk_size
-    n_chunks = math.ceil(n_runs / chunk)
-    done = set(open_store(out, spec.fingerprint(), n_chunks, resume=resume))
+    layout = layout_of(n_runs, chunk, block)
+    n_chunks = layout["chunks"]
+    recomputed: list[int] = []
+    done = set(open_store(out, spec.fingerprint(), layout, resume=resume,
+                          log=_collect(recomputed, progress)))
     todo = [c for c in range(n_chunks) if c not in done]
     # No more devices than blocks: a device that gets no block is not compiled for.
     devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
@@ -160,6 +175,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name}", dynamic_ncols=True)
     bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
+    safe = len(done)
     if todo:
         engine = BlockEngine(ctx, devices)
         compile_s = engine.compile_s
@@ -177,9 +193,15 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
                 current, upcoming = upcoming, dispatch(todo[k + 1]) if k + 1 < len(todo) else None
                 path = write_chunk(out, c, finish_chunk(ctx, engine, current,
                                                         on_block=bar.update))
+                safe += 1
                 if on_chunk is not None:
                     on_chunk(c, path)
                 computed += len(current[0])
+        except KeyboardInterrupt:
+            bar.close()
+            raise SweepInterrupted(
+                f"interrupted: {safe} of {n_chunks} chunks are safe in {out}; run the same "
+                "command with --resume to continue") from None
         finally:
             engine.close()
         steady_s = time.perf_counter() - steady_start
@@ -190,7 +212,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
              "sweep": spec.name, "block_size": block, "chunk_size": chunk,
              "grid_axes": ",".join(grid_axes), "created_by": "ccdt_jax"}
-    dataset = combine(out, attrs)
+    dataset = combine(out, attrs, layout)
     write_netcdf(dataset, out / "results.nc")
     trajectories = []
     for index in spec.save_trajectories:
@@ -213,9 +235,18 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
         "chunk_size": chunk,
         "chunks": n_chunks,
         "resumed_chunks": len(done),
+        "recomputed_chunks": recomputed,
         "trajectories": trajectories,
     }
     return SweepResult(dataset=dataset, out=out, stats=stats)
+
+
+def _collect(recomputed: list, progress: bool):
+    """A log for :func:`open_store` that also records which chunks it will recompute."""
+    def log(message: str) -> None:
+        recomputed.append(int(message.split()[1]))
+        print(f"ccdt: {message}", file=sys.stderr, flush=True)
+    return log
 
 
 def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:

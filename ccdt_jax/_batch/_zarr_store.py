@@ -11,24 +11,18 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError
+from ._engine import STATUS_NAMES
+from ._store import atomic_write_text, check_layout
 
 STORE = "results.zarr"
 STATUS_DTYPE = "<U32"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    with open(tmp, "w") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
 
 
 def marker(out: Path, kind: str, index: int) -> Path:
@@ -44,9 +38,12 @@ def _for_zarr(dataset: xr.Dataset) -> xr.Dataset:
     return dataset.assign(status=dataset["status"].astype(STATUS_DTYPE))
 
 
-def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, chunk: int, *,
+def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, layout: dict, *,
                      resume: bool) -> list[int]:
-    """Create the store from `template` (all runs), or reopen it; returns the done chunks."""
+    """Create the store from `template` (all runs), or reopen it; returns the done chunks.
+
+    A resume must use the layout the sweep was started with (see `check_layout`)."""
+    chunk = layout["chunk_size"]
     store = out / STORE
     manifest = out / "manifest.json"
     if manifest.exists():
@@ -58,8 +55,9 @@ def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, chunk: i
             raise ScenarioError(f"{out} holds a different sweep (spec fingerprint "
                                 f"{old.get('fingerprint')} != {fingerprint}); refusing to mix "
                                 "their results")
+        check_layout(out, old, layout)
         if store.exists():
-            return done_chunks(out)
+            return _sound_done_chunks(out, layout)
     out.mkdir(parents=True, exist_ok=True)
     for kind in ("done", "failed"):
         (out / kind).mkdir(exist_ok=True)
@@ -67,13 +65,48 @@ def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, chunk: i
                 for name, var in template.data_vars.items() if var.dims[:1] == ("run",)}
     _for_zarr(template).to_zarr(store, mode="w", encoding=encoding, consolidated=False,
                                 zarr_format=2)
-    _atomic_write(manifest, json.dumps({"fingerprint": fingerprint, "store": STORE,
-                                        "chunk_size": chunk}))
+    atomic_write_text(manifest, json.dumps({"fingerprint": fingerprint, "store": STORE,
+                                            **layout}))
     return []
 
 
+def region_problem(store, index: int, layout: dict) -> str | None:
+    """Why done chunk `index` of an open store cannot be trusted, or None."""
+    start = index * layout["chunk_size"]
+    stop = min(start + layout["chunk_size"], layout["runs"])
+    try:
+        region = store.isel(run=slice(start, stop)).load()
+    except Exception as exc:  # noqa: BLE001 - any failure to read it means recompute
+        return f"{type(exc).__name__}: {exc}"
+    if not np.array_equal(region["run"].values, np.arange(start, stop)):
+        return f"it does not hold runs {start}..{stop - 1}"
+    if not np.all(np.isin(region["status"].values.astype(str), STATUS_NAMES)):
+        return "some of its rows were never written"
+    return None
+
+
+def _sound_done_chunks(out: Path, layout: dict) -> list[int]:
+    """The done chunks whose regions read back whole; a bad one loses its marker (so it
+    is recomputed), and the reason is printed."""
+    try:
+        store = xr.open_zarr(out / STORE, consolidated=False)
+    except Exception as exc:  # noqa: BLE001
+        raise ScenarioError(f"{out / STORE} cannot be opened ({type(exc).__name__}: {exc}); "
+                            "move it away and start the sweep again") from None
+    sound = []
+    for index in done_chunks(out):
+        problem = region_problem(store, index, layout)
+        if problem is None:
+            sound.append(index)
+            continue
+        marker(out, "done", index).unlink(missing_ok=True)
+        print(f"ccdt: chunk {index} is unusable ({problem}); recomputing it", file=sys.stderr,
+              flush=True)
+    return sound
+
+
 def write_region(out: Path, index: int, start: int, dataset: xr.Dataset, *,
-                 failed: bool = False) -> None:
+                 failed: str | None = None) -> None:
     """Write one chunk's rows into the store, make them durable, then mark the chunk."""
     stop = start + dataset.sizes["run"]
     region = _for_zarr(dataset).drop_vars(
@@ -83,19 +116,28 @@ def write_region(out: Path, index: int, start: int, dataset: xr.Dataset, *,
     if hasattr(os, "sync"):
         os.sync()
     kind = "failed" if failed else "done"
-    _atomic_write(marker(out, kind, index), json.dumps({"runs": [start, stop]}))
+    record = {"runs": [start, stop]} | ({"error": failed} if failed else {})
+    atomic_write_text(marker(out, kind, index), json.dumps(record))
     if not failed:
         marker(out, "failed", index).unlink(missing_ok=True)
 
 
-def failed_rows(template_rows: xr.Dataset, reason: str) -> xr.Dataset:
-    """A chunk's rows marked failed: NaN numbers, status "chunk_failed: <reason>"."""
+def failed_rows(template_rows: xr.Dataset) -> xr.Dataset:
+    """A chunk's rows marked failed: NaN numbers, status "chunk_failed" (the error itself
+    is in the chunk's marker ``failed/chunk_NNNNNN`` and the sweep's JSON)."""
     out = template_rows.copy(deep=True)
     for name, var in out.data_vars.items():
         if name != "status" and np.issubdtype(var.dtype, np.floating):
             out[name] = var.where(False)
-    status = f"chunk_failed: {reason}"[:32]
-    return out.assign(status=("run", np.full(out.sizes["run"], status, dtype=STATUS_DTYPE)))
+    return out.assign(status=("run", np.full(out.sizes["run"], "chunk_failed",
+                                             dtype=STATUS_DTYPE)))
+
+
+def consolidate(out: Path) -> None:
+    """Write the store's consolidated metadata, so `xarray.open_zarr` reads it at once."""
+    import zarr
+
+    zarr.consolidate_metadata(str(out / STORE))
 
 
 def open_results(out: Path) -> xr.Dataset:

@@ -103,9 +103,14 @@ class Follower:
         if A.shape[0] != A.shape[1]:
             raise ScenarioError(f"{where}: A must be square, got shape {A.shape}")
         n = A.shape[0]
-        B = _matrix(self.B, f"{where}: B", rows=n)
+        B = _matrix(self.B, f"{where}: B")
+        C = _matrix(self.C, f"{where}: C", rows=p)
+        if B.shape[0] != n or C.shape[1] != n:
+            raise ScenarioError(
+                f"{where}: A is {n}×{n}, B is {B.shape[0]}×{B.shape[1]} and C is "
+                f"{C.shape[0]}×{C.shape[1]}; they must agree on the state size n "
+                "(A n×n, B n×m, C p×n)")
         m = B.shape[1]
-        C = _matrix(self.C, f"{where}: C", rows=p, cols=n)
         attack = (self.attack or RampAttack(np.zeros(m)))._sized(m, where)
         Qw = np.eye(n) if self.Q is None else _matrix(self.Q, f"{where}: Q", rows=n, cols=n)
         Rw = np.eye(m) if self.R is None else _matrix(self.R, f"{where}: R", rows=m, cols=m)
@@ -416,6 +421,10 @@ class InitialConditions:
         object.__setattr__(self, "seed", int(self.seed))
 
 
+#: The most output times a run may save (each holds the whole state, in memory).
+MAX_SAVED_TIMES = 200_001
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """Horizon, output grid and solver tolerances.
@@ -455,6 +464,13 @@ class SimulationSettings:
             raise ScenarioError(
                 f"simulation.dt_output ({self.dt_output}) exceeds t_final ({self.t_final})"
             )
+        saved = self.t_final / self.dt_output + 1
+        if saved > MAX_SAVED_TIMES:
+            raise ScenarioError(
+                f"simulation: t_final = {self.t_final:g} with dt_output = {self.dt_output:g} "
+                f"asks for {saved:.4g} saved times; at most {MAX_SAVED_TIMES:,} are allowed "
+                "(every one is kept in memory); raise dt_output to at least "
+                f"{self.t_final / (MAX_SAVED_TIMES - 1):.3g}")
 
     @property
     def output_times(self) -> np.ndarray:

@@ -84,6 +84,8 @@ def scenario_from_dict(data: dict) -> Scenario:
     where = ["top level"]
     try:
         return _scenario_from_dict(data, where)
+    except ScenarioError:
+        raise  # already names what is wrong (a ScenarioError is a ValueError too)
     except MALFORMED_INPUT as exc:
         raise ScenarioError(f"malformed value in [{where[0]}]: {type(exc).__name__}: "
                             f"{exc}") from None
@@ -280,6 +282,26 @@ def _read_toml(text: str, where: str) -> dict:
         raise ScenarioError(f"{where} is not valid TOML: {exc}") from None
 
 
+def read_toml_file(path: str | Path, what: str = "file") -> dict:
+    """The tables of a TOML file, or a :class:`ScenarioError` that says what is wrong
+    with it: missing, a directory, unreadable, not text, or not TOML. `what` names the
+    kind of file in the messages ("scenario", "sweep spec", ...)."""
+    path = Path(path)
+    if not path.exists():
+        raise ScenarioError(f"no {what} file {str(path)!r}")
+    if path.is_dir():
+        raise ScenarioError(f"{path} is a directory, not a {what} TOML file")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path} is not a {what} TOML file: it is not UTF-8 text") from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read the {what} file {path}: {exc.strerror or exc}") from None
+    if "\x00" in text:
+        raise ScenarioError(f"{path} is not a {what} TOML file: it is binary")
+    return _read_toml(text, str(path))
+
+
 def _builtin_text(name: str) -> str:
     return resources.files("ccdt_jax._scenario").joinpath("examples", f"{name}.toml").read_text()
 
@@ -295,7 +317,7 @@ def load_scenario_dict(source: str | Path) -> dict:
             f"no scenario named {text!r}: not a built-in ({', '.join(BUILTIN_SCENARIOS)}) "
             "and no such file"
         )
-    return _read_toml(path.read_text(), str(path))
+    return read_toml_file(path, "scenario")
 
 
 def _parse_value(raw: str) -> Any:

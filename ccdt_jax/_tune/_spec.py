@@ -8,12 +8,11 @@ scenario name and uses the defaults below.
 from __future__ import annotations
 
 import difflib
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import BUILTIN_SCENARIOS, spec_header
+from .._scenario import BUILTIN_SCENARIOS, read_toml_file, spec_header
 
 _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 
@@ -186,10 +185,7 @@ def load_tune_spec(source: str | Path) -> TuneSpec:
         return TuneSpec(scenario=text)
     if not path.exists():
         raise ScenarioError(f"no tuning spec or scenario named {text!r}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path} is not valid TOML: {exc}") from None
+    data = read_toml_file(path, "tuning spec")
     if "scenario" not in data and not {"tune", "optimizer"} & data.keys():
         # A scenario file: tune it with the defaults.
         return TuneSpec(scenario=text)
