@@ -40,19 +40,26 @@ def _enable_compilation_cache() -> None:
 
 
 def _writable_out(path: Path) -> str | None:
-    """Why `path` cannot be an output directory, or None; it is created if need be.
+    """Why `path` cannot be an output directory, or None. Nothing is created here.
 
     Checked before any compute, so that nothing computed is lost to a bad --out."""
     import tempfile
 
     if path.exists() and not path.is_dir():
         return f"--out {path} is a file, not a directory"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        return f"cannot write to --out {path}: {exc.strerror or exc}"
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"cannot write to --out {path}: {existing} is a file, not a directory"
+    if existing == path:
+        try:
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        except OSError as exc:
+            return f"cannot write to --out {path}: {exc.strerror or exc}"
+    elif not os.access(existing, os.W_OK | os.X_OK):
+        return f"cannot write to --out {path}: {existing} is not writable"
     return None
 
 

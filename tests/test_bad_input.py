@@ -91,7 +91,7 @@ def test_periodic_duration_not_shorter_than_period():
 
 
 @pytest.mark.parametrize("path, value, message", [
-    ("followers__0__B", [[1.0], [2.0], [3.0]], r"follower F1: B must have 2 rows"),
+    ("followers__0__B", [[1.0], [2.0], [3.0]], r"follower F1: A is 2×2, B is 3×1 and C is 2×2; they must agree"),
     ("followers__1__C", [[1.0, 0.0, 0.0]], r"follower F2: C must have 2 rows"),
     ("followers__3__A", [[1.0, 0.0]], r"follower F4: A must be square"),
     ("leaders__R", [[1.0, 0.0, 0.0]], r"leaders.R must have 2 columns"),

@@ -147,9 +147,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     which ``resume=True`` continues from the chunks already written.
     """
     if scenario_axes(spec):
-        with sweep_lock(Path(out)):
-            return _run_variants(spec, Path(out), resume=resume, force=force,
-                                 progress=progress, devices=devices, on_chunk=on_chunk)
+        return _run_variants(spec, Path(out), resume=resume, force=force, progress=progress,
+                             devices=devices, on_chunk=on_chunk)
     ctx = prepare(spec, force=force)  # every bad input fails here, before anything is written
     out = Path(out)
     with sweep_lock(out):
@@ -275,7 +274,12 @@ def _run_variants(spec: SweepSpec, out: Path, **kwargs) -> SweepResult:
     """Run each scenario variant as its own sweep, then combine them along `run`."""
     check_run_budget(spec, force=kwargs.get("force", False))
     start = time.perf_counter()
-    variants = _variant_specs(spec)
+    variants = _variant_specs(spec)  # every variant is validated before anything is written
+    with sweep_lock(out):
+        return _combine_variants(spec, out, variants, start, **kwargs)
+
+
+def _combine_variants(spec: SweepSpec, out: Path, variants, start, **kwargs) -> SweepResult:
     datasets, stats, offset = [], [], 0
     for k, (values, sub) in enumerate(variants):
         result = run_sweep(sub, out / "variants" / f"{k:03d}", **kwargs)

@@ -54,11 +54,17 @@ def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
     else:
         rest = [one(seed) for seed in seeds[1:]]
     per_seed = [row for row, _ in [first] + rest]
-    bounds = np.array([r["measured_ultimate_bound"] for r in per_seed])
+    ok = [r for r in per_seed if r["status"] == "ok"]
+    # Seeds whose run did not finish carry no numbers (NaN) and are left out, and said so.
+    bounds = np.array([r["measured_ultimate_bound"] for r in ok]).reshape(len(ok), -1)
+    left_out = {str(r["seed"]): r["status"] for r in per_seed if r["status"] != "ok"}
     return {
-        "largest_measured_bound": float(np.max(bounds)),
-        "mean_control_effort": float(np.mean([r["control_effort"] for r in per_seed])),
-        "measured_ultimate_bound_per_follower": np.max(bounds, axis=0).tolist(),
+        "largest_measured_bound": float(np.max(bounds)) if ok else float("nan"),
+        "mean_control_effort": (float(np.mean([r["control_effort"] for r in ok])) if ok
+                                else float("nan")),
+        "measured_ultimate_bound_per_follower": (np.max(bounds, axis=0).tolist() if ok
+                                                 else [float("nan")] * len(design.followers)),
         "theoretical_bound": [float(v) for v in design.error_bounds],
         "per_seed": per_seed,
+        "left_out": left_out,
     }, first[1]

@@ -72,7 +72,8 @@ class TuneResult:
         paper, tuned = self.heldout_paper, self.heldout_tuned
         reduction = 1.0 - tuned["largest_measured_bound"] / paper["largest_measured_bound"]
         increase = tuned["mean_control_effort"] / paper["mean_control_effort"] - 1.0
-        met = reduction >= TARGET_BOUND_REDUCTION and increase <= TARGET_EFFORT_INCREASE
+        met = bool(reduction >= TARGET_BOUND_REDUCTION and increase <= TARGET_EFFORT_INCREASE
+                   and not paper.get("left_out") and not tuned.get("left_out"))
         reasons = []
         if reduction < TARGET_BOUND_REDUCTION:
             first, last = self.history[0], self.history[-1]
@@ -84,6 +85,10 @@ class TuneResult:
                 + ("; a training drop that does not carry over means the batch is too small "
                    "or too unlike the held-out seeds" if train_drop >= TARGET_BOUND_REDUCTION
                    else "; the effort price or the budget held the gains back"))
+        for label, held in (("paper", paper), ("tuned", tuned)):
+            if held.get("left_out"):
+                reasons.append(f"held-out runs at the {label} gains that did not finish are "
+                               f"left out of these figures: {held['left_out']}")
         if increase > TARGET_EFFORT_INCREASE:
             reasons.append(f"the held-out control effort rose by {100 * increase:.1f} %, more "
                            f"than {100 * TARGET_EFFORT_INCREASE:.0f} %; raise "
