@@ -45,7 +45,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import ccdt_jax as cj  # noqa: E402
-from ccdt_jax._batch import BlockEngine, SweepSpec, prepare  # noqa: E402
+from ccdt_jax import SweepSpec, prepare_sweep as prepare  # noqa: E402
+from ccdt_jax._batch._engine import BlockEngine  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_numpy import ReferenceLoop, reference_state_from_jax  # noqa: E402

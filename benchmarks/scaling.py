@@ -65,7 +65,8 @@ def measure(n_followers: int, repeats: int) -> dict:
 
 
 def measure_engine(n_followers: int, block: int) -> dict:
-    from ccdt_jax._batch import BlockEngine, SweepSpec, prepare
+    from ccdt_jax import SweepSpec, prepare_sweep as prepare
+    from ccdt_jax._batch._engine import BlockEngine
 
     scenario = cj.random_scenario(n_followers, seed=11, state_sizes=(2, 3, 4),
                                   leader_state_size=2, edges_per_follower=2,

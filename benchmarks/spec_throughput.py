@@ -25,7 +25,7 @@ jax.config.update("jax_num_cpu_devices", 2)
 
 import numpy as np  # noqa: E402
 
-from ccdt_jax._batch import load_sweep_spec, prepare, run_sweep  # noqa: E402
+from ccdt_jax import load_sweep_spec, prepare_sweep as prepare, run_sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SPECS = [ROOT / "sweeps" / "example2_gain_grid.toml",

@@ -46,8 +46,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 import ccdt_jax as cj
-from ccdt_jax._batch import SweepSpec, block_inputs, prepare, solve_block
-from ccdt_jax._batch._engine import block_field
+from ccdt_jax import SweepSpec, prepare_sweep as prepare
+from ccdt_jax._batch._blocks import block_inputs
+from ccdt_jax._batch._engine import block_field, solve_block
 from ccdt_jax._dynamics import BlockState, lane_vector_field
 from ccdt_jax._dynamics._lanes import run_rates, shared_rates
 from ccdt_jax._dynamics._vector_field import control_signals

@@ -19,7 +19,7 @@ import jax
 
 jax.config.update("jax_num_cpu_devices", 2)
 
-from ccdt_jax._batch import SweepSpec, run_sweep  # noqa: E402
+from ccdt_jax import SweepSpec, run_sweep  # noqa: E402
 
 
 def rss_mib() -> float:

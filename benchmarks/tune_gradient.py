@@ -30,7 +30,9 @@ def worker(batch: int, checkpoints: int | None, scenario: str, repeats: int, blo
     jax.config.update("jax_num_cpu_devices", 2)
     import jax.numpy as jnp
 
-    from ccdt_jax._tune import Objective, ShardedBatch, TuneSpec, build_problem
+    from ccdt_jax import TuneSpec
+    from ccdt_jax._tune._loss import Objective
+    from ccdt_jax._tune._tuner import ShardedBatch, build_problem
 
     spec = TuneSpec(scenario=scenario, batch_size=batch, checkpoints=checkpoints,
                     block_size=block)

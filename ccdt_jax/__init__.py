@@ -63,13 +63,34 @@ from ._simulate import solve as solve
 from ._outputs import Observation as Observation, observe as observe
 from ._metrics import RunMetrics as RunMetrics, run_metrics as run_metrics
 from ._run import RunResult as RunResult, run as run
+from ._plots import plot_run as plot_run, plot_sweep as plot_sweep
 
 # The single-layer baseline and the comparison under CPL attacks (FDI, camouflage)
-from ._compare import compare as compare
 from ._dynamics import single_layer_vector_field as single_layer_vector_field
+from ._compare import CompareResult as CompareResult, compare as compare
+
+# Sweeps: specs, the in-process and Dask drivers, results on disk
+from ._batch import (
+    AXES as AXES,
+    STATUS_NAMES as STATUS_NAMES,
+    SweepResult as SweepResult,
+    SweepSpec as SweepSpec,
+    load_sweep_spec as load_sweep_spec,
+    prepare_sweep as prepare_sweep,
+    run_sweep as run_sweep,
+    run_sweep_dask as run_sweep_dask,
+    scenario_for_run as scenario_for_run,
+    to_grid as to_grid,
+)
+from ._errors import SweepInterrupted as SweepInterrupted
 
 # Gain tuning by gradient through the solve (optax)
-from ._tune import TuneSpec as TuneSpec, tune as tune
+from ._tune import (
+    TuneResult as TuneResult,
+    TuneSpec as TuneSpec,
+    load_tune_spec as load_tune_spec,
+    tune as tune,
+)
 
 # The paper's conditions: DoS measures (Definitions 2, 3), Assumptions 1–5, Theorems 1–3
 from ._check import (

@@ -226,7 +226,7 @@ def _cmd_sweep(args) -> int:
 
 def _print_bound_ratios(dataset) -> None:
     """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out."""
-    from ._batch._store import left_out
+    from ._batch import left_out
 
     ok = dataset["status"].values.astype(str) == "ok"
     ratio = dataset["bound_ratio"].values[ok]
@@ -283,7 +283,7 @@ def _cmd_tune(args) -> int:
     tuned_toml.write_text(scenario_to_toml(result.tuned))
     figures = []
     if not args.no_figures:
-        from ._tune._figures import plot_tune
+        from ._tune import plot_tune
 
         figures = plot_tune(result, out / "figures")
     summary = finite_or_none(result.summary(tuned_toml=str(tuned_toml)))
@@ -334,7 +334,7 @@ def _cmd_compare(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     figures = []
     if not args.no_figures:
-        from ._compare._figures import plot_compare
+        from ._compare import plot_compare
 
         figures = plot_compare(result, out / "figures")
     summary = finite_or_none(result.summary())
@@ -364,8 +364,7 @@ def _sweep_on_dask(args, spec, out, quiet):
 
     from distributed import Client, LocalCluster
 
-    from ._batch import prepare
-    from ._batch._distributed import run_sweep_dask
+    from ._batch import prepare, run_sweep_dask
 
     prepare(spec, force=args.yes)  # bad input fails before a cluster starts
     if quiet:

@@ -13,7 +13,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 from scipy.spatial import ConvexHull, QhullError  # noqa: E402
 
 
-def _shade_dos(ax, ts, mask, label=True):
+def shade_dos(ax, ts, mask, label=True):
     """Shade the DoS intervals, as the paper's figures do."""
     mask = np.asarray(mask) > 0.5
     edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
@@ -32,7 +32,8 @@ _NAMED_FOLLOWERS = 10
 _WORST_NAMED = 3
 
 
-def _colors(n):
+def follower_colors(n):
+    """One colour per follower: tab10 for a few, a viridis scale beyond ten."""
     if n <= _NAMED_FOLLOWERS:
         cmap = plt.get_cmap("tab10")
         return [cmap(i % 10) for i in range(n)]
@@ -70,11 +71,11 @@ def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=
     n = len(names)
     named = _named(series, n)
     fig, ax = plt.subplots(figsize=(7.5 if n <= 6 else 9.0, 4.2), constrained_layout=True)
-    _shade_dos(ax, ts, obs.under_attack)
+    shade_dos(ax, ts, obs.under_attack)
     if tail:
         ax.axvspan(result.scenario.simulation.tail_start, ts[-1], color="0.5", alpha=0.08,
                    lw=0, label="tail window")
-    for i, (name, color) in enumerate(zip(names, _colors(n))):
+    for i, (name, color) in enumerate(zip(names, follower_colors(n))):
         labelled = i in named
         ax.plot(ts, series[:, i], color=color, lw=1.3 if labelled else 0.7,
                 label=(name if n <= _NAMED_FOLLOWERS else f"{name} (among the worst)")
@@ -122,7 +123,7 @@ def _outputs_figure(result):
     p = y.shape[-1]
     names = [f.name for f in result.scenario.followers]
     leaders = list(result.scenario.leaders.names)
-    colors = _colors(len(names))
+    colors = follower_colors(len(names))
     many = len(names) > _NAMED_FOLLOWERS
 
     def label(name):  # beyond a few followers the colour scale names them

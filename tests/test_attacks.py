@@ -10,7 +10,7 @@ import pytest
 
 import ccdt_jax as cj
 from ccdt_jax._cli import main
-from ccdt_jax._dynamics import (
+from ccdt_jax._dynamics._single_layer import (
     SingleLayerParams,
     SingleLayerState,
     build_cpl_attacks,

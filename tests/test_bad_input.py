@@ -5,8 +5,8 @@ import warnings
 import pytest
 
 import ccdt_jax as cj
-from ccdt_jax import ScenarioError
-from ccdt_jax._scenario import load_scenario_dict, scenario_from_dict
+from ccdt_jax import ScenarioError, scenario_from_dict
+from ccdt_jax._scenario._toml import load_scenario_dict
 
 
 def _example1_with(**changes):
@@ -91,7 +91,8 @@ def test_periodic_duration_not_shorter_than_period():
 
 
 @pytest.mark.parametrize("path, value, message", [
-    ("followers__0__B", [[1.0], [2.0], [3.0]], r"follower F1: A is 2×2, B is 3×1 and C is 2×2; they must agree"),
+    ("followers__0__B", [[1.0], [2.0], [3.0]],
+     r"follower F1: A is 2×2, B is 3×1 and C is 2×2; they must agree"),
     ("followers__1__C", [[1.0, 0.0, 0.0]], r"follower F2: C must have 2 rows"),
     ("followers__3__A", [[1.0, 0.0]], r"follower F4: A must be square"),
     ("leaders__R", [[1.0, 0.0, 0.0]], r"leaders.R must have 2 columns"),

@@ -7,14 +7,8 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
-from ccdt_jax._check import (
-    attack_count,
-    attack_frequency,
-    attack_time,
-    least_T0,
-    pareto_curve,
-    schedule_measures,
-)
+from ccdt_jax import least_T0, schedule_measures
+from ccdt_jax._check._dos_measures import attack_count, attack_frequency, attack_time, pareto_curve
 from ccdt_jax._cli import main
 
 
@@ -114,7 +108,7 @@ def test_theorem2_margin_shrinks_as_attacks_leave_less_communication():
     assert not heavy["theorem1_mu1"]["holds"]  # 1 − 1/τ_a = 0.005
     assert heavy["theorem2"]["value"] < light["theorem2"]["value"]
     # With α̃1 held at 1, P̄2 is fixed and the condition fails at this duty cycle.
-    from ccdt_jax._check import theorem2_search
+    from ccdt_jax._check._conditions import theorem2_search
     from ccdt_jax._design import psi_bar, theta_omega
 
     sc = cj.load_scenario("example1")

@@ -12,7 +12,7 @@ import cloudpickle
 import numpy as np
 import pytest
 
-from ccdt_jax._batch import SweepSpec, run_sweep
+from ccdt_jax import SweepSpec, run_sweep
 from ccdt_jax._batch._distributed import chunk_task, run_sweep_dask
 from ccdt_jax._batch._zarr_store import done_chunks
 

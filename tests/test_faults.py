@@ -14,7 +14,7 @@ import pytest
 import xarray as xr
 
 import ccdt_jax as cj
-from ccdt_jax._batch import SweepSpec, run_sweep
+from ccdt_jax import SweepSpec, run_sweep
 from ccdt_jax._batch._store import sweep_lock
 from ccdt_jax._batch._zarr_store import done_chunks
 from ccdt_jax._cli import main

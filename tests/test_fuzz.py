@@ -7,8 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import ccdt_jax as cj
-from ccdt_jax._batch import spec_from_dict
-from ccdt_jax._scenario import load_scenario_dict, scenario_from_dict
+from ccdt_jax import scenario_from_dict
+from ccdt_jax._batch._spec import spec_from_dict
+from ccdt_jax._scenario._toml import load_scenario_dict
 from ccdt_jax._tune._spec import spec_from_dict as tune_spec_from_dict
 
 SETTINGS = settings(max_examples=150, deadline=None,
@@ -126,7 +127,7 @@ def test_sweep_specs_parse_or_fail_clearly(axes, engine, random, scenario):
 def test_tuning_specs_parse_or_fail_clearly(tune, optimizer):
     def build(d):
         spec = tune_spec_from_dict(d)
-        from ccdt_jax._tune import make_optimizer
+        from ccdt_jax._tune._tuner import make_optimizer
 
         make_optimizer(spec)
 

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
-from ccdt_jax._dynamics import from_block_state, lane_params, lane_vector_field, to_block_state
+from ccdt_jax._dynamics._lanes import (
+    from_block_state,
+    lane_params,
+    lane_vector_field,
+    to_block_state,
+)
 
 from helpers import attack_library_scenario, random_scenario, randomize_state
 

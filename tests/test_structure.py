@@ -139,3 +139,43 @@ def test_repeated_runs_of_one_shape_reuse_the_compiled_solve():
     assert again.solver_stats["compile_s"] == 0.0
     # ...and the new gains and tolerance did take effect.
     assert again.solver_stats["num_steps"] != first.solver_stats["num_steps"]
+
+
+def test_the_public_map_names_every_user_facing_entry_point():
+    import ccdt_jax as cj
+
+    for name in ("run_sweep", "SweepSpec", "load_sweep_spec", "SweepResult", "to_grid",
+                 "scenario_for_run", "run_sweep_dask", "TuneSpec", "tune", "TuneResult",
+                 "load_tune_spec", "compare", "CompareResult", "prepare_sweep", "plot_run"):
+        assert hasattr(cj, name), name
+
+
+def test_the_readme_uses_public_names_only():
+    import re
+    from pathlib import Path
+
+    import ccdt_jax as cj
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    code = "\n".join(re.findall(r"```python\n(.*?)```", readme, flags=re.S))
+    assert "ccdt_jax._" not in code and "from ccdt_jax." not in code
+    for name in set(re.findall(r"\bcj\.([A-Za-z_]\w*)", code)):
+        assert hasattr(cj, name), name
+
+
+def test_no_package_imports_another_packages_private_modules():
+    # Sub-packages meet through their __init__s: nothing reaches into another package's
+    # private modules or takes its private names.
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "ccdt_jax"
+    inside = re.compile(r"from \.\.(_\w+)\.(_\w+) import|from \.\.\w* import .*\b_[a-z]\w*")
+    top = re.compile(r"from \.(_\w+)\.(_\w+) import|from \._\w+ import .*\b_[a-z]\w*")
+    offenders = []
+    for path in root.rglob("*.py"):
+        pattern = top if path.parent == root else inside
+        for line in path.read_text().splitlines():
+            if pattern.search(line):
+                offenders.append(f"{path.relative_to(root)}: {line.strip()}")
+    assert not offenders, offenders

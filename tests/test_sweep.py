@@ -8,15 +8,15 @@ import pytest
 import xarray as xr
 
 import ccdt_jax as cj
-from ccdt_jax._batch import (
+from ccdt_jax import (
     SweepSpec,
     load_sweep_spec,
-    prepare,
+    prepare_sweep as prepare,
     run_sweep,
     scenario_for_run,
-    spec_from_dict,
     to_grid,
 )
+from ccdt_jax._batch._spec import spec_from_dict
 from ccdt_jax._cli import main
 
 SHORT = ("t_final=2.0", "dt_output=0.02")
@@ -152,7 +152,7 @@ def test_quick_form_and_shipped_specs_parse():
     import tomllib
     from pathlib import Path
 
-    from ccdt_jax._tune import load_tune_spec
+    from ccdt_jax import load_tune_spec
 
     for path in sorted(Path(__file__).resolve().parents[1].glob("sweeps/*.toml")):
         if "tune" in tomllib.loads(path.read_text()):  # a tuning spec (ccdt tune)

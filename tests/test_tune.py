@@ -11,21 +11,20 @@ import pytest
 import scipy.linalg
 
 import ccdt_jax as cj
+from ccdt_jax import TuneSpec, load_tune_spec
 from ccdt_jax._cli import main
 from ccdt_jax._dynamics import to_block_state
 from ccdt_jax._errors import ScenarioError
-from ccdt_jax._tune import (
+from ccdt_jax._tune._loss import (
     Objective,
-    ShardedBatch,
-    TuneSpec,
     apply_variables,
-    build_problem,
-    care_newton_kleinman,
-    load_tune_spec,
+    gains_of,
     run_losses,
     run_terms,
+    training_lanes,
 )
-from ccdt_jax._tune._loss import gains_of, training_lanes
+from ccdt_jax._tune._lqr import care_newton_kleinman
+from ccdt_jax._tune._tuner import ShardedBatch, build_problem
 
 
 def test_newton_kleinman_care_matches_scipy():
@@ -179,6 +178,6 @@ def test_bad_tuning_specs_fail_before_compute(tmp_path, capsys, text, message):
     assert not (tmp_path / "o").exists()
     with pytest.raises(ScenarioError, match=message.split("'")[0][:12]):
         spec = load_tune_spec(path)
-        from ccdt_jax._tune import make_optimizer
+        from ccdt_jax._tune._tuner import make_optimizer
 
         make_optimizer(spec)

@@ -1,22 +1,19 @@
-from ._blocks import BlockInputs as BlockInputs, block_inputs as block_inputs
+"""Sweeps: specs and run tables, the block engine, chunked stores, in-process and Dask
+drivers. The names here are what the rest of the package and the public map use."""
+
 from ._context import (
     SweepContext as SweepContext,
     prepare as prepare,
-    run_values as run_values,
+    prepare_sweep as prepare_sweep,
 )
-from ._engine import (
-    STATUS_NAMES as STATUS_NAMES,
-    BlockEngine as BlockEngine,
-    BlockResult as BlockResult,
-    solve_block as solve_block,
-)
+from ._distributed import run_sweep_dask as run_sweep_dask
+from ._engine import STATUS_NAMES as STATUS_NAMES
 from ._spec import (
     AXES as AXES,
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
-    spec_from_dict as spec_from_dict,
 )
-from ._store import to_grid as to_grid
+from ._store import left_out as left_out, to_grid as to_grid
 from ._sweep import (
     SweepResult as SweepResult,
     run_sweep as run_sweep,

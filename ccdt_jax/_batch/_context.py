@@ -186,3 +186,7 @@ def too_stiff(ctx: SweepContext, row: dict) -> bool:
     sim = ctx.scenario.simulation
     steps_needed = stiffness_estimate(ctx, row) * sim.t_final / _STABILITY_INTERVAL
     return not steps_needed <= _TOO_STIFF_MARGIN * sim.max_steps
+
+
+#: :func:`prepare` under the name the public map gives it.
+prepare_sweep = prepare

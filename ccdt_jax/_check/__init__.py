@@ -1,9 +1,5 @@
-from ._conditions import check_scenario as check_scenario, theorem2_search as theorem2_search
-from ._dos_measures import (
-    attack_count as attack_count,
-    attack_frequency as attack_frequency,
-    attack_time as attack_time,
-    least_T0 as least_T0,
-    pareto_curve as pareto_curve,
-    schedule_measures as schedule_measures,
-)
+"""The paper's conditions: DoS measures (Definitions 2, 3) and Assumptions 1–5,
+Theorems 1–3 evaluated for a scenario (``ccdt check``)."""
+
+from ._conditions import check_scenario as check_scenario
+from ._dos_measures import least_T0 as least_T0, schedule_measures as schedule_measures

@@ -16,11 +16,11 @@ from .._design import (
     estimator_riccati,
     psi_bar,
     regulator_matrices,
+    regulator_rank_deficient_eigenvalues,
     stabilizable,
     theta_omega,
     unreachable_followers,
 )
-from .._design._assumptions import regulator_rank_deficient_eigenvalues
 from .._errors import ScenarioError
 from .._scenario import Scenario
 from ._dos_measures import schedule_measures

@@ -5,4 +5,5 @@
 """
 
 from ._compare import CompareResult as CompareResult, compare as compare
+from ._figures import plot_compare as plot_compare
 from ._presets import ATTACKS as ATTACKS, with_attack as with_attack

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .._plots import _colors, _shade_dos  # noqa: E402
+from .._plots import follower_colors, shade_dos  # noqa: E402
 
 
 def _title(fig, result, what):
@@ -28,12 +28,12 @@ def plot_outputs(result, path: Path) -> Path:
     fig, axes = plt.subplots(p, 2, figsize=(11, 2.2 * p + 1.2), sharex=True, squeeze=False,
                              constrained_layout=True)
     names = [f.name for f in result.twin_layer.scenario.followers]
-    colors = _colors(len(names))
+    colors = follower_colors(len(names))
     for col, (label, run) in enumerate(runs):
         obs, ts = run.observation, run.ts
         for r in range(p):
             ax = axes[r, col]
-            _shade_dos(ax, ts, obs.under_attack, label=r == 0)
+            shade_dos(ax, ts, obs.under_attack, label=r == 0)
             for k in range(obs.leader_output.shape[1]):
                 ax.plot(ts, obs.leader_output[:, k, r], "k--", lw=0.9,
                         label="leaders" if k == 0 and r == 0 else None)
@@ -55,12 +55,12 @@ def plot_containment_error(result, path: Path) -> Path:
     """‖e_i(t)‖ of both layers against the theoretical bounds ē_i."""
     runs = (("twin layer", result.twin_layer), ("single layer", result.single_layer))
     names = [f.name for f in result.twin_layer.scenario.followers]
-    colors = _colors(len(names))
+    colors = follower_colors(len(names))
     bounds = result.twin_layer.design.error_bounds
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True, constrained_layout=True)
     for ax, (label, run) in zip(axes, runs):
         obs, ts = run.observation, run.ts
-        _shade_dos(ax, ts, obs.under_attack)
+        shade_dos(ax, ts, obs.under_attack)
         e = np.sqrt(np.nansum(np.asarray(obs.containment_error) ** 2, axis=-1))
         for i, (name, c) in enumerate(zip(names, colors)):
             ax.semilogy(ts, e[:, i], color=c, lw=1.1, label=name)

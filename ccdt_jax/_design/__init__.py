@@ -1,14 +1,11 @@
 from ._assumptions import (
     StableLeaderWarning as StableLeaderWarning,
     check_assumptions as check_assumptions,
-    detectable as detectable,
+    regulator_rank_deficient_eigenvalues as regulator_rank_deficient_eigenvalues,
     stabilizable as stabilizable,
 )
 from ._graph import (
-    containment_weights as containment_weights,
-    laplacian as laplacian,
     psi_bar as psi_bar,
-    psi_matrices as psi_matrices,
     theta_omega as theta_omega,
     unreachable_followers as unreachable_followers,
 )
