@@ -106,7 +106,7 @@ def _print_table(summary: dict) -> None:
 def _cmd_run(args) -> int:
     quiet = args.json
     from . import _results
-    from ._errors import ScenarioError, SolveError
+    from ._errors import ScenarioError
     from ._run import run
     from ._scenario import load_scenario, scenario_to_toml
 
@@ -126,11 +126,8 @@ def _cmd_run(args) -> int:
     _log(not quiet, f"{scenario.name}: compiling and solving {n} {_plural(n, 'follower')} "
                     f"over {scenario.simulation.t_final:g} s")
     start = time.perf_counter()
-    error = None
-    try:
-        result = run(scenario, design=design, layer=args.layer)
-    except SolveError as exc:
-        result, error = exc.result, str(exc)
+    result = run(scenario, design=design, layer=args.layer, check=False)
+    error = result.error
     wall = time.perf_counter() - start
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(scenario_to_toml(scenario))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -86,14 +87,28 @@ def run_dataset(result) -> xr.Dataset:
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-def write_netcdf(dataset: xr.Dataset, path: str | Path) -> Path:
-    """Write a dataset to netCDF4 atomically: a partial file never replaces a good one."""
+def atomic_write(path: str | Path, write) -> Path:
+    """Write a file so that it is either whole or absent: `write(tmp)` writes a temporary
+    file beside it, which is fsynced and then renamed into place. Every file ccdt_jax
+    writes goes through here."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
-    dataset.to_netcdf(tmp, engine="netcdf4")
-    tmp.replace(path)
+    write(tmp)
+    with open(tmp, "rb") as handle:
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
     return path
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """:func:`atomic_write` of a text file (JSON, TOML, markers)."""
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def write_netcdf(dataset: xr.Dataset, path: str | Path) -> Path:
+    """Write a dataset to netCDF4 atomically: a partial file never replaces a good one."""
+    return atomic_write(path, lambda tmp: dataset.to_netcdf(tmp, engine="netcdf4"))
 
 
 def load_run(path: str | Path) -> xr.Dataset:

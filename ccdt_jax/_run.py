@@ -40,6 +40,7 @@ class RunResult:
     - `ts`, `observation`: the saved times and the :class:`Observation` stacked over them.
     - `metrics`: :class:`RunMetrics` as numpy arrays.
     - `solver_stats`: step counts, wall and compile time.
+    - `error`: why the run did not finish (None when `status` is "ok").
     """
 
     scenario: Scenario
@@ -52,6 +53,7 @@ class RunResult:
     solver_stats: dict = field(default_factory=dict)
     final_state: ClosedLoopState | None = None
     layer: str = "twin"
+    error: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -118,7 +120,8 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     - `seed`: the seed of the initial-state draw (default: the scenario's).
     - `design`: a precomputed :func:`synthesize` result (default: computed here).
     - `check`: raise :class:`SolveError` if the solve did not finish cleanly. The error
-      carries the partial result as `error.result`, so nothing computed is lost.
+      carries the partial result as `error.result`, so nothing computed is lost; with
+      ``check=False`` the result comes back with its `status` and `error`.
     - `layer`: "twin", the paper's double-layer scheme (the scenario's FDI and
       camouflage attacks cannot reach it), or "single", the baseline whose observers and
       estimators use CPL data, so those attacks do (see ``_dynamics/_single_layer.py``).
@@ -169,23 +172,25 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "compile_s": compile_s,
         "solve_s": solve_s,
     }
-    result = RunResult(
-        scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
-        observation=observation, metrics=metrics, solver_stats=stats,
-        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), ys), layer=layer,
-    )
-    if check and status != "ok":
+    error = None
+    if status != "ok":
         reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
         last = float(reached[-1]) if reached.size else float(ts[0])
         hint = (f"raise simulation.max_steps (now {sim.max_steps})"
                 if status == "max_steps_reached" else "check the gains and the attack slopes")
-        error = SolveError(
-            f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
-            f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
-            f"{sim.t_final:.4g} s; {hint}"
-        )
-        error.result = result
-        raise error
+        error = (f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
+                 f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
+                 f"{sim.t_final:.4g} s; {hint}")
+    result = RunResult(
+        scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
+        observation=observation, metrics=metrics, solver_stats=stats,
+        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), ys), layer=layer,
+        error=error,
+    )
+    if check and error is not None:
+        exc = SolveError(error)
+        exc.result = result
+        raise exc
     return result
 
 

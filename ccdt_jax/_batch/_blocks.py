@@ -21,7 +21,7 @@ from .._dynamics import (
     representatives,
     to_block_state,
 )
-from ._context import SweepContext, run_values, theorem_G, too_stiff
+from ._context import SweepContext, gain_G, run_values, too_stiff
 
 
 class BlockInputs(eqx.Module):
@@ -85,7 +85,7 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     Gs = []
     for r in rows:
         if r["mu2"] not in G_cache:
-            G_cache[r["mu2"]] = theorem_G(ctx, r["mu2"])
+            G_cache[r["mu2"]] = gain_G(ctx, r["mu2"])
         Gs.append(G_cache[r["mu2"]])
     configuration = block_layout(ctx, padded)
     shared = ctx.shared_lanes

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._design import Design, estimator_riccati, synthesize
+from .._design import Design, synthesize, theorem_G
 from .._dynamics import ClosedLoopParams, build_params
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario
@@ -148,13 +148,12 @@ def prepare(spec: SweepSpec, *, force: bool = False,
                         rate_factors)
 
 
-def theorem_G(ctx: SweepContext, mu2: float) -> np.ndarray:
-    """G at μ2: Theorem 2's G = μ2 λ_max(Ω⁻¹Θ) P̄2(μ2), or the scenario's override."""
+def gain_G(ctx: SweepContext, mu2: float) -> np.ndarray:
+    """G at μ2: Theorem 2's G (:func:`ccdt_jax._design.theorem_G`), or the override."""
     d, g = ctx.design, ctx.scenario.gains
     if d.G_source == "override":
         return d.G
-    return mu2 * d.lambda_max_omega_inv_theta * estimator_riccati(
-        ctx.scenario.leaders.S, mu2, g.alpha1_tilde)
+    return theorem_G(ctx.scenario.leaders.S, mu2, g.alpha1_tilde, d.lambda_max_omega_inv_theta)
 
 
 def run_values(ctx: SweepContext, index: int) -> dict:

@@ -26,7 +26,7 @@ from .._errors import ScenarioError, SweepInterrupted
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
-from ._store import layout_of, status_counts, sweep_lock
+from ._store import layout_of, status_counts, sweep_lock, sweep_stats
 from ._zarr_store import (
     consolidate,
     create_or_reopen,
@@ -158,22 +158,12 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
                          created_by="ccdt_jax")
     busy = sum(i["seconds"] for i in infos)
     workers = len(client.scheduler_info().get("workers", {})) or 1
-    stats = {
-        "runs": n_runs,
-        "computed_runs": sum(i["runs"] for i in infos),
-        "wall_s": time.perf_counter() - start,
-        "compile_s": max((i["compile_s"] for i in infos), default=0.0),
-        "trajectories_per_s": (sum(i["runs"] for i in infos) / busy * workers
-                               if busy > 0 else None),
-        "status_counts": status_counts(dataset),
-        "output": str(out / "results.zarr"),
-        "devices": workers,
-        "block_size": spec.block_size,
-        "chunk_size": chunk,
-        "chunks": n_chunks,
-        "resumed_chunks": len(done),
-        "failed_chunks": {str(c): r for c, r in sorted(failures.items())},
-        "trajectories": [],
-        "dask": {"scheduler": client.scheduler.address, "workers": workers},
-    }
+    stats = sweep_stats(
+        dataset, out / "results.zarr", runs=n_runs, computed_runs=sum(i["runs"] for i in infos),
+        wall_s=time.perf_counter() - start,
+        compile_s=max((i["compile_s"] for i in infos), default=0.0),
+        busy_s=busy / workers, devices=workers, block_size=spec.block_size, chunk_size=chunk,
+        chunks=n_chunks, resumed_chunks=len(done),
+        failed_chunks={str(c): r for c, r in sorted(failures.items())},
+        dask={"scheduler": client.scheduler.address, "workers": workers})
     return SweepResult(dataset=dataset, out=out, stats=stats)

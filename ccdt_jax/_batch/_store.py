@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError
+from .._results import atomic_write_text, write_netcdf
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
@@ -30,16 +31,6 @@ LOCK = ".lock"
 
 def chunk_path(out: Path, index: int) -> Path:
     return out / "chunks" / f"chunk_{index:06d}.nc"
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write a small file durably: a temporary name, fsync, then an atomic rename."""
-    tmp = path.with_name(path.name + ".partial")
-    with open(tmp, "w") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
 
 
 @contextlib.contextmanager
@@ -160,13 +151,7 @@ def finished_chunks(out: Path) -> list[int]:
 
 def write_chunk(out: Path, index: int, dataset: xr.Dataset) -> Path:
     """Write one chunk durably: a temporary file, fsync, then an atomic rename."""
-    path = chunk_path(out, index)
-    tmp = path.with_name(path.name + ".partial")
-    dataset.to_netcdf(tmp, engine="netcdf4")
-    with open(tmp, "rb") as handle:
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-    return path
+    return write_netcdf(dataset, chunk_path(out, index))
 
 
 def combine(out: Path, attrs: dict, layout: dict) -> xr.Dataset:
@@ -206,3 +191,29 @@ def left_out(dataset: xr.Dataset) -> tuple[int, str]:
     ``(count, "2 diverged, 1 too_stiff")``."""
     counts = {k: v for k, v in status_counts(dataset).items() if k != "ok"}
     return sum(counts.values()), ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+
+
+def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: int,
+                wall_s: float, compile_s: float, busy_s: float, devices: int,
+                block_size: int, chunk_size: int, chunks: int, resumed_chunks: int,
+                recomputed_chunks: list | None = None, trajectories: list | None = None,
+                **extra) -> dict:
+    """The statistics of a finished sweep (the JSON of ``ccdt sweep --json``), for every
+    driver: `busy_s` is the steady compute time behind `computed_runs`, compile excluded."""
+    return {
+        "runs": runs,
+        "computed_runs": computed_runs,
+        "wall_s": wall_s,
+        "compile_s": compile_s,
+        "trajectories_per_s": computed_runs / busy_s if busy_s > 0 else None,
+        "status_counts": status_counts(dataset),
+        "output": str(output),
+        "devices": devices,
+        "block_size": block_size,
+        "chunk_size": chunk_size,
+        "chunks": chunks,
+        "resumed_chunks": resumed_chunks,
+        "recomputed_chunks": list(recomputed_chunks or []),
+        "trajectories": list(trajectories or []),
+        **extra,
+    }

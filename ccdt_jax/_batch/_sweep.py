@@ -22,7 +22,7 @@ from .._scenario import load_scenario
 from ._context import SweepContext, check_run_budget, prepare, run_values
 from ._engine import STATUS_NAMES, BlockEngine
 from ._spec import SweepSpec, is_scenario_axis, scenario_axes
-from ._store import combine, layout_of, open_store, status_counts, sweep_lock, write_chunk
+from ._store import combine, layout_of, open_store, sweep_lock, sweep_stats, write_chunk
 
 
 @dataclass
@@ -221,22 +221,11 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
             trajectories.append(str(write_netcdf(result.to_dataset(),
                                                  out / "trajectories" / f"run_{index:06d}.nc")))
     wall = time.perf_counter() - start
-    stats = {
-        "runs": n_runs,
-        "computed_runs": computed,
-        "wall_s": wall,
-        "compile_s": compile_s,
-        "trajectories_per_s": computed / steady_s if steady_s > 0 else None,
-        "status_counts": status_counts(dataset),
-        "output": str(out / "results.nc"),
-        "devices": len(devices),
-        "block_size": block,
-        "chunk_size": chunk,
-        "chunks": n_chunks,
-        "resumed_chunks": len(done),
-        "recomputed_chunks": recomputed,
-        "trajectories": trajectories,
-    }
+    stats = sweep_stats(dataset, out / "results.nc", runs=n_runs, computed_runs=computed,
+                        wall_s=wall, compile_s=compile_s, busy_s=steady_s,
+                        devices=len(devices), block_size=block, chunk_size=chunk,
+                        chunks=n_chunks, resumed_chunks=len(done),
+                        recomputed_chunks=recomputed, trajectories=trajectories)
     return SweepResult(dataset=dataset, out=out, stats=stats)
 
 
@@ -300,15 +289,11 @@ def _combine_variants(spec: SweepSpec, out: Path, variants, start, **kwargs) -> 
     computed = sum(s["computed_runs"] for s in stats)
     steady = sum(s["computed_runs"] / s["trajectories_per_s"] for s in stats
                  if s["trajectories_per_s"])
-    return SweepResult(dataset=dataset, out=out, stats={
-        "runs": spec.n_runs, "computed_runs": computed,
-        "wall_s": time.perf_counter() - start,
-        "compile_s": sum(s["compile_s"] for s in stats),
-        "trajectories_per_s": computed / steady if steady > 0 else None,
-        "status_counts": status_counts(dataset), "output": str(out / "results.nc"),
-        "devices": stats[0]["devices"], "block_size": spec.block_size,
-        "chunk_size": spec.chunk_size, "chunks": sum(s["chunks"] for s in stats),
-        "resumed_chunks": sum(s["resumed_chunks"] for s in stats),
-        "trajectories": [t for s in stats for t in s["trajectories"]],
-        "variants": len(variants),
-    })
+    return SweepResult(dataset=dataset, out=out, stats=sweep_stats(
+        dataset, out / "results.nc", runs=spec.n_runs, computed_runs=computed,
+        wall_s=time.perf_counter() - start, compile_s=sum(s["compile_s"] for s in stats),
+        busy_s=steady, devices=stats[0]["devices"], block_size=spec.block_size,
+        chunk_size=spec.chunk_size, chunks=sum(s["chunks"] for s in stats),
+        resumed_chunks=sum(s["resumed_chunks"] for s in stats),
+        recomputed_chunks=[c for s in stats for c in s["recomputed_chunks"]],
+        trajectories=[t for s in stats for t in s["trajectories"]], variants=len(variants)))

@@ -18,8 +18,9 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError
+from .._results import atomic_write_text
 from ._engine import STATUS_NAMES
-from ._store import atomic_write_text, check_layout
+from ._store import check_layout
 
 STORE = "results.zarr"
 STATUS_DTYPE = "<U32"

@@ -18,8 +18,11 @@ from .._design import (
     regulator_matrices,
     regulator_rank_deficient_eigenvalues,
     stabilizable,
+    theorem1_mu1_bound,
+    theorem3_mu3_bound,
     theta_omega,
     unreachable_followers,
+    uub_bounds,
 )
 from .._errors import ScenarioError
 from .._scenario import Scenario
@@ -102,15 +105,12 @@ def check_scenario(scenario: Scenario) -> dict:
                                  "largest ||d chi_i/dt|| against d-bar"))
 
     tau_a = dos["tau_a"]
-    sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
     graph_ok = not missing
     if graph_ok:
         pbar = psi_bar(adj, pin)
         theta, omega = theta_omega(pbar)
-        inv_sqrt = np.diag(1.0 / np.sqrt(np.abs(np.diag(theta))))
-        lam = float(np.linalg.eigvalsh(inv_sqrt @ omega @ inv_sqrt).min())
-        denom = lam * (1.0 - (1.0 / tau_a if math.isfinite(tau_a) else 0.0))
-        mu1_bound = sigma_s / denom if denom > 0 else math.inf
+        # τ_a measured on this schedule over the horizon (synthesis takes its limit).
+        mu1_bound = theorem1_mu1_bound(S, theta, omega, tau_a)
         conditions.append(_condition(
             "theorem1_mu1", g.mu1, mu1_bound, g.mu1 > mu1_bound,
             f"sigma_max(S) / (lambda_min(Omega Theta^-1) (1 - 1/tau_a)) at tau_a = {tau_a:.4g}"))
@@ -133,20 +133,14 @@ def check_scenario(scenario: Scenario) -> dict:
         for name in ("theorem1_mu1", "theorem2", "omega_diagonal", "omega_positive_definite"):
             conditions.append(_condition(name, None, None, False,
                                          "undefined: Assumption 1 fails (Psi_bar is singular)"))
-    bounds = []
-    for f in scenario.followers:
-        _, _, Phi = regulator_matrices(f, S)
-        lam_phi = float(np.linalg.eigvalsh(Phi.T @ Phi).min())
-        bounds.append(sigma_s / lam_phi if lam_phi > 1e-12 else math.inf)
+    bounds = [theorem3_mu3_bound(S, regulator_matrices(f, S)[2]) for f in scenario.followers]
     conditions.append(_condition("theorem3_mu3", g.mu3, bounds, all(g.mu3 > b for b in bounds),
                                  "sigma_max(S) / lambda_min(Phi_i^T Phi_i), per follower"))
     # The UUB bound of Theorem 4 needs P_i; report it for completeness.
     try:
-        ebar = []
-        for f in scenario.followers:
-            P, _ = care_gain(f.A, f.B, f.state_weight, f.input_weight)
-            sigma = np.linalg.svd(P @ f.B, compute_uv=False).min()
-            ebar.append(scenario.dbar * np.linalg.norm(f.C, 2) / sigma)
+        ebar = [uub_bounds(scenario.dbar, f.C,
+                           care_gain(f.A, f.B, f.state_weight, f.input_weight)[0], f.B)[0]
+                for f in scenario.followers]
     except Exception:  # CARE fails exactly when Assumption 3 does
         ebar = None
     return {"scenario": scenario.name, "dos": dos, "conditions": conditions,

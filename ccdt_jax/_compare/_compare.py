@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._design import synthesize
-from .._errors import SolveError
 from .._run import RunResult, run
 from .._scenario import Scenario
 from ._presets import with_attack
@@ -60,10 +59,6 @@ def compare(scenario: Scenario, attack: str = "composite", *,
     """
     attacked, description = with_attack(scenario, attack)
     design = synthesize(attacked)
-    results = []
-    for layer in ("twin", "single"):
-        try:
-            results.append(run(attacked, seed=seed, design=design, layer=layer))
-        except SolveError as exc:
-            results.append(exc.result)
+    results = [run(attacked, seed=seed, design=design, layer=layer, check=False)
+               for layer in ("twin", "single")]
     return CompareResult(description, *results)

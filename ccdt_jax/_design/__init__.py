@@ -15,5 +15,10 @@ from ._synthesis import (
     care_gain as care_gain,
     estimator_riccati as estimator_riccati,
     regulator_matrices as regulator_matrices,
+    rescale_theorem_G as rescale_theorem_G,
     synthesize as synthesize,
+    theorem1_mu1_bound as theorem1_mu1_bound,
+    theorem3_mu3_bound as theorem3_mu3_bound,
+    theorem_G as theorem_G,
+    uub_bounds as uub_bounds,
 )

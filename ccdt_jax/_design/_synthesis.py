@@ -115,6 +115,45 @@ def estimator_riccati(S: np.ndarray, mu2: float, alpha1_tilde: float) -> np.ndar
     return 0.5 * (P2 + P2.T)
 
 
+def theorem1_mu1_bound(S: np.ndarray, theta: np.ndarray, omega: np.ndarray,
+                       tau_a: float) -> float:
+    """Theorem 1's bound: μ1 > σ_max(S) / (λ_min(ΩΘ⁻¹)(1 − 1/τ_a)); inf when undefined.
+
+    ΩΘ⁻¹ is similar to the symmetric Θ^{-1/2}ΩΘ^{-1/2}, whose spectrum is real."""
+    sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
+    inv_sqrt_theta = np.diag(1.0 / np.sqrt(np.abs(np.diag(theta))))
+    lam_min = float(np.linalg.eigvalsh(inv_sqrt_theta @ omega @ inv_sqrt_theta).min())
+    denominator = lam_min * (1.0 - (1.0 / tau_a if math.isfinite(tau_a) else 0.0))
+    return sigma_s / denominator if denominator > 0 else math.inf
+
+
+def theorem3_mu3_bound(S: np.ndarray, Phi: np.ndarray) -> float:
+    """Theorem 3's bound: μ3 > σ_max(S) / λ_min(Φ_iᵀΦ_i); inf when Φ_i is rank deficient."""
+    lam_phi = float(np.linalg.eigvalsh(Phi.T @ Phi).min())
+    sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
+    return sigma_s / lam_phi if lam_phi > 1e-12 else math.inf
+
+
+def uub_bounds(dbar: float, C: np.ndarray, P: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(ē_i, ε̄_i) of Theorem 4's proof: ε̄_i = d̄/σ_min(P_iB_i), ē_i = ‖C_i‖ε̄_i."""
+    sigma_pb = np.linalg.svd(P @ B, compute_uv=False).min()
+    eps_bound = dbar / sigma_pb if sigma_pb > 0 else math.inf
+    return eps_bound * float(np.linalg.norm(C, 2)), eps_bound
+
+
+def theorem_G(S: np.ndarray, mu2: float, alpha1_tilde: float,
+              lambda_max_omega_inv_theta: float) -> np.ndarray:
+    """Theorem 2's gain G = μ2 λ_max(Ω⁻¹Θ) P̄2(μ2)."""
+    return mu2 * lambda_max_omega_inv_theta * estimator_riccati(S, mu2, alpha1_tilde)
+
+
+def rescale_theorem_G(G_reference, mu2_reference, mu2):
+    """Theorem 2's G at μ2 from its value at μ2_reference, exactly: P̄2 ∝ 1/μ2² (its
+    Lyapunov form ÂY + YÂᵀ = μ2²I is linear in μ2²), so G = μ2 λ P̄2 ∝ 1/μ2. Works on
+    traced arrays (the tuner moves μ2 by gradient)."""
+    return G_reference * (mu2_reference / mu2)
+
+
 def regulator_matrices(f: Follower, S: np.ndarray):
     """M_i, N_i and Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i of EQ48/EQ52."""
     n, m, p, q = f.state_size, f.input_size, f.C.shape[0], S.shape[0]
@@ -135,15 +174,11 @@ def _follower_design(f: Follower, S: np.ndarray, R: np.ndarray, dbar: float) -> 
     R_star = np.vstack([np.zeros((n, q)), R])
     delta, *_ = np.linalg.lstsq(Phi, R_star.reshape(-1, order="F"), rcond=None)
     Y = delta.reshape((n + m, q), order="F")
-    sigma_pb = np.linalg.svd(P @ f.B, compute_uv=False).min()
-    eps_bound = dbar / sigma_pb if sigma_pb > 0 else math.inf
-    lam_phi = np.linalg.eigvalsh(Phi.T @ Phi).min()
-    sigma_s = np.linalg.svd(S, compute_uv=False).max()
-    mu3_bound = sigma_s / lam_phi if lam_phi > 1e-12 else math.inf
+    error_bound, eps_bound = uub_bounds(dbar, f.C, P, f.B)
     return FollowerDesign(
         P=P, K=K, K_source=K_source, M=M, N=N, Phi=Phi, Pi=Y[:n], Gamma=Y[n:],
-        error_bound=eps_bound * np.linalg.norm(f.C, 2), epsilon_bound=eps_bound,
-        mu3_lower_bound=mu3_bound,
+        error_bound=error_bound, epsilon_bound=eps_bound,
+        mu3_lower_bound=theorem3_mu3_bound(S, Phi),
     )
 
 
@@ -162,22 +197,21 @@ def synthesize(scenario: Scenario) -> Design:
     psi = psi_matrices(adj, pin)
     pbar = psi_bar(adj, pin)
     theta, omega = theta_omega(pbar)
-    inv_sqrt_theta = np.diag(1.0 / np.sqrt(np.diag(theta)))
+    inv_sqrt_theta = np.diag(1.0 / np.sqrt(np.abs(np.diag(theta))))
     # ΩΘ⁻¹ and Ω⁻¹Θ are similar to symmetric matrices, so their spectra are real.
     lam_min = float(np.linalg.eigvalsh(inv_sqrt_theta @ omega @ inv_sqrt_theta).min())
     lam_max_inv = float(np.real(np.linalg.eigvals(np.linalg.solve(omega, theta))).max())
     tau_a = scenario.dos.asymptotic_tau_a
-    sigma_s = float(np.linalg.svd(S, compute_uv=False).max())
-    denominator = lam_min * (1.0 - 1.0 / tau_a)
-    mu1_bound = sigma_s / denominator if denominator > 0 else math.inf
+    mu1_bound = theorem1_mu1_bound(S, theta, omega, tau_a)
     try:
         P2 = estimator_riccati(S, gains.mu2, gains.alpha1_tilde)
+        G_theorem = theorem_G(S, gains.mu2, gains.alpha1_tilde, lam_max_inv)
     except ScenarioError:
         if gains.G is None:
             raise
         # The override does not need P̄2; report Theorem 2's G as undefined.
         P2 = np.full_like(S, np.nan)
-    G_theorem = gains.mu2 * lam_max_inv * P2
+        G_theorem = np.full_like(S, np.nan)
     G, G_source = (G_theorem, "theorem") if gains.G is None else (gains.G, "override")
     dbar = scenario.dbar
     followers = tuple(_follower_design(f, S, R, dbar) for f in scenario.followers)

@@ -13,7 +13,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from .._design import synthesize
-from .._errors import SolveError
 from .._run import RunResult, run
 from .._scenario import Scenario
 
@@ -32,10 +31,7 @@ def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
     design = synthesize(scenario)
 
     def one(seed):
-        try:
-            result = run(scenario, seed=seed, design=design)
-        except SolveError as exc:
-            result = exc.result
+        result = run(scenario, seed=seed, design=design, check=False)
         row = {
             "seed": int(seed), "status": result.status,
             "measured_ultimate_bound": [float(v) for v in result.metrics.measured_ultimate_bound],

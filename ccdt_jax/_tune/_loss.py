@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import Array, Bool, Float, Scalar
+from .._design import rescale_theorem_G
 from .._dynamics import BlockState, ClosedLoopParams, LaneParams, lane_params, lane_vector_field
 from .._outputs import observe_lanes
 from .._simulate import solve_lanes
@@ -83,7 +84,8 @@ def apply_variables(variables: TuningVariables, setup: TuningSetup) -> ClosedLoo
     """The closed-loop parameters at these variables (traced, differentiable)."""
     params = setup.params
     mu1, mu2, mu3 = gains_of(variables, setup)
-    G = params.G * (setup.mu2_reference / mu2) if setup.G_scales_with_mu2 else params.G
+    G = (rescale_theorem_G(params.G, setup.mu2_reference, mu2) if setup.G_scales_with_mu2
+         else params.G)
     params = eqx.tree_at(lambda p: (p.mu1, p.mu2, p.mu3, p.G), params, (mu1, mu2, mu3, G))
     if variables.log_omega is not None:
         params = eqx.tree_at(lambda p: p.omega, params, jnp.exp(variables.log_omega))
