@@ -9,8 +9,9 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-# Errors
+# Errors, and how a run ended (a value, not an exception)
 from ._errors import ScenarioError as ScenarioError, SolveError as SolveError
+from ._status import Status as Status
 
 # Scenarios: the problem data, TOML in and out, the paper's two examples
 from ._scenario import (
@@ -72,7 +73,6 @@ from ._compare import CompareResult as CompareResult, compare as compare
 # Sweeps: specs, the in-process and Dask drivers, results on disk
 from ._batch import (
     AXES as AXES,
-    STATUS_NAMES as STATUS_NAMES,
     SweepResult as SweepResult,
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,

@@ -6,10 +6,11 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
+
+from ._status import Status
 
 _DESCRIPTION = """\
 ccdt: simulate resilient output containment of heterogeneous multi-agent systems
@@ -82,7 +83,7 @@ def _print_table(summary: dict) -> None:
                   "yes" if (eb is not None and e <= eb) else "no")
         print(f"{name:>9} {_num(e, 14)} {_num(eb, 11)} {_num(eps, 16)} {_num(epsb, 12)}  "
               f"{inside}")
-    if summary["status"] != "ok":
+    if summary["status"] != Status.OK:
         print(f"no measured bounds: the run ended with status {summary['status']}")
     mu = summary["mu_bounds"]
     gains = summary["gains"]
@@ -93,7 +94,7 @@ def _print_table(summary: dict) -> None:
     settle = summary["leader_model_settling_time"]
     effort = summary["control_effort"]
     if settle is None:
-        settle = "never" if summary["status"] == "ok" else "—"  # inf, or not measured
+        settle = "never" if summary["status"] == Status.OK else "—"  # inf, or not measured
     else:
         settle = f"{settle:.4g} s"
     print(f"||Upsilon_tilde|| < {summary['settling_tolerance']:g} after {settle}; "
@@ -105,10 +106,9 @@ def _print_table(summary: dict) -> None:
 
 def _cmd_run(args) -> int:
     quiet = args.json
-    from . import _results
     from ._errors import ScenarioError
     from ._run import run
-    from ._scenario import load_scenario, scenario_to_toml
+    from ._scenario import load_scenario
 
     try:
         scenario = load_scenario(args.scenario, args.set, seed=args.seed)
@@ -125,27 +125,11 @@ def _cmd_run(args) -> int:
     n = scenario.n_followers
     _log(not quiet, f"{scenario.name}: compiling and solving {n} {_plural(n, 'follower')} "
                     f"over {scenario.simulation.t_final:g} s")
-    start = time.perf_counter()
     result = run(scenario, design=design, layer=args.layer, check=False)
     error = result.error
-    wall = time.perf_counter() - start
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.toml").write_text(scenario_to_toml(scenario))
-    nc_path = _results.write_netcdf(result.to_dataset(), out / "trajectories.nc")
-    _log(not quiet, f"wrote {nc_path}")
-    figures = []
-    if not args.no_figures:
-        from ._plots import plot_run
-
-        figures = plot_run(result, out / "figures")
-        _log(not quiet, f"wrote {len(figures)} figures to {out / 'figures'}")
-    summary = _results.finite_or_none(result.summary())
-    summary["solver_stats"]["wall_s"] = wall
-    summary["outputs"] = {"dir": str(out), "netcdf": str(nc_path),
-                          "figures": [str(p) for p in figures]}
-    if error:
-        summary["error"] = error
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = result.save(out, figures=not args.no_figures)
+    _log(not quiet, f"wrote {summary['outputs']['netcdf']} and "
+                    f"{len(summary['outputs']['figures'])} figures to {out}")
     if args.json:
         print(json.dumps(summary))
     else:
@@ -198,15 +182,7 @@ def _cmd_sweep(args) -> int:
         message = str(exc) or (f"interrupted; the chunks written to {out} are safe, and "
                                "the same command with --resume continues")
         return _fail(args, message, 130)
-    figures = []
-    if not args.no_figures:
-        from ._plots import plot_sweep
-
-        figures = plot_sweep(result.dataset, out / "figures")
-    from ._results import finite_or_none
-
-    stats = finite_or_none(dict(result.stats, figures=[str(p) for p in figures]))
-    (out / "summary.json").write_text(json.dumps(stats, indent=2) + "\n")
+    stats = result.save(figures=not args.no_figures)
     if args.json:
         print(json.dumps(stats))
     else:
@@ -225,7 +201,7 @@ def _print_bound_ratios(dataset) -> None:
     """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out."""
     from ._batch import left_out
 
-    ok = dataset["status"].values.astype(str) == "ok"
+    ok = dataset["status"].values.astype(str) == Status.OK
     ratio = dataset["bound_ratio"].values[ok]
     count, why = left_out(dataset)
     note = f" ({count} {_plural(count, 'run')} left out: {why})" if count else ""
@@ -247,8 +223,6 @@ def _cmd_tune(args) -> int:
     import dataclasses
 
     from ._errors import ScenarioError, SolveError
-    from ._results import finite_or_none
-    from ._scenario import scenario_to_toml
     from ._tune import load_tune_spec, tune
 
     try:
@@ -275,19 +249,7 @@ def _cmd_tune(args) -> int:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     except SolveError as exc:
         return _fail(args, str(exc), 3)
-    out.mkdir(parents=True, exist_ok=True)
-    tuned_toml = out / "tuned_scenario.toml"
-    tuned_toml.write_text(scenario_to_toml(result.tuned))
-    figures = []
-    if not args.no_figures:
-        from ._tune import plot_tune
-
-        figures = plot_tune(result, out / "figures")
-    summary = finite_or_none(result.summary(tuned_toml=str(tuned_toml)))
-    summary["outputs"] = {"dir": str(out), "report": str(out / "tune.json"),
-                          "tuned_scenario": str(tuned_toml),
-                          "figures": [str(p) for p in figures]}
-    (out / "tune.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = result.save(out, figures=not args.no_figures)
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -310,7 +272,6 @@ def _cmd_compare(args) -> int:
     quiet = args.json
     from ._compare import compare, with_attack
     from ._errors import ScenarioError
-    from ._results import finite_or_none
     from ._scenario import load_scenario
 
     try:
@@ -318,7 +279,7 @@ def _cmd_compare(args) -> int:
         with_attack(scenario, args.attack)  # a bad attack name fails before any compute
         from ._design import synthesize
 
-        synthesize(scenario)
+        design = synthesize(scenario)  # CPL attacks do not change it
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
     out = Path(args.out) if args.out else Path("compare_out") / f"{scenario.name}-{args.attack}"
@@ -327,16 +288,8 @@ def _cmd_compare(args) -> int:
     _enable_compilation_cache()
     _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
                     f"'{args.attack}'")
-    result = compare(scenario, args.attack)
-    out.mkdir(parents=True, exist_ok=True)
-    figures = []
-    if not args.no_figures:
-        from ._compare import plot_compare
-
-        figures = plot_compare(result, out / "figures")
-    summary = finite_or_none(result.summary())
-    summary["outputs"] = {"dir": str(out), "figures": [str(p) for p in figures]}
-    (out / "compare.json").write_text(json.dumps(summary, indent=2) + "\n")
+    result = compare(scenario, args.attack, design=design)
+    summary = result.save(out, figures=not args.no_figures)
     if args.json:
         print(json.dumps(summary))
         return 0
@@ -363,10 +316,11 @@ def _sweep_on_dask(args, spec, out, quiet):
 
     from ._batch import prepare, run_sweep_dask
 
-    prepare(spec, force=args.yes)  # bad input fails before a cluster starts
+    context = prepare(spec, force=args.yes)  # bad input fails before a cluster starts
     if quiet:
         logging.getLogger("distributed").setLevel(logging.ERROR)
-    kwargs = dict(resume=args.resume, force=args.yes, progress=not quiet, retries=args.retries)
+    kwargs = dict(resume=args.resume, force=args.yes, progress=not quiet, retries=args.retries,
+                  context=context)
     if args.scheduler:
         _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
         with Client(args.scheduler) as client:
@@ -444,42 +398,60 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{self.prog}: {message}", self.format_usage())
 
 
+def _common_options() -> dict[str, argparse.ArgumentParser]:
+    """The options several commands share, one parent parser each (same names, same help)."""
+    def parent(*args, **kwargs):
+        p = _Parser(add_help=False)
+        p.add_argument(*args, **kwargs)
+        return p
+
+    return {
+        "out": parent("--out", metavar="DIR",
+                      help="output directory (default: see the command's description)"),
+        "seed": parent("--seed", type=int, metavar="S", help="seed of the initial-state draw"),
+        "set": parent("--set", action="append", default=[], metavar="key=value",
+                      help="override a scenario field, e.g. --set mu1=3.5 or "
+                           "--set dos.periodic.duration=1.2 (repeatable)"),
+        "json": parent("--json", action="store_true",
+                       help="print one JSON object on stdout and nothing else"),
+        "no_figures": parent("--no-figures", action="store_true", help="skip the PNG figures"),
+    }
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ccdt", description=_DESCRIPTION,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
+    common = _common_options()
 
-    run = sub.add_parser("run", help="simulate one scenario and write figures and netCDF")
+    def command(name, help_, description, *options):
+        return sub.add_parser(name, help=help_, description=description,
+                              parents=[common[o] for o in options])
+
+    run = command("run", "simulate one scenario and write figures and netCDF",
+                  "Simulate one scenario; --out defaults to runs/NAME.",
+                  "out", "seed", "set", "json", "no_figures")
     run.add_argument("scenario", metavar="NAME|FILE.toml",
                      help="example1, example2 or a scenario TOML file")
-    run.add_argument("--out", metavar="DIR", help="output directory (default runs/NAME)")
-    run.add_argument("--seed", type=int, metavar="S", help="seed of the initial-state draw")
-    run.add_argument("--set", action="append", default=[], metavar="key=value",
-                     help="override a scenario field, e.g. --set mu1=3.5 or "
-                          "--set dos.periodic.duration=1.2 (repeatable)")
-    run.add_argument("--json", action="store_true",
-                     help="print one JSON object on stdout and nothing else")
     run.add_argument("--layer", choices=["twin", "single"], default="twin",
                      help="twin: the paper's double-layer scheme (default); single: the "
                           "baseline whose observers use CPL data, so the scenario's [[fdi]] "
                           "and [[camouflage]] reach it")
-    run.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     run.set_defaults(func=_cmd_run)
 
-    sweep = sub.add_parser("sweep", help="Monte Carlo and gain sweeps, chunked to disk")
+    sweep = command("sweep", "Monte Carlo and gain sweeps, chunked to disk",
+                    "Run a sweep spec, or N random initial states of a scenario; --out "
+                    "defaults to sweeps_out/NAME.", "out", "json", "no_figures")
     sweep.add_argument("spec", metavar="NAME|SPEC.toml",
                        help="a sweep spec, or a scenario for the quick Monte Carlo form")
     sweep.add_argument("--runs", type=int, metavar="N",
                        help="quick form: N random initial states of the scenario")
-    sweep.add_argument("--out", metavar="DIR", help="output directory (default sweeps_out/NAME)")
     sweep.add_argument("--resume", action="store_true",
                        help="continue an interrupted sweep in --out, keeping finished chunks")
-    sweep.add_argument("--json", action="store_true",
-                       help="print one JSON object on stdout and nothing else")
     sweep.add_argument("--yes", action="store_true",
                        help="run a sweep larger than its engine.max_runs")
     sweep.add_argument("--devices", type=int, metavar="D",
-                       help="CPU devices to shard blocks over (default: one per core)")
+                       help="CPU devices to spread blocks over (default: one per core)")
     sweep.add_argument("--block-size", type=int, metavar="B",
                        help="runs integrated together (changes the numbers slightly)")
     sweep.add_argument("--chunk-size", type=int, metavar="C",
@@ -492,53 +464,40 @@ def build_parser() -> argparse.ArgumentParser:
                             "tcp://host:8786); its workers must see --out")
     sweep.add_argument("--retries", type=int, default=2, metavar="R",
                        help="with Dask: extra tries of a chunk that raises (default 2)")
-    sweep.add_argument("--no-figures", action="store_true", help="skip the summary plots")
     sweep.set_defaults(func=_cmd_sweep)
 
-    tune = sub.add_parser("tune", help="tune mu1, mu2, mu3 by gradient against the measured "
-                                       "ultimate bound, and check them on held-out seeds")
+    tune = command("tune", "tune mu1, mu2, mu3 by gradient against the measured ultimate "
+                           "bound, and check them on held-out seeds",
+                   "Tune the gains; --out defaults to tune_out/NAME.",
+                   "out", "set", "json", "no_figures")
     tune.add_argument("spec", metavar="NAME|SPEC.toml",
                       help="a tuning spec, or a scenario to tune with the default settings")
-    tune.add_argument("--out", metavar="DIR", help="output directory (default tune_out/NAME)")
     tune.add_argument("--steps", type=int, metavar="N", help="the most gradient steps")
     tune.add_argument("--batch-size", type=int, metavar="B", help="training runs per step")
-    tune.add_argument("--set", action="append", default=[], metavar="key=value",
-                      help="override a scenario field (repeatable)")
     tune.add_argument("--devices", type=int, metavar="D",
-                      help="CPU devices to split the batch over (default: one per core)")
-    tune.add_argument("--json", action="store_true",
-                      help="print one JSON object on stdout and nothing else")
-    tune.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+                      help="CPU devices to spread the training blocks over (default: one "
+                           "per core)")
     tune.set_defaults(func=_cmd_tune)
 
     from ._compare import ATTACKS
 
-    compare = sub.add_parser("compare", help="the twin-layer scheme against a single-layer "
-                                             "baseline under the same CPL attack")
+    compare = command("compare", "the twin-layer scheme against a single-layer baseline "
+                                 "under the same CPL attack",
+                      "Both layers under one attack; --out defaults to "
+                      "compare_out/NAME-ATTACK.", "out", "seed", "set", "json", "no_figures")
     compare.add_argument("scenario", metavar="NAME|FILE.toml")
     compare.add_argument("--attack", default="composite", metavar="NAME",
                          help="; ".join(f"{k}: {v}" for k, v in ATTACKS.items())
                          + " (default composite)")
-    compare.add_argument("--out", metavar="DIR",
-                         help="output directory (default compare_out/NAME-ATTACK)")
-    compare.add_argument("--seed", type=int, metavar="S", help="seed of the initial states")
-    compare.add_argument("--set", action="append", default=[], metavar="key=value")
-    compare.add_argument("--json", action="store_true",
-                         help="print one JSON object on stdout and nothing else")
-    compare.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     compare.set_defaults(func=_cmd_compare)
 
-    check = sub.add_parser("check", help="the paper's assumptions, DoS measures and theorem "
-                                         "conditions for a scenario")
+    check = command("check", "the paper's assumptions, DoS measures and theorem conditions "
+                             "for a scenario", None, "set", "json")
     check.add_argument("scenario", metavar="NAME|FILE.toml")
-    check.add_argument("--set", action="append", default=[], metavar="key=value")
-    check.add_argument("--json", action="store_true",
-                       help="print one JSON object on stdout and nothing else")
     check.set_defaults(func=_cmd_check)
 
-    show = sub.add_parser("show", help="print a scenario as TOML (a template to edit)")
+    show = command("show", "print a scenario as TOML (a template to edit)", None, "set")
     show.add_argument("scenario", metavar="NAME|FILE.toml")
-    show.add_argument("--set", action="append", default=[], metavar="key=value")
     show.set_defaults(func=_cmd_show)
     return parser
 

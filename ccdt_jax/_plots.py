@@ -12,6 +12,8 @@ import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 from scipy.spatial import ConvexHull, QhullError  # noqa: E402
 
+from ._status import Status  # noqa: E402
+
 
 def shade_dos(ax, ts, mask, label=True):
     """Shade the DoS intervals, as the paper's figures do."""
@@ -226,7 +228,7 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     ratio = np.asarray(dataset["measured_ultimate_bound"] / dataset["theoretical_bound"])
-    ok = np.asarray(dataset["status"]).astype(str) == "ok"
+    ok = np.asarray(dataset["status"]).astype(str) == Status.OK
     values = ratio[ok].ravel()
     values = values[np.isfinite(values)]
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
@@ -237,7 +239,7 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     ax.set_xlabel(r"measured / theoretical ultimate bound, $\max_{tail}\|e_i\| / \bar e_i$")
     ax.set_ylabel("followers × runs")
     statuses, counts = np.unique(np.asarray(dataset["status"]).astype(str), return_counts=True)
-    dropped = ", ".join(f"{c} {k}" for k, c in zip(statuses, counts) if k != "ok")
+    dropped = ", ".join(f"{c} {k}" for k, c in zip(statuses, counts) if k != Status.OK)
     ax.set_title(f"{dataset.attrs.get('sweep', 'sweep')}: {ok.sum()} ok runs, "
                  f"{inside:.1f} % of followers inside their bound"
                  + (f"\nleft out: {dropped}" if dropped else ""), fontsize=10)

@@ -5,8 +5,10 @@ Data flows one way; this driver composes the pieces and owns no physics.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import diffrax
 import jax
@@ -30,13 +32,15 @@ from ._metrics import RunMetrics, run_metrics
 from ._outputs import Observation, observe_trajectory
 from ._scenario import Scenario
 from ._simulate import solve
+from ._status import Status
 
 
 @dataclass
 class RunResult:
     """Everything one run produced, on the host, as numpy.
 
-    - `status`: "ok", "max_steps_reached", "diverged" or the solver's failure message.
+    - `status`: a :class:`Status` value ("ok", "max_steps_reached", "diverged" or
+      "solver_failed"; the solver's message is in `error`).
     - `ts`, `observation`: the saved times and the :class:`Observation` stacked over them.
     - `metrics`: :class:`RunMetrics` as numpy arrays.
     - `solver_stats`: step counts, wall and compile time.
@@ -57,7 +61,7 @@ class RunResult:
 
     @property
     def ok(self) -> bool:
-        return self.status == "ok"
+        return self.status == Status.OK
 
     def summary(self) -> dict:
         """The JSON summary printed by ``ccdt run --json``."""
@@ -69,15 +73,42 @@ class RunResult:
 
         return run_dataset(self)
 
+    def save(self, out: str | Path, *, figures: bool = True) -> dict:
+        """Write the run directory that ``ccdt run --out`` writes, and return its summary.
+
+        `out` receives ``scenario.toml`` (the scenario as run; ``ccdt run`` on it
+        reproduces the run), ``trajectories.nc``, ``figures/*.png`` (unless `figures` is
+        False) and ``summary.json`` (the returned summary, with the files under
+        "outputs" and the failure under "error" when the run did not finish).
+        """
+        from ._results import atomic_write_text, finite_or_none, write_netcdf
+        from ._scenario import scenario_to_toml
+
+        out = Path(out)
+        atomic_write_text(out / "scenario.toml", scenario_to_toml(self.scenario))
+        netcdf = write_netcdf(self.to_dataset(), out / "trajectories.nc")
+        paths = []
+        if figures:
+            from ._plots import plot_run
+
+            paths = plot_run(self, out / "figures")
+        summary = finite_or_none(self.summary())
+        summary["outputs"] = {"dir": str(out), "netcdf": str(netcdf),
+                              "figures": [str(p) for p in paths]}
+        if self.error:
+            summary["error"] = self.error
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        return summary
+
 
 def _status(sol: diffrax.Solution, observation: Observation) -> str:
     if sol.result == diffrax.RESULTS.max_steps_reached:
-        return "max_steps_reached"
+        return Status.MAX_STEPS_REACHED.value
     if sol.result != diffrax.RESULTS.successful:
-        return "solver_failed: " + diffrax.RESULTS[sol.result]
+        return Status.SOLVER_FAILED.value
     finite = all(np.all(np.isfinite(np.asarray(leaf)))
                  for leaf in jax.tree_util.tree_leaves(sol.ys))
-    return "ok" if finite else "diverged"
+    return Status.OK.value if finite else Status.DIVERGED.value
 
 
 _COMPILED: dict = {}
@@ -130,6 +161,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     """
     if layer not in LAYERS:
         raise ValueError(f"layer must be one of {LAYERS}, got {layer!r}")
+    started = time.perf_counter()
     design = design if design is not None else synthesize(scenario)
     seed = scenario.initial.seed if seed is None else int(seed)
     params: ClosedLoopParams = build_params(scenario, design)
@@ -155,7 +187,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     metrics = run_metrics(sol.ts, observation, sim.tail_start, sim.settling_tolerance)
     observation, metrics = jax.tree_util.tree_map(np.asarray, (observation, metrics))
     status = _status(sol, observation)
-    if status != "ok":
+    if status != Status.OK:
         # A run that did not finish never shows a number that looks like a result: its
         # metrics are NaN (null in JSON); its partial trajectories are kept.
         metrics = jax.tree_util.tree_map(lambda a: np.full(np.shape(a), np.nan), metrics)
@@ -171,13 +203,16 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "result": status,
         "compile_s": compile_s,
         "solve_s": solve_s,
+        "wall_s": time.perf_counter() - started,
     }
     error = None
-    if status != "ok":
+    if status != Status.OK:
         reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
         last = float(reached[-1]) if reached.size else float(ts[0])
         hint = (f"raise simulation.max_steps (now {sim.max_steps})"
-                if status == "max_steps_reached" else "check the gains and the attack slopes")
+                if status == Status.MAX_STEPS_REACHED
+                else f"the solver said: {diffrax.RESULTS[sol.result]}"
+                if status == Status.SOLVER_FAILED else "check the gains and the attack slopes")
         error = (f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
                  f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
                  f"{sim.t_final:.4g} s; {hint}")

@@ -179,3 +179,34 @@ def test_no_package_imports_another_packages_private_modules():
             if pattern.search(line):
                 offenders.append(f"{path.relative_to(root)}: {line.strip()}")
     assert not offenders, offenders
+
+
+def test_one_status_vocabulary_for_runs_sweeps_and_stores():
+    import ccdt_jax as cj
+    from ccdt_jax._batch._engine import DIVERGED, MAX_STEPS, OK, SOLVER_FAILED, TOO_STIFF
+
+    assert [cj.Status.from_code(c) for c in (OK, MAX_STEPS, DIVERGED, SOLVER_FAILED,
+                                             TOO_STIFF)] == [
+        cj.Status.OK, cj.Status.MAX_STEPS_REACHED, cj.Status.DIVERGED,
+        cj.Status.SOLVER_FAILED, cj.Status.TOO_STIFF]
+    for status in cj.Status:
+        assert status == status.value and status.description
+        assert cj.Status.from_code(status.code) is status
+
+
+def test_a_python_caller_writes_the_same_run_directory_as_the_cli(tmp_path, capsys):
+    import json
+
+    import ccdt_jax as cj
+    from ccdt_jax._cli import main
+
+    scenario = cj.load_scenario("example1", ["t_final=1.0"])
+    summary = cj.run(scenario).save(tmp_path / "py", figures=False)
+    assert main(["run", "example1", "--set", "t_final=1.0", "--out", str(tmp_path / "cli"),
+                 "--json", "--no-figures"]) == 0
+    cli = json.loads(capsys.readouterr().out)
+    for name in ("scenario.toml", "trajectories.nc", "summary.json"):
+        assert (tmp_path / "py" / name).exists() and (tmp_path / "cli" / name).exists()
+    assert summary["measured_ultimate_bound"] == cli["measured_ultimate_bound"]
+    assert ((tmp_path / "py" / "scenario.toml").read_text()
+            == (tmp_path / "cli" / "scenario.toml").read_text())

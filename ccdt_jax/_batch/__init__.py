@@ -7,7 +7,6 @@ from ._context import (
     prepare_sweep as prepare_sweep,
 )
 from ._distributed import run_sweep_dask as run_sweep_dask
-from ._engine import STATUS_NAMES as STATUS_NAMES
 from ._spec import (
     AXES as AXES,
     SweepSpec as SweepSpec,

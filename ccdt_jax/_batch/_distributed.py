@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError, SweepInterrupted
+from .._status import Status
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
@@ -51,7 +52,7 @@ def template(ctx: SweepContext) -> xr.Dataset:
     metrics = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
     metrics["leader_model_settling_time"] = np.full(n, np.nan)
     ds = _chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
-    return ds.assign(status=("run", np.full(n, "pending", dtype=object)))
+    return ds.assign(status=("run", np.full(n, Status.PENDING.value, dtype=object)))
 
 
 def _worker_engine(spec: SweepSpec):
@@ -84,7 +85,7 @@ def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
 
 def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = False,
                    force: bool = False, progress: bool = True, retries: int = 2,
-                   task=chunk_task):
+                   task=chunk_task, context: SweepContext | None = None):
     """Run (or resume) a sweep on a Dask cluster, into ``out/results.zarr``.
 
     **Arguments:**
@@ -97,6 +98,8 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
       still fails is written as failed rows and the sweep goes on. Dask's delivery is
       at-least-once: a chunk whose failure report died with its worker runs once more.
     - `task`: the chunk function (for tests of failure handling).
+    - `context`: the sweep already prepared (:func:`prepare`) by a caller that checked
+      the input before starting its cluster.
 
     **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
     """
@@ -106,7 +109,8 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
                             f"{sorted(scenario_axes(spec))[0]!r}")
     if retries < 0:
         raise ScenarioError(f"--retries must be >= 0, got {retries}")
-    ctx = prepare(spec, force=force)  # every bad input fails here, before any task
+    # Every bad input fails here, before any task.
+    ctx = context if context is not None else prepare(spec, force=force)
     out = Path(out)
     with sweep_lock(out):
         return _run_on(client, ctx, spec, out, resume=resume, progress=progress,

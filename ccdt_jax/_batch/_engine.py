@@ -32,11 +32,12 @@ from .._dynamics import BlockState, lane_vector_field
 from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes
+from .._status import RUN_STATUSES
 from ._blocks import BlockInputs, block_inputs
 from ._context import SweepContext
 
-STATUS_NAMES = ("ok", "max_steps_reached", "diverged", "solver_failed", "too_stiff")
-OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF = range(len(STATUS_NAMES))
+#: The integer codes of the run statuses, as the jitted solve returns them.
+OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF = (s.code for s in RUN_STATUSES)
 _DIVERGED_ABOVE = 1e100
 #: A run whose probe step at the block's end (a step that would cross the horizon in
 #: max_steps / 10 steps) has an error this many times the tolerance needs steps of at
@@ -103,7 +104,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
 
     **Returns:** `(metrics, status, num_steps, probe)`: the metrics of every run lane;
-    its status code (an index into `STATUS_NAMES`; lanes this solve did not integrate
+    its status code (:attr:`Status.code`; lanes this solve did not integrate
     are meaningless); the block's step count; and, per run, the scaled error of a probe
     step from where the solve stopped, of the size that would cross the horizon in
     `max_steps / 10` steps (large for the runs that force the block's steps down).

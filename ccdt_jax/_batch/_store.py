@@ -24,6 +24,7 @@ import xarray as xr
 
 from .._errors import ScenarioError
 from .._results import atomic_write_text, write_netcdf
+from .._status import Status
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
@@ -189,7 +190,7 @@ def status_counts(dataset: xr.Dataset) -> dict[str, int]:
 def left_out(dataset: xr.Dataset) -> tuple[int, str]:
     """How many runs are not `ok` (and so left out of every summary), and why, as
     ``(count, "2 diverged, 1 too_stiff")``."""
-    counts = {k: v for k, v in status_counts(dataset).items() if k != "ok"}
+    counts = {k: v for k, v in status_counts(dataset).items() if k != Status.OK}
     return sum(counts.values()), ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 import math
 import sys
 import time
@@ -19,8 +20,9 @@ from .._errors import ScenarioError, SweepInterrupted
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
+from .._status import Status
 from ._context import SweepContext, check_run_budget, prepare, run_values
-from ._engine import STATUS_NAMES, BlockEngine
+from ._engine import BlockEngine
 from ._spec import SweepSpec, is_scenario_axis, scenario_axes
 from ._store import combine, layout_of, open_store, sweep_lock, sweep_stats, write_chunk
 
@@ -33,6 +35,19 @@ class SweepResult:
     out: Path
     stats: dict = field(default_factory=dict)
     figures: list[Path] = field(default_factory=list)
+
+    def save(self, *, figures: bool = True) -> dict:
+        """Write the summary figures and ``summary.json`` beside the results (what
+        ``ccdt sweep`` writes at the end), and return the summary."""
+        from .._results import atomic_write_text, finite_or_none
+
+        if figures:
+            from .._plots import plot_sweep
+
+            self.figures = plot_sweep(self.dataset, self.out / "figures")
+        summary = finite_or_none(dict(self.stats, figures=[str(p) for p in self.figures]))
+        atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        return summary
 
 
 def scenario_for_run(ctx: SweepContext, index: int):
@@ -109,7 +124,7 @@ def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dat
         "control_effort": (rf, metrics["control_effort"]),
         "leader_model_settling_time": ("run", metrics["leader_model_settling_time"]),
         "bound_ratio": ("run", ratio, {"long_name": "max_i measured / theoretical bound"}),
-        "status": ("run", np.array([STATUS_NAMES[s] for s in status], dtype=object)),
+        "status": ("run", np.array([Status.from_code(s).value for s in status], dtype=object)),
         "num_steps": ("run", steps),
         "dbar": ("run", np.array([v["dbar"] for v in values])),
     }

@@ -19,7 +19,7 @@ import xarray as xr
 
 from .._errors import ScenarioError
 from .._results import atomic_write_text
-from ._engine import STATUS_NAMES
+from .._status import STORED_STATUSES, Status
 from ._store import check_layout
 
 STORE = "results.zarr"
@@ -81,7 +81,8 @@ def region_problem(store, index: int, layout: dict) -> str | None:
         return f"{type(exc).__name__}: {exc}"
     if not np.array_equal(region["run"].values, np.arange(start, stop)):
         return f"it does not hold runs {start}..{stop - 1}"
-    if not np.all(np.isin(region["status"].values.astype(str), STATUS_NAMES)):
+    if not np.all(np.isin(region["status"].values.astype(str),
+                          [s.value for s in STORED_STATUSES])):
         return "some of its rows were never written"
     return None
 
@@ -130,7 +131,7 @@ def failed_rows(template_rows: xr.Dataset) -> xr.Dataset:
     for name, var in out.data_vars.items():
         if name != "status" and np.issubdtype(var.dtype, np.floating):
             out[name] = var.where(False)
-    return out.assign(status=("run", np.full(out.sizes["run"], "chunk_failed",
+    return out.assign(status=("run", np.full(out.sizes["run"], Status.CHUNK_FAILED.value,
                                              dtype=STATUS_DTYPE)))
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .._design import synthesize
+from .._design import Design, synthesize
 from .._run import RunResult, run
 from .._scenario import Scenario
 from ._presets import with_attack
@@ -49,16 +51,31 @@ class CompareResult:
             "followers": [f.name for f in self.twin_layer.scenario.followers],
         }
 
+    def save(self, out: str | Path, *, figures: bool = True) -> dict:
+        """Write what ``ccdt compare --out`` writes: ``compare.json`` (the returned
+        summary, with the files under "outputs") and ``figures/*.png``."""
+        from .._results import atomic_write_text, finite_or_none
+        from ._figures import plot_compare
 
-def compare(scenario: Scenario, attack: str = "composite", *,
-            seed: int | None = None) -> CompareResult:
+        out = Path(out)
+        paths = plot_compare(self, out / "figures") if figures else []
+        summary = finite_or_none(self.summary())
+        summary["outputs"] = {"dir": str(out), "figures": [str(p) for p in paths]}
+        atomic_write_text(out / "compare.json", json.dumps(summary, indent=2) + "\n")
+        return summary
+
+
+def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None = None,
+            design: Design | None = None) -> CompareResult:
     """Run the twin-layer scheme and the single-layer baseline under `attack`.
 
     A solve that fails (the baseline may diverge under a strong attack) is kept, with
-    its status, rather than raised: the comparison is the point.
+    its status, rather than raised: the comparison is the point. `design` is the
+    scenario's :func:`synthesize` result when the caller has it (CPL attacks do not
+    change the design).
     """
     attacked, description = with_attack(scenario, attack)
-    design = synthesize(attacked)
+    design = design if design is not None else synthesize(attacked)
     results = [run(attacked, seed=seed, design=design, layer=layer, check=False)
                for layer in ("twin", "single")]
     return CompareResult(description, *results)

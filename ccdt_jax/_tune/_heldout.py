@@ -15,6 +15,7 @@ import numpy as np
 from .._design import synthesize
 from .._run import RunResult, run
 from .._scenario import Scenario
+from .._status import Status
 
 
 def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
@@ -50,10 +51,10 @@ def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
     else:
         rest = [one(seed) for seed in seeds[1:]]
     per_seed = [row for row, _ in [first] + rest]
-    ok = [r for r in per_seed if r["status"] == "ok"]
+    ok = [r for r in per_seed if r["status"] == Status.OK]
     # Seeds whose run did not finish carry no numbers (NaN) and are left out, and said so.
     bounds = np.array([r["measured_ultimate_bound"] for r in ok]).reshape(len(ok), -1)
-    left_out = {str(r["seed"]): r["status"] for r in per_seed if r["status"] != "ok"}
+    left_out = {str(r["seed"]): r["status"] for r in per_seed if r["status"] != Status.OK}
     return {
         "largest_measured_bound": float(np.max(bounds)) if ok else float("nan"),
         "mean_control_effort": (float(np.mean([r["control_effort"] for r in ok])) if ok

@@ -7,10 +7,12 @@ spec → :func:`build_problem` → :func:`train` (optax over the jitted objectiv
 
 from __future__ import annotations
 
+import json
 import shlex
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import optax
@@ -97,6 +99,27 @@ class TuneResult:
                 "bound_reduction_at_least": TARGET_BOUND_REDUCTION,
                 "effort_increase_at_most": TARGET_EFFORT_INCREASE,
                 "explanation": "both targets met" if met else "; ".join(reasons)}
+
+    def save(self, out: str | Path, *, figures: bool = True) -> dict:
+        """Write what ``ccdt tune --out`` writes: ``tuned_scenario.toml``, ``tune.json``
+        (the returned summary, with the files under "outputs") and ``figures/*.png``."""
+        from .._results import atomic_write_text, finite_or_none
+        from .._scenario import scenario_to_toml
+
+        out = Path(out)
+        tuned_toml = atomic_write_text(out / "tuned_scenario.toml",
+                                       scenario_to_toml(self.tuned))
+        paths = []
+        if figures:
+            from ._figures import plot_tune
+
+            paths = plot_tune(self, out / "figures")
+        summary = finite_or_none(self.summary(tuned_toml=str(tuned_toml)))
+        summary["outputs"] = {"dir": str(out), "report": str(out / "tune.json"),
+                              "tuned_scenario": str(tuned_toml),
+                              "figures": [str(p) for p in paths]}
+        atomic_write_text(out / "tune.json", json.dumps(summary, indent=2) + "\n")
+        return summary
 
     def summary(self, *, tuned_toml: str | None = None) -> dict:
         """The JSON object of ``ccdt tune --json``."""

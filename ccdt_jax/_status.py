@@ -1,0 +1,55 @@
+"""How a run ended: one vocabulary for single runs, sweeps and their stores.
+
+In the spirit of diffrax's ``RESULTS``: a fixed enumeration whose members are values,
+not exceptions. Each member is also the string stored in datasets and JSON (a
+``StrEnum``), and its position is the integer code the jitted block solve returns.
+"""
+
+from __future__ import annotations
+
+import enum
+
+
+class Status(enum.StrEnum):
+    """How a run ended (or, in a sweep's store, why it has no result yet)."""
+
+    OK = "ok"
+    MAX_STEPS_REACHED = "max_steps_reached"
+    DIVERGED = "diverged"
+    SOLVER_FAILED = "solver_failed"
+    TOO_STIFF = "too_stiff"
+    PENDING = "pending"
+    CHUNK_FAILED = "chunk_failed"
+
+    @property
+    def description(self) -> str:
+        return _DESCRIPTIONS[self]
+
+    @property
+    def code(self) -> int:
+        """The integer the jitted block solve uses for this status."""
+        return _ORDER.index(self)
+
+    @classmethod
+    def from_code(cls, code: int) -> Status:
+        return _ORDER[int(code)]
+
+
+_ORDER = tuple(Status)
+
+_DESCRIPTIONS = {
+    Status.OK: "the solve finished with finite values; the run's metrics are measured",
+    Status.MAX_STEPS_REACHED: "the solve used its step budget (simulation.max_steps) first",
+    Status.DIVERGED: "the state became non-finite or exceeded 1e100; the run was frozen",
+    Status.SOLVER_FAILED: "the solver stopped for another reason (see the error)",
+    Status.TOO_STIFF: "the gains imply a rate that max_steps explicit steps cannot follow, "
+                      "by a factor of ten; the run was not integrated",
+    Status.PENDING: "not computed yet (a Dask store's template)",
+    Status.CHUNK_FAILED: "the run's chunk failed on every try; --resume recomputes it",
+}
+
+#: The statuses a run can end with (those a metric can be reported for, or not).
+RUN_STATUSES = (Status.OK, Status.MAX_STEPS_REACHED, Status.DIVERGED, Status.SOLVER_FAILED,
+                Status.TOO_STIFF)
+#: Every status a sweep's finished store may hold.
+STORED_STATUSES = RUN_STATUSES + (Status.CHUNK_FAILED,)
