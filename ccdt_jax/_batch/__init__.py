@@ -12,9 +12,5 @@ from ._spec import (
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
 )
-from ._store import left_out as left_out, to_grid as to_grid
-from ._sweep import (
-    SweepResult as SweepResult,
-    run_sweep as run_sweep,
-    scenario_for_run as scenario_for_run,
-)
+from ._store import SweepResult as SweepResult, left_out as left_out, to_grid as to_grid
+from ._sweep import run_sweep as run_sweep, scenario_for_run as scenario_for_run

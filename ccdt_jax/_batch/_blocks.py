@@ -84,22 +84,22 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     G_cache: dict[float, np.ndarray] = {}
     Gs = []
     for r in rows:
-        if r["mu2"] not in G_cache:
-            G_cache[r["mu2"]] = gain_G(ctx, r["mu2"])
-        Gs.append(G_cache[r["mu2"]])
+        if r.mu2 not in G_cache:
+            G_cache[r.mu2] = gain_G(ctx, r.mu2)
+        Gs.append(G_cache[r.mu2])
     configuration = block_layout(ctx, padded)
     shared = ctx.shared_lanes
     first = representatives(configuration, shared)
-    schedules = [rows[k]["dos"].switch_times(t_final) for k in first]
+    schedules = [rows[k].dos.switch_times(t_final) for k in first]
     switches = np.stack([np.concatenate([s, np.full(ctx.jump_count - s.shape[0], np.inf)])
                          for s in schedules])
     union = np.unique(switches[np.isfinite(switches)])
     jump_ts = np.concatenate([union, t_final + 1.0 + np.arange(ctx.jump_count - union.size)])
 
     def per_run(name):
-        return jnp.asarray(np.array([r[name] for r in rows]))
+        return jnp.asarray(np.array([getattr(r, name) for r in rows]))
 
-    scales = np.array([r["attack_scale"] for r in rows])
+    scales = np.array([r.attack_scale for r in rows])
     run_switches = switches[configuration]
     batch = eqx.tree_at(
         lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
@@ -118,7 +118,7 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
               for g in base.groups),
     )
     params = lane_params(batch, configuration, shared)
-    states = [build_initial_state(ctx.scenario, base, r["seed"]) for r in rows]
+    states = [build_initial_state(ctx.scenario, base, r.seed) for r in rows]
     y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
                         configuration, shared)
     stiff = np.array([too_stiff(ctx, r) for r in rows])

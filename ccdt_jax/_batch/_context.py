@@ -156,29 +156,51 @@ def gain_G(ctx: SweepContext, mu2: float) -> np.ndarray:
     return theorem_G(ctx.scenario.leaders.S, mu2, g.alpha1_tilde, d.lambda_max_omega_inv_theta)
 
 
-def run_values(ctx: SweepContext, index: int) -> dict:
-    """The swept values of one run, with the scenario's values for the other axes."""
+@dataclass(frozen=True)
+class RunValues:
+    """What one run of a sweep integrates: its swept values, with the scenario's own
+    values for the axes not swept.
+
+    - `mu1`, `mu2`, `mu3`, `omega`: its gains; `attack_scale`: the factor on every
+      actuation-attack slope; `dbar`: d̄ (the scenario's, or its own times the scale).
+    - `seed`: of its initial-state draw; `dos`: its DoS schedule.
+    - `configuration`: its twin-layer configuration (see `SweepContext`).
+    - `swept`: the swept axes' values of this run, by axis name.
+    """
+
+    mu1: float
+    mu2: float
+    mu3: float
+    omega: float
+    attack_scale: float
+    dbar: float
+    seed: int
+    dos: DoSSchedule
+    configuration: int
+    swept: dict
+
+
+def run_values(ctx: SweepContext, index: int) -> RunValues:
+    """The :class:`RunValues` of run `index`."""
     g = ctx.scenario.gains
-    row = {k: float(v[index]) for k, v in ctx.table.items() if k != "seed"}
-    values = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
-              "attack_scale": 1.0}
-    values.update(row)
-    values["seed"] = int(ctx.table["seed"][index])
-    scale = values["attack_scale"]
-    values["dbar"] = g.dbar if g.dbar is not None else ctx.design.dbar * scale
-    values["dos"] = schedule_of(ctx.scenario, row)
-    values["configuration"] = int(ctx.configuration[index])
-    return values
+    swept = {k: float(v[index]) for k, v in ctx.table.items() if k != "seed"}
+    scale = swept.get("attack_scale", 1.0)
+    return RunValues(
+        mu1=swept.get("mu1", g.mu1), mu2=swept.get("mu2", g.mu2), mu3=swept.get("mu3", g.mu3),
+        omega=swept.get("omega", g.omega), attack_scale=scale,
+        dbar=g.dbar if g.dbar is not None else ctx.design.dbar * scale,
+        seed=int(ctx.table["seed"][index]), dos=schedule_of(ctx.scenario, swept),
+        configuration=int(ctx.configuration[index]), swept=swept)
 
 
-def stiffness_estimate(ctx: SweepContext, row: dict) -> float:
+def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
     """An estimate of the fastest rate of a run's linear parts, from its gains:
     μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in :func:`prepare`)."""
     psi, phi, psi_g = ctx.rate_factors
-    return max(row["mu1"] * psi, row["mu3"] * phi, row["mu2"] * psi_g)
+    return max(run.mu1 * psi, run.mu3 * phi, run.mu2 * psi_g)
 
 
-def too_stiff(ctx: SweepContext, row: dict) -> bool:
+def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
     """True when an explicit solver could not follow the run's fastest rate within
     `max_steps` steps, by far: λ·T/3.5 > 10·max_steps (the run is flagged, not
     integrated)."""

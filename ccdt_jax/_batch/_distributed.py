@@ -24,10 +24,11 @@ import xarray as xr
 
 from .._errors import ScenarioError, SweepInterrupted
 from .._status import Status
+from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
-from ._store import layout_of, status_counts, sweep_lock, sweep_stats
+from ._store import SweepResult, layout_of, status_counts, sweep_lock, sweep_stats
 from ._zarr_store import (
     consolidate,
     create_or_reopen,
@@ -46,12 +47,10 @@ _WORKER_CACHE: dict = {}
 
 def template(ctx: SweepContext) -> xr.Dataset:
     """Every variable of the sweep's dataset for all runs: NaN, status "pending"."""
-    from ._sweep import _chunk_dataset
-
     n, N = ctx.n_runs, ctx.scenario.n_followers
     metrics = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
     metrics["leader_model_settling_time"] = np.full(n, np.nan)
-    ds = _chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
+    ds = chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
     return ds.assign(status=("run", np.full(n, Status.PENDING.value, dtype=object)))
 
 
@@ -70,8 +69,6 @@ def _worker_engine(spec: SweepSpec):
 
 def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
     """Compute chunk `index` of `spec` on this worker and write it to the store in `out`."""
-    from ._sweep import compute_chunk
-
     start = time.perf_counter()
     (ctx, engine), compile_s = _worker_engine(spec)
     chunk = spec.chunk_size
@@ -120,8 +117,6 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
 def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     from distributed import as_completed
     from tqdm import tqdm
-
-    from ._sweep import SweepResult
 
     start = time.perf_counter()
     n_runs, chunk = ctx.n_runs, spec.chunk_size

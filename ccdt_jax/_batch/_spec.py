@@ -19,27 +19,48 @@ import numpy as np
 from .._errors import MALFORMED_INPUT, ScenarioError
 from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, read_toml_file, spec_header
 
-#: The quantities a sweep can vary, with what each one means.
+
+@dataclass(frozen=True)
+class Axis:
+    """What a named sweep axis means.
+
+    - `description`: for people.
+    - `field`: the scenario field it sets (two axes may not set one field), or "" for
+      `attack_scale`, which scales every attack slope.
+    - `minimum`: "positive", "non-negative" or "" (any finite value).
+    - `integer`: its values must be integers (the seed).
+    - `twin_layer`: it changes the twin layer and the regulator solvers (a block's
+      configurations), so it varies slowest in the run order.
+    """
+
+    description: str
+    field: str
+    minimum: str = ""
+    integer: bool = False
+    twin_layer: bool = False
+
+
+#: The quantities a sweep can vary, in the run order of the twin-layer ones: the one
+#: table of what an axis means (checks, run order, configurations, ``ccdt run`` overrides).
 AXES = {
-    "mu1": "observer gain of EQ15",
-    "mu2": "estimator gain of equation 200",
-    "mu3": "regulator-solver gain of EQ48",
-    "omega": "compensator smoothing constant",
-    "attack_scale": "factor on every actuation-attack slope (d̄ scales with it)",
-    "dos_period": "period T of the periodic DoS",
-    "dos_duration": "duration d of each DoS attack",
-    "dos_start": "start t0 of the periodic DoS",
-    "seed": "seed of the initial-state draw",
+    "dos_period": Axis("period T of the periodic DoS", "dos.periodic.period", "positive",
+                       twin_layer=True),
+    "dos_duration": Axis("duration d of each DoS attack", "dos.periodic.duration",
+                         "non-negative", twin_layer=True),
+    "dos_start": Axis("start t0 of the periodic DoS", "dos.periodic.start", "non-negative",
+                      twin_layer=True),
+    "mu1": Axis("observer gain of EQ15", "gains.mu1", "positive", twin_layer=True),
+    "mu3": Axis("regulator-solver gain of EQ48", "gains.mu3", "positive", twin_layer=True),
+    "mu2": Axis("estimator gain of EQ200", "gains.mu2", "positive"),
+    "omega": Axis("compensator smoothing constant of EQ65", "gains.omega", "positive"),
+    "attack_scale": Axis("factor on every actuation-attack slope (d̄ scales with it)", "",
+                         "non-negative"),
+    "seed": Axis("seed of the initial-state draw", "initial.seed", "non-negative",
+                 integer=True),
 }
-#: The scenario field that each named axis sets (two axes may not set one field).
-AXIS_FIELDS = {"mu1": "gains.mu1", "mu2": "gains.mu2", "mu3": "gains.mu3",
-               "omega": "gains.omega", "dos_period": "dos.periodic.period",
-               "dos_duration": "dos.periodic.duration", "dos_start": "dos.periodic.start",
-               "seed": "initial.seed"}
-_POSITIVE = {"mu1", "mu2", "mu3", "omega", "dos_period"}
-DOS_AXES = ("dos_period", "dos_duration", "dos_start")
+DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
 #: The axes that change the twin layer and the regulator solvers (their configuration).
-TWIN_LAYER_AXES = DOS_AXES + ("mu1", "mu3")
+TWIN_LAYER_AXES = tuple(k for k, a in AXES.items() if a.twin_layer)
 _SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine"}
 _ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs",
                 "share_twin_layer"}
@@ -103,7 +124,7 @@ class SweepSpec:
                                     "field such as followers.0.attack.amplitude")
         seen: dict[str, str] = {}
         for key in list(self.grid) + list(self.random):
-            field_ = AXIS_FIELDS.get(key, key)
+            field_ = AXES[key].field if key in AXES and AXES[key].field else key
             if field_ in seen:
                 raise ScenarioError(f"sweep axes {seen[field_]!r} and {key!r} name the same "
                                     f"field ({field_}); keep one of them")
@@ -218,12 +239,15 @@ def _check_values(key: str, values) -> None:
     arr = np.asarray(values, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise ScenarioError(f"sweep axis '{key}' has non-finite values")
-    if key in _POSITIVE and np.any(arr <= 0):
+    axis = AXES.get(key)
+    if axis is None:
+        return
+    if axis.integer and np.any((arr < 0) | (arr != np.round(arr))):
+        raise ScenarioError(f"sweep axis '{key}' must hold non-negative integers")
+    if axis.minimum == "positive" and np.any(arr <= 0):
         raise ScenarioError(f"sweep axis '{key}' must be > 0, got {arr.min():g}")
-    if key in ("attack_scale", "dos_duration", "dos_start") and np.any(arr < 0):
+    if axis.minimum == "non-negative" and np.any(arr < 0):
         raise ScenarioError(f"sweep axis '{key}' must be >= 0, got {arr.min():g}")
-    if key == "seed" and np.any((arr < 0) | (arr != np.round(arr))):
-        raise ScenarioError("sweep axis 'seed' must hold non-negative integers")
 
 
 def _scenario_identity(source: str) -> str:

@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -172,6 +173,29 @@ def combine(out: Path, attrs: dict, layout: dict) -> xr.Dataset:
                             f"(doubled {doubled}, missing {missing}); rerun with --resume")
     dataset.attrs.update(attrs)
     return dataset
+
+
+@dataclass
+class SweepResult:
+    """A finished (or resumed) sweep: the dataset and how it was computed."""
+
+    dataset: xr.Dataset
+    out: Path
+    stats: dict = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+
+    def save(self, *, figures: bool = True) -> dict:
+        """Write the summary figures and ``summary.json`` beside the results (what
+        ``ccdt sweep`` writes at the end), and return the summary."""
+        from .._results import atomic_write_text, finite_or_none
+
+        if figures:
+            from .._plots import plot_sweep
+
+            self.figures = plot_sweep(self.dataset, self.out / "figures")
+        summary = finite_or_none(dict(self.stats, figures=[str(p) for p in self.figures]))
+        atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+        return summary
 
 
 def to_grid(dataset: xr.Dataset, axes: list[str]) -> xr.Dataset:

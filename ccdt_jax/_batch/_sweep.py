@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import jax
@@ -20,118 +18,39 @@ from .._errors import ScenarioError, SweepInterrupted
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_scenario
-from .._status import Status
+from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext, check_run_budget, prepare, run_values
 from ._engine import BlockEngine
-from ._spec import SweepSpec, is_scenario_axis, scenario_axes
-from ._store import combine, layout_of, open_store, sweep_lock, sweep_stats, write_chunk
-
-
-@dataclass
-class SweepResult:
-    """A finished (or resumed) sweep: the dataset and how it was computed."""
-
-    dataset: xr.Dataset
-    out: Path
-    stats: dict = field(default_factory=dict)
-    figures: list[Path] = field(default_factory=list)
-
-    def save(self, *, figures: bool = True) -> dict:
-        """Write the summary figures and ``summary.json`` beside the results (what
-        ``ccdt sweep`` writes at the end), and return the summary."""
-        from .._results import atomic_write_text, finite_or_none
-
-        if figures:
-            from .._plots import plot_sweep
-
-            self.figures = plot_sweep(self.dataset, self.out / "figures")
-        summary = finite_or_none(dict(self.stats, figures=[str(p) for p in self.figures]))
-        atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
-        return summary
+from ._spec import AXES, DOS_AXES, SweepSpec, is_scenario_axis, scenario_axes
+from ._store import (
+    SweepResult,
+    combine,
+    layout_of,
+    open_store,
+    sweep_lock,
+    sweep_stats,
+    write_chunk,
+)
 
 
 def scenario_for_run(ctx: SweepContext, index: int):
     """The single-run scenario of sweep run `index` (``ccdt run`` reproduces it)."""
     values = run_values(ctx, index)
     overrides = list(ctx.spec.overrides)
-    overrides += [f"{key}={float(ctx.table[key][index])!r}" for key in ctx.table
+    overrides += [f"{key}={value!r}" for key, value in values.swept.items()
                   if is_scenario_axis(key)]
     for key in ("mu1", "mu2", "mu3", "omega"):
         if key in ctx.table:
-            overrides.append(f"gains.{key}={values[key]!r}")
+            overrides.append(f"{AXES[key].field}={getattr(values, key)!r}")
     if "attack_scale" in ctx.table:
         for i, f in enumerate(ctx.scenario.followers):
-            slope = (values["attack_scale"] * f.attack.slope).tolist()
+            slope = (values.attack_scale * f.attack.slope).tolist()
             overrides.append(f"followers.{i}.attack.slope={slope!r}")
-    p = values["dos"].periodic
-    if p is not None and any(k in ctx.table for k in ("dos_period", "dos_duration", "dos_start")):
+    p = values.dos.periodic
+    if p is not None and any(k in ctx.table for k in DOS_AXES):
         overrides += [f"dos.periodic.start={p.start!r}", f"dos.periodic.period={p.period!r}",
                       f"dos.periodic.duration={p.duration!r}"]
-    return load_scenario(ctx.spec.scenario, overrides, seed=values["seed"]), overrides
-
-
-def dispatch_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray):
-    """Start every block of the chunk `indices` on the engine's devices (no waiting)."""
-    block = ctx.block_size
-    return indices, [engine.dispatch(indices[i:i + block])
-                     for i in range(0, len(indices), block)]
-
-
-def finish_chunk(ctx: SweepContext, engine: BlockEngine, dispatched,
-                 on_block=None) -> xr.Dataset:
-    """Wait for a dispatched chunk's blocks and assemble its dataset."""
-    indices, pending = dispatched
-    parts = []
-    for p in pending:
-        result = engine.collect(p)
-        parts.append(result)
-        if on_block is not None:
-            on_block(len(result.status))
-    merged = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
-    return _chunk_dataset(ctx, indices, merged, np.concatenate([p.status for p in parts]),
-                          np.concatenate([p.num_steps for p in parts]))
-
-
-def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
-                  on_block=None) -> xr.Dataset:
-    """The results of the runs `indices` (one chunk), computed in blocks over the
-    engine's devices.
-
-    Every block is dispatched before any is collected, so the devices work at once;
-    which device runs a block depends only on its position in the sweep.
-    """
-    return finish_chunk(ctx, engine, dispatch_chunk(ctx, engine, indices), on_block)
-
-
-def _chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
-    d = ctx.design
-    followers = [f.name for f in ctx.scenario.followers]
-    values = [run_values(ctx, int(i)) for i in indices]
-    scale = np.array([v["dbar"] for v in values]) / d.dbar if d.dbar > 0 else np.ones(len(values))
-    theory = scale[:, None] * d.error_bounds[None, :]
-    eps_theory = scale[:, None] * d.epsilon_bounds[None, :]
-    mub = metrics["measured_ultimate_bound"]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.max(mub / theory, axis=1)
-    rf = ("run", "follower")
-    data = {
-        "measured_ultimate_bound": (rf, mub),
-        "theoretical_bound": (rf, theory),
-        "epsilon_measured_bound": (rf, metrics["epsilon_measured_bound"]),
-        "epsilon_theoretical_bound": (rf, eps_theory),
-        "max_containment_error": (rf, metrics["max_containment_error"]),
-        "final_containment_error": (rf, metrics["final_containment_error"]),
-        "control_effort": (rf, metrics["control_effort"]),
-        "leader_model_settling_time": ("run", metrics["leader_model_settling_time"]),
-        "bound_ratio": ("run", ratio, {"long_name": "max_i measured / theoretical bound"}),
-        "status": ("run", np.array([Status.from_code(s).value for s in status], dtype=object)),
-        "num_steps": ("run", steps),
-        "dbar": ("run", np.array([v["dbar"] for v in values])),
-    }
-    coords = {"run": ("run", np.asarray(indices)), "follower": ("follower", followers)}
-    for key in ctx.table:
-        coords[key] = ("run", np.asarray(ctx.table[key])[np.asarray(indices)])
-    return xr.Dataset(data, coords=coords)
+    return load_scenario(ctx.spec.scenario, overrides, seed=values.seed), overrides
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: bool = False,
