@@ -3,6 +3,11 @@
 The scheme is Cui et al., "Resilient Output Containment Control of Heterogeneous
 Multiagent Systems Against Composite Attacks: A Digital Twin Approach". Data flows
 one way: scenario → synthesis (numpy/scipy) → params → solve (diffrax) → metrics.
+
+This file is the public map: every public name, grouped by stage. Importing ccdt_jax
+switches JAX to float64 for the whole process (``jax_enable_x64``): the regulator
+solvers and the adaptive law need it.
+Nothing here chooses a matplotlib backend: figures are drawn without pyplot.
 """
 
 import jax as _jax
@@ -16,6 +21,7 @@ from ._status import Status as Status
 # Scenarios: the problem data, TOML in and out, the paper's two examples
 from ._scenario import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
+    AbstractActuationAttack as AbstractActuationAttack,
     ActuationAttack as ActuationAttack,
     CamouflageAttacker as CamouflageAttacker,
     DoSSchedule as DoSSchedule,
@@ -27,6 +33,9 @@ from ._scenario import (
     Leaders as Leaders,
     PeriodicDoS as PeriodicDoS,
     RampAttack as RampAttack,
+    RampSineAttack as RampSineAttack,
+    RandomPWLAttack as RandomPWLAttack,
+    SampledAttack as SampledAttack,
     RandomDoS as RandomDoS,
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,

@@ -40,6 +40,17 @@ def _enable_compilation_cache() -> None:
         pass
 
 
+def _output_dir(args, default: Path) -> Path:
+    """The command's output directory (--out, or `default`), checked before any compute;
+    a :class:`ScenarioError` says what is wrong with it."""
+    from ._errors import ScenarioError
+
+    out = Path(args.out) if args.out else default
+    if problem := _writable_out(out):
+        raise ScenarioError(problem)
+    return out
+
+
 def _writable_out(path: Path) -> str | None:
     """Why `path` cannot be an output directory, or None. Nothing is created here.
 
@@ -116,11 +127,9 @@ def _cmd_run(args) -> int:
 
         _log(not quiet, f"{scenario.name}: synthesizing the design")
         design = synthesize(scenario)
+        out = _output_dir(args, Path("runs") / scenario.name)
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
-    out = Path(args.out) if args.out else Path("runs") / scenario.name
-    if problem := _writable_out(out):
-        return _fail(args, problem, 2)
     _enable_compilation_cache()
     n = scenario.n_followers
     _log(not quiet, f"{scenario.name}: compiling and solving {n} {_plural(n, 'follower')} "
@@ -157,11 +166,9 @@ def _cmd_sweep(args) -> int:
             chunk = (args.chunk_size if args.chunk_size is not None
                      else max(spec.chunk_size // block, 1) * block)
             spec = dataclasses.replace(spec, block_size=block, chunk_size=chunk)
+        out = _output_dir(args, Path("sweeps_out") / spec.name)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
-    out = Path(args.out) if args.out else Path("sweeps_out") / spec.name
-    if problem := _writable_out(out):
-        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
                     f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
@@ -234,11 +241,9 @@ def _cmd_tune(args) -> int:
         if args.set:
             changes["overrides"] = spec.overrides + tuple(args.set)
         spec = dataclasses.replace(spec, **changes) if changes else spec
+        out = _output_dir(args, Path("tune_out") / spec.name)
     except ScenarioError as exc:
         return _fail(args, f"bad tuning spec: {exc}", 2)
-    out = Path(args.out) if args.out else Path("tune_out") / spec.name
-    if problem := _writable_out(out):
-        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: tuning {spec.scenario} over a batch of {spec.batch_size} "
                     f"runs, at most {spec.steps} steps or {spec.max_wall_s:g} s; held-out "
@@ -280,11 +285,9 @@ def _cmd_compare(args) -> int:
         from ._design import synthesize
 
         design = synthesize(scenario)  # CPL attacks do not change it
+        out = _output_dir(args, Path("compare_out") / f"{scenario.name}-{args.attack}")
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
-    out = Path(args.out) if args.out else Path("compare_out") / f"{scenario.name}-{args.attack}"
-    if problem := _writable_out(out):
-        return _fail(args, problem, 2)
     _enable_compilation_cache()
     _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
                     f"'{args.attack}'")

@@ -5,14 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import matplotlib.cm
+import matplotlib.colors
+import numpy as np
+from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+from scipy.spatial import ConvexHull, QhullError
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
-from scipy.spatial import ConvexHull, QhullError  # noqa: E402
+from ._status import Status
 
-from ._status import Status  # noqa: E402
+
+def new_figure(*args, figsize, **kwargs):
+    """A figure and its axes, drawn without pyplot: nothing here chooses the process's
+    matplotlib backend or keeps figures alive after they are written."""
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def shade_dos(ax, ts, mask, label=True):
@@ -37,9 +44,9 @@ _WORST_NAMED = 3
 def follower_colors(n):
     """One colour per follower: tab10 for a few, a viridis scale beyond ten."""
     if n <= _NAMED_FOLLOWERS:
-        cmap = plt.get_cmap("tab10")
+        cmap = matplotlib.colormaps["tab10"]
         return [cmap(i % 10) for i in range(n)]
-    cmap = plt.get_cmap("viridis")
+    cmap = matplotlib.colormaps["viridis"]
     return [cmap(i / max(n - 1, 1)) for i in range(n)]
 
 
@@ -62,7 +69,8 @@ def _legend(ax, n):
 
 def _follower_scale(fig, ax, n):
     if n > _NAMED_FOLLOWERS:
-        mappable = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(0, n - 1))
+        mappable = matplotlib.cm.ScalarMappable(cmap="viridis",
+                                                norm=matplotlib.colors.Normalize(0, n - 1))
         fig.colorbar(mappable, ax=ax, label="follower index", pad=0.01)
 
 
@@ -72,7 +80,7 @@ def _time_figure(result, series, ylabel, title, *, log=False, bounds=None, tail=
     names = [f.name for f in result.scenario.followers]
     n = len(names)
     named = _named(series, n)
-    fig, ax = plt.subplots(figsize=(7.5 if n <= 6 else 9.0, 4.2), constrained_layout=True)
+    fig, ax = new_figure(figsize=(7.5 if n <= 6 else 9.0, 4.2))
     shade_dos(ax, ts, obs.under_attack)
     if tail:
         ax.axvspan(result.scenario.simulation.tail_start, ts[-1], color="0.5", alpha=0.08,
@@ -132,7 +140,7 @@ def _outputs_figure(result):
         return None if many else name
     snapshots = np.unique(np.linspace(0, len(ts) - 1, 4).astype(int))
     if p == 2:
-        fig, ax = plt.subplots(figsize=(6.5, 6), constrained_layout=True)
+        fig, ax = new_figure(figsize=(6.5, 6))
         for k, s in enumerate(snapshots):
             poly = _hull_polygon(yl[s])
             ax.fill(poly[:, 0], poly[:, 1], color="tab:blue", alpha=0.08 + 0.08 * k,
@@ -148,7 +156,7 @@ def _outputs_figure(result):
         ax.set_ylabel("$y_2$")
         ax.grid(alpha=0.3)
     elif p == 3:
-        fig = plt.figure(figsize=(7, 6), constrained_layout=True)
+        fig = Figure(figsize=(7, 6), layout="constrained")
         ax = fig.add_subplot(projection="3d")
         for k, s in enumerate(snapshots[1:]):
             ax.add_collection3d(Poly3DCollection(_hull_faces(yl[s]), alpha=0.15,
@@ -164,8 +172,7 @@ def _outputs_figure(result):
         ax.set_ylabel("$y_2$")
         ax.set_zlabel("$y_3$")
     else:
-        fig, axes = plt.subplots(p, 1, figsize=(7.5, 2.2 * p), sharex=True, squeeze=False,
-                                 constrained_layout=True)
+        fig, axes = new_figure(p, 1, figsize=(7.5, 2.2 * p), sharex=True, squeeze=False)
         for j, ax in enumerate(axes[:, 0]):
             ax.fill_between(ts, yl[:, :, j].min(axis=1), yl[:, :, j].max(axis=1),
                             color="tab:blue", alpha=0.15, label="leaders' range")
@@ -195,7 +202,7 @@ def plot_run(result, out_dir: str | Path) -> list[Path]:
             rf"TL leader-model observers (EQ15); $\|\Upsilon\|_F$ = {np.linalg.norm(upsilon):.3f}"),
         "state_estimation_error": _time_figure(
             result, _norms(obs.state_estimation_error, 2), r"$\|\tilde\zeta_i\|$",
-            "TL state estimation error (equation 200)", log=True),
+            "TL state estimation error (EQ200)", log=True),
         "regulator_error": _time_figure(
             result, _norms(obs.regulator_error, (2, 3)), r"$\|\tilde\Delta_i\|$",
             "Regulator-equation solver error against the exact solution (EQ48)", log=True),
@@ -213,7 +220,6 @@ def plot_run(result, out_dir: str | Path) -> list[Path]:
     for name, fig in figures.items():
         path = out_dir / f"{name}.png"
         fig.savefig(path, dpi=110)
-        plt.close(fig)
         paths.append(path)
     return paths
 
@@ -231,7 +237,7 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     ok = np.asarray(dataset["status"]).astype(str) == Status.OK
     values = ratio[ok].ravel()
     values = values[np.isfinite(values)]
-    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    fig, ax = new_figure(figsize=(7, 4))
     if values.size:
         ax.hist(values, bins=min(60, max(10, values.size // 20)), color="tab:blue", alpha=0.8)
     ax.axvline(1.0, color="tab:red", ls="--", label="theoretical bound")
@@ -246,7 +252,6 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     ax.legend()
     path = out_dir / "ratio_histogram.png"
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     paths.append(path)
 
     grid = [a for a in str(dataset.attrs.get("grid_axes", "")).split(",") if a and a != "seed"]
@@ -261,7 +266,7 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
                     sel = (xa == va) & (xb == vb)
                     if np.any(np.isfinite(worst[sel])):
                         table[ib, ia] = np.nanmax(worst[sel])
-            fig, ax = plt.subplots(figsize=(6, 4.8), constrained_layout=True)
+            fig, ax = new_figure(figsize=(6, 4.8))
             mesh = ax.imshow(table, origin="lower", aspect="auto", cmap="viridis",
                              extent=(-0.5, ua.size - 0.5, -0.5, ub.size - 0.5))
             ax.set_xticks(range(ua.size), [f"{v:.3g}" for v in ua])
@@ -279,6 +284,5 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
             fig.colorbar(mesh, ax=ax)
             path = out_dir / f"heatmap_{a}_{b}.png"
             fig.savefig(path, dpi=110)
-            plt.close(fig)
             paths.append(path)
     return paths

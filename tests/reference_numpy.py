@@ -21,7 +21,7 @@ def unvec(v, rows):
 
 
 class ReferenceLoop:
-    """The closed loop of EQ1, EQ2/EQ9, EQ15, equation 200, EQ48 and EQ58–EQ65."""
+    """The closed loop of EQ1, EQ2/EQ9, EQ15, EQ200, EQ48 and EQ58–EQ65."""
 
     def __init__(self, scenario, design, single_layer=False):
         self.sc = scenario
@@ -136,7 +136,7 @@ class ReferenceLoop:
             out["U"][i] = self.mu1 * acc
             S_hat = st["U"][i][: self.q]
             R_hat = st["U"][i][self.q:]
-            # equation 200
+            # EQ200
             acc = np.zeros(self.q)
             for j in range(self.N):
                 sent = st["z"][j]

@@ -32,7 +32,7 @@ def test_vector_field_matches_numpy_transcription(seed, t):
 
 
 def test_dos_cuts_every_twin_layer_edge():
-    """Under attack, EQ15 stops and equation 200 reduces to ζ_i' = Ŝ_i ζ_i."""
+    """Under attack, EQ15 stops and EQ200 reduces to ζ_i' = Ŝ_i ζ_i."""
     scenario, design, params, state, ref = _setup(3)
     t = 0.5  # inside [0.3, 0.7)
     assert scenario.dos.under_attack(t) == 1.0

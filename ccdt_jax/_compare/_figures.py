@@ -5,13 +5,9 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .._plots import follower_colors, shade_dos  # noqa: E402
+from .._plots import follower_colors, new_figure, shade_dos
 
 
 def _title(fig, result, what):
@@ -25,7 +21,7 @@ def plot_outputs(result, path: Path) -> Path:
     """Every output component against time; leaders dashed; one column per layer."""
     runs = (("twin layer", result.twin_layer), ("single layer", result.single_layer))
     p = result.twin_layer.observation.output.shape[-1]
-    fig, axes = plt.subplots(p, 2, figsize=(11, 2.2 * p + 1.2), sharex=True, squeeze=False,
+    fig, axes = new_figure(p, 2, figsize=(11, 2.2 * p + 1.2), sharex=True, squeeze=False,
                              constrained_layout=True)
     names = [f.name for f in result.twin_layer.scenario.followers]
     colors = follower_colors(len(names))
@@ -47,7 +43,6 @@ def plot_outputs(result, path: Path) -> Path:
     axes[0, 1].legend(fontsize=7, ncols=2, loc="upper left")
     _title(fig, result, "outputs")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -57,7 +52,7 @@ def plot_containment_error(result, path: Path) -> Path:
     names = [f.name for f in result.twin_layer.scenario.followers]
     colors = follower_colors(len(names))
     bounds = result.twin_layer.design.error_bounds
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True, constrained_layout=True)
+    fig, axes = new_figure(1, 2, figsize=(11, 4.4), sharey=True)
     for ax, (label, run) in zip(axes, runs):
         obs, ts = run.observation, run.ts
         shade_dos(ax, ts, obs.under_attack)
@@ -75,7 +70,6 @@ def plot_containment_error(result, path: Path) -> Path:
     axes[1].legend(fontsize=7, ncols=2)
     _title(fig, result, "containment error")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

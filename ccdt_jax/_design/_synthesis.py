@@ -22,7 +22,7 @@ from ._graph import containment_weights, laplacian, psi_bar, psi_matrices, theta
 class FollowerDesign:
     """Per-follower synthesis results.
 
-    - `P`, `K`: the CARE solution of EQ 64 and K_i = −R_i⁻¹B_iᵀP_i (EQ0968), or the override.
+    - `P`, `K`: the CARE solution of EQ64 and K_i = −R_i⁻¹B_iᵀP_i (EQ0968), or the override.
     - `M`, `N`: M_i = [[A_i, B_i], [C_i, 0]] and N_i = [[I, 0], [0, 0]] of EQ48.
     - `Phi`: Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i (EQ52).
     - `Pi`, `Gamma`: the exact solution of the regulator equations (EQ10).
@@ -89,7 +89,7 @@ class Design:
 
 
 def care_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
-    """P solving AᵀP + PA + Q − PBR⁻¹BᵀP = 0 (EQ 64), and K = −R⁻¹BᵀP (EQ0968)."""
+    """P solving AᵀP + PA + Q − PBR⁻¹BᵀP = 0 (EQ64), and K = −R⁻¹BᵀP (EQ0968)."""
     P = scipy.linalg.solve_continuous_are(A, B, Q, R)
     P = 0.5 * (P + P.T)
     return P, -np.linalg.solve(R, B.T @ P)

@@ -134,7 +134,7 @@ class RunGroupLaneState(eqx.Module):
 
 
 class RunLaneState(eqx.Module):
-    """The per-run state: ζ_i (equation 200) and each group's CPL state."""
+    """The per-run state: ζ_i (EQ200) and each group's CPL state."""
 
     state_estimate: Float[Array, "N q B"]
     groups: tuple[RunGroupLaneState, ...]
@@ -374,7 +374,7 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
 
 
 def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneState:
-    """d/dt of the run lanes: estimators (equation 200), controllers (EQ58–EQ65), plants."""
+    """d/dt of the run lanes: estimators (EQ200), controllers (EQ58–EQ65), plants."""
     q = params.S.shape[0]
     read = params.read_shared
     shared = state.shared

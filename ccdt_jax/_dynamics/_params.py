@@ -29,7 +29,7 @@ class FollowerGroup(eqx.Module):
     - `attack_amplitude`, `attack_frequency`, `attack_phase`: its sinusoid (zeros for a
       plain ramp; `has_sine` says statically whether any member has one).
     - `attack_knot_times` (g, K), `attack_knot_values` (g, K, m): its piecewise-linear
-      part (K = 0 when no member has one). See :class:`ccdt_jax.ActuationAttack`.
+      part (K = 0 when no member has one). See :func:`ccdt_jax.ActuationAttack`.
     - `regulator_solution`: the exact [Π_i; Γ_i] of EQ10, for outputs only.
     """
 
@@ -81,7 +81,7 @@ class ClosedLoopParams(eqx.Module):
 
     - `S`, `R`: leader dynamics (EQ1); Υ = [S; R].
     - `adjacency`: a_ij (N, N); `pinning`: g_ik (N, M).
-    - `mu1`, `mu2`, `mu3`: gains of EQ15, equation 200 and EQ48.
+    - `mu1`, `mu2`, `mu3`: gains of EQ15, EQ200 and EQ48.
     - `omega`: ω of the smoothed compensator (EQ65); `dbar`: d̄ (Assumption 5).
     - `G`: the estimator coupling gain (Theorem 2).
     - `dos_switch_times`: sorted DoS switch times (see :func:`under_attack`).
@@ -134,7 +134,7 @@ class ClosedLoopState(eqx.Module):
 
     - `leader_states`: x_k (EQ1).
     - `leader_model_estimate`: Υ̂_i = [Ŝ_i; R̂_i] on the TL (EQ14, EQ15).
-    - `state_estimate`: ζ_i on the TL (equation 200).
+    - `state_estimate`: ζ_i on the TL (EQ200).
     - `groups`: the CPL state of each follower group.
     """
 
@@ -155,14 +155,14 @@ def group_followers(scenario: Scenario) -> list[np.ndarray]:
 def _sine_and_knots(fs, t_final: float) -> dict:
     m = fs[0].input_size
 
-    def sine(name):
+    def sine(part):  # 0: amplitude, 1: frequency, 2: phase
         return jnp.asarray(np.stack([
-            getattr(f.attack, name) if f.attack.kind == "ramp_sine" else np.zeros(m)
+            f.attack.sinusoid[part] if f.attack.sinusoid is not None else np.zeros(m)
             for f in fs]))
 
     times, values = _stacked_knots([f.attack for f in fs], t_final, m)
-    return {"attack_amplitude": sine("amplitude"), "attack_frequency": sine("frequency"),
-            "attack_phase": sine("phase"), "attack_knot_times": jnp.asarray(times),
+    return {"attack_amplitude": sine(0), "attack_frequency": sine(1),
+            "attack_phase": sine(2), "attack_knot_times": jnp.asarray(times),
             "attack_knot_values": jnp.asarray(values)}
 
 
@@ -180,7 +180,7 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
                 C=jnp.asarray(np.stack([f.C for f in fs])),
                 K=jnp.asarray(np.stack([d.K for d in ds])),
                 PB=jnp.asarray(np.stack([d.P @ f.B for f, d in zip(fs, ds)])),
-                has_sine=any(f.attack.kind == "ramp_sine" for f in fs),
+                has_sine=any(f.attack.sinusoid is not None for f in fs),
                 attack_slope=jnp.asarray(np.stack([f.attack.slope for f in fs])),
                 attack_offset=jnp.asarray(np.stack([f.attack.offset for f in fs])),
                 **_sine_and_knots(fs, scenario.simulation.t_final),

@@ -1,6 +1,6 @@
 """The single-layer baseline: the same loop, with no twin layer.
 
-The observers (EQ15) and estimators (equation 200) run on data sent over the CPL, so
+The observers (EQ15) and estimators (EQ200) run on data sent over the CPL, so
 the CPL attacks reach them; the regulator solvers, adaptive controllers and plants are
 unchanged. What each attack adds to follower i's couplings:
 

@@ -116,7 +116,7 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
     """d(state)/dt of the double-layer closed loop.
 
     Leaders (EQ1); TL observers of the leader model (EQ15) and state estimators
-    (equation 200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
+    (EQ200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
     controllers (EQ58–EQ65) and plants under actuation attack (EQ2, EQ9).
     """
     return closed_loop_rates(t, state, params)

@@ -1,4 +1,11 @@
-from ._actuation import ActuationAttack as ActuationAttack, RampAttack as RampAttack
+from ._actuation import (
+    AbstractActuationAttack as AbstractActuationAttack,
+    ActuationAttack as ActuationAttack,
+    RampAttack as RampAttack,
+    RampSineAttack as RampSineAttack,
+    RandomPWLAttack as RandomPWLAttack,
+    SampledAttack as SampledAttack,
+)
 from ._cpl_attacks import CamouflageAttacker as CamouflageAttacker, FDIAttack as FDIAttack
 from ._model import (
     DoSSchedule as DoSSchedule,

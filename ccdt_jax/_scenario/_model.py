@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import ScenarioError
-from ._actuation import ActuationAttack, RampAttack
+from ._actuation import AbstractActuationAttack, RampAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._validate import _matrix, _positive, _vector
 
@@ -78,17 +78,17 @@ class Follower:
 
     - `A`, `B`, `C`: shapes (n_i, n_i), (n_i, m_i), (p, n_i).
     - `attack`: the actuation attack χ_i (default: none, a zero ramp).
-    - `Q`, `R`: LQR weights of the CARE (EQ 64); identity by default.
+    - `Q`, `R`: LQR weights of the CARE (EQ64); identity by default.
     - `K`: optional override of the feedback gain K_i = −R_i⁻¹B_iᵀP_i (EQ0968).
     - `initial_state`: optional x_i(0); drawn from the scenario's distribution if absent.
-    - `initial_estimate`: optional ζ_i(0) (state estimator, equation 200).
+    - `initial_estimate`: optional ζ_i(0) (state estimator, EQ200).
     - `name`: a label (default "F1", "F2", ...).
     """
 
     A: np.ndarray
     B: np.ndarray
     C: np.ndarray
-    attack: ActuationAttack | None = None
+    attack: AbstractActuationAttack | None = None
     Q: np.ndarray | None = None
     R: np.ndarray | None = None
     K: np.ndarray | None = None
@@ -359,7 +359,7 @@ class Gains:
     **Arguments:**
 
     - `mu1`: observer gain of EQ15 (Theorem 1).
-    - `mu2`: estimator gain of equation 200 (Theorem 2).
+    - `mu2`: estimator gain of EQ200 (Theorem 2).
     - `mu3`: regulator-solver gain of EQ48 (Theorem 3).
     - `omega`: the smoothing constant ω of the compensator χ̂_i and of EQ65 (the paper
       does not state it; default 0.01).

@@ -13,7 +13,7 @@ import numpy as np
 import tomli_w
 
 from .._errors import MALFORMED_INPUT, ScenarioError
-from ._actuation import ActuationAttack
+from ._actuation import AbstractActuationAttack, ActuationAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import (
     DoSSchedule,
@@ -193,10 +193,10 @@ def _listify(array: np.ndarray) -> list:
     return np.asarray(array, dtype=np.float64).tolist()
 
 
-def _attack_dict(attack: ActuationAttack) -> dict:
+def _attack_dict(attack: AbstractActuationAttack) -> dict:
     out: dict[str, Any] = {"kind": attack.kind, "slope": _listify(attack.slope),
                            "offset": _listify(attack.offset)}
-    for name in ActuationAttack._FIELDS[attack.kind]:
+    for name in attack.fields:
         value = getattr(attack, name)
         out[name] = value if isinstance(value, int | float) else _listify(value)
     return out

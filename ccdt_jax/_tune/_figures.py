@@ -4,19 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ._loss import GAIN_NAMES  # noqa: E402
+from .._plots import new_figure
+from ._loss import GAIN_NAMES
 
 
 def plot_history(history: list, path: Path) -> Path:
     """Loss, largest soft bound, mean effort and the gains against the step."""
     steps = [h["step"] for h in history]
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), constrained_layout=True)
+    fig, axes = new_figure(2, 2, figsize=(10, 6.5))
     axes[0, 0].plot(steps, [h["loss"] for h in history], "o-")
     axes[0, 0].set(title="training loss", xlabel="step", ylabel="loss")
     axes[0, 1].semilogy(steps, [h["largest_soft_bound"] for h in history], "o-", color="tab:red")
@@ -33,7 +30,6 @@ def plot_history(history: list, path: Path) -> Path:
     axes[1, 1].set(title="gains", xlabel="step")
     axes[1, 1].legend()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -42,7 +38,7 @@ def plot_heldout(result, path: Path) -> Path:
     names = [f.name for f in result.scenario.followers]
     x = np.arange(len(names))
     paper, tuned = result.heldout_paper, result.heldout_tuned
-    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
+    fig, ax = new_figure(figsize=(8, 4.2))
     ax.bar(x - 0.2, paper["measured_ultimate_bound_per_follower"], 0.4,
            label="measured, paper gains")
     ax.bar(x + 0.2, tuned["measured_ultimate_bound_per_follower"], 0.4,
@@ -63,13 +59,12 @@ def plot_heldout(result, path: Path) -> Path:
            title=f"held-out seeds {list(result.spec.heldout_seeds)}")
     ax.legend(fontsize=8, ncols=2, loc="upper center")
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_example_errors(result, path: Path) -> Path:
     """max_i ‖e_i(t)‖ on the first held-out seed, paper against tuned gains."""
-    fig, ax = plt.subplots(figsize=(8, 4.2), constrained_layout=True)
+    fig, ax = new_figure(figsize=(8, 4.2))
     for label, color in (("paper", "tab:blue"), ("tuned", "tab:orange")):
         run = result.example_runs[label]
         e = np.sqrt(np.nansum(np.asarray(run.observation.containment_error) ** 2, axis=-1))
@@ -80,7 +75,6 @@ def plot_example_errors(result, path: Path) -> Path:
            title=f"containment error, held-out seed {result.spec.heldout_seeds[0]}")
     ax.legend()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -41,7 +41,7 @@ class TuningVariables(eqx.Module):
       theorems' lower bounds are enforced).
     - `log_omega`: log ω, or None when ω is not tuned.
     - `log_state_weight`, `log_input_weight`: per group, the logs of the diagonals of
-      Q_i and R_i (EQ 64), or None when the LQR weights are not tuned.
+      Q_i and R_i (EQ64), or None when the LQR weights are not tuned.
     """
 
     log_mu: Float[Array, " 3"]

@@ -1,4 +1,4 @@
-"""A differentiable CARE (EQ 64) for tuning the LQR weights by gradient.
+"""A differentiable CARE (EQ64) for tuning the LQR weights by gradient.
 
 scipy solves the CARE once, at set-up, for the scenario's own weights. When the
 tuner moves the diagonals of Q_i and R_i it needs P_i(Q_i, R_i) inside the traced
@@ -35,7 +35,7 @@ def care_newton_kleinman(
     K0: Float[Array, "m n"],
     iterations: int = 12,
 ) -> tuple[Float[Array, "n n"], Float[Array, "m n"]]:
-    """P solving AᵀP + PA + Q − PBR⁻¹BᵀP = 0 and K = −R⁻¹BᵀP (EQ 64, EQ0968).
+    """P solving AᵀP + PA + Q − PBR⁻¹BᵀP = 0 and K = −R⁻¹BᵀP (EQ64, EQ0968).
 
     `K0` must make A + BK0 Hurwitz (the scipy gain of any weights does). Convergence
     is quadratic; 12 iterations from the set-up gain reach machine precision for the

@@ -25,7 +25,7 @@ class TuneSpec:
 
     - `scenario`: a built-in name or a scenario TOML path; `overrides`: ``key=value``.
     - `tune_omega`: also tune ω of the compensator (EQ65).
-    - `tune_lqr_weights`: also tune the diagonals of every Q_i and R_i (EQ 64).
+    - `tune_lqr_weights`: also tune the diagonals of every Q_i and R_i (EQ64).
     - `enforce_theorem_bounds`: keep μ1 above Theorem 1's bound and μ3 above every
       follower's Theorem 3 bound (μ = bound + exp θ).
 
