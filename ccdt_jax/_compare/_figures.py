@@ -21,8 +21,7 @@ def plot_outputs(result, path: Path) -> Path:
     """Every output component against time; leaders dashed; one column per layer."""
     runs = (("twin layer", result.twin_layer), ("single layer", result.single_layer))
     p = result.twin_layer.observation.output.shape[-1]
-    fig, axes = new_figure(p, 2, figsize=(11, 2.2 * p + 1.2), sharex=True, squeeze=False,
-                             constrained_layout=True)
+    fig, axes = new_figure(p, 2, figsize=(11, 2.2 * p + 1.2), sharex=True, squeeze=False)
     names = [f.name for f in result.twin_layer.scenario.followers]
     colors = follower_colors(len(names))
     for col, (label, run) in enumerate(runs):
