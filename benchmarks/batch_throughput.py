@@ -17,7 +17,14 @@ Monte Carlo path of ``ccdt sweep NAME --runs N`` (random initial states):
   same engine with sharing off (every run integrates its own twin layer: the layout of
   the engine before it shared), on all devices and on one. The devices of the engine
   before this change ran one after the other (its solve calls blocked), so its
-  throughput was that of one device.
+  throughput was that of one device;
+- the engine running the single-layer baseline (the CPL attacks' target, ``layer =
+  "single"`` in a sweep spec) with its observer part still on shared lanes: under FDI on
+  every link at slope 1e-3 (bias 0, a strength whose steps match the twin layer's), and
+  under the ``composite`` preset (FDI and camouflage at the ``ccdt compare`` strengths,
+  whose fast transients need about 5 times the steps). Its accuracy is checked against
+  ``ccdt_jax.run(..., layer="single")`` at rtol 1e-10 (there is no NumPy transcription
+  of the single layer), and its cost per run-step is reported beside the twin layer's.
 
 Accuracy is measured for every competitor on the same runs, against DOP853 at
 rtol 1e-10 restarted at every DoS switch: the largest |‖e_i(t_f)‖ − reference| and the
@@ -185,10 +192,12 @@ def time_twice(fn, *args):
     return first, time.perf_counter() - start, out
 
 
-def engine_row(scenario_name, runs, block, share, devices, check):
+def engine_row(scenario_name, runs, block, share, devices, check, *, layers=("twin",),
+               attack=None, overrides=()):
     """Throughput of the sweep engine over `runs` Monte Carlo runs (compile excluded)."""
     spec = SweepSpec(scenario=scenario_name, grid={"seed": tuple(range(runs))},
-                     block_size=block, chunk_size=block, share_twin_layer=share)
+                     block_size=block, chunk_size=block, share_twin_layer=share,
+                     layers=layers, attack=attack, overrides=tuple(overrides))
     ctx = prepare(spec)
     engine = BlockEngine(ctx, jax.local_devices()[:devices])
     start = time.perf_counter()
@@ -215,6 +224,8 @@ def main():
     parser.add_argument("--block-size", type=int, default=128)
     parser.add_argument("--check-runs", type=int, default=3,
                         help="runs checked against the DOP853 reference (and baseline 1)")
+    parser.add_argument("--single-runs", type=int, default=256,
+                        help="runs for each single-layer row")
     parser.add_argument("--baseline2-batch", type=int, default=64)
     parser.add_argument("--baseline2-adaptive-batch", type=int, default=16)
     parser.add_argument("--json", metavar="FILE", help="also write the table as JSON")
@@ -299,9 +310,36 @@ def main():
             "runs_per_s": r["runs_per_s"], "compile_s": r["compile_s"], "steps": r["steps"],
             "accuracy": accuracy(r["final"], r["tail"])}
 
-    peak = matmul_peak()
     engine = list(rows)[-1]
     before = list(rows)[-3]
+    twin_step_us = 1e6 / (rows[engine]["runs_per_s"] * rows[engine]["steps"])
+
+    # The single layer under FDI and under the composite attack, checked against single
+    # runs of the single layer at rtol 1e-10.
+    single_rows = []
+    for label, attack, overrides in (
+            ("FDI on every link, slope 1e-3, bias 0", "fdi",
+             ("fdi.*.bias=0.0", "fdi.*.slope=0.001")),
+            ("composite preset (FDI + camouflage)", "composite", ())):
+        check_scenario = cj.load_attacked_scenario(
+            args.scenario, list(overrides) + ["rtol=1e-10", "atol=1e-12"], attack=attack)
+        finals, tails = [], []
+        for seed in seeds:
+            single = cj.run(check_scenario, seed=int(seed), design=design, layer="single")
+            e = np.linalg.norm(np.asarray(single.observation.containment_error), axis=-1)
+            finals.append(e[-1])
+            tails.append(single.metrics.measured_ultimate_bound)
+        r = engine_row(args.scenario, args.single_runs, args.block_size, True, n_devices,
+                       len(seeds), layers=("single",), attack=attack, overrides=overrides)
+        da = float(np.max(np.abs(r["final"] - np.array(finals))))
+        dr = float(np.max(np.abs(r["tail"] / np.array(tails) - 1)))
+        name = f"ccdt_jax engine, blocks of {args.block_size}: single layer, {label}"
+        rows[name] = {"runs_per_s": r["runs_per_s"], "compile_s": r["compile_s"],
+                      "steps": r["steps"], "accuracy": (da, dr),
+                      "accuracy_reference": "ccdt_jax.run(layer='single'), rtol 1e-10"}
+        single_rows.append(name)
+
+    peak = matmul_peak()
     print(f"\n{args.scenario}, {sim.t_final:g} s horizon; reference DOP853 rtol 1e-10 on "
           f"{len(seeds)} runs; numpy float64 matmul peak: {peak:.1f} GFLOP/s\n")
     header = (f"{'competitor':86s} {'runs/s':>9} {'engine x':>9} {'steps':>6} "
@@ -319,6 +357,14 @@ def main():
     b1 = rows[list(rows)[0]]["runs_per_s"]
     print(f"\nshared engine: {rows[engine]['runs_per_s'] / b1:.0f}x baseline 1, "
           f"{rows[engine]['runs_per_s'] / rows[before]['runs_per_s']:.1f}x the engine before")
+    print("single layer (accuracy against ccdt_jax.run(layer='single') at rtol 1e-10):")
+    for name in single_rows:
+        r = rows[name]
+        step_us = 1e6 / (r["runs_per_s"] * r["steps"])
+        r["us_per_run_step"] = step_us
+        print(f"  {name.split(': ', 1)[1]}: {rows[engine]['runs_per_s'] / r['runs_per_s']:.2f}x "
+              f"slower than the twin layer per run; {step_us:.2f} us per run-step, "
+              f"{step_us / twin_step_us:.2f}x the twin layer's {twin_step_us:.2f}")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory of this process: {rss:.0f} MiB")
     if args.json:

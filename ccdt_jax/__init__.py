@@ -20,6 +20,7 @@ from ._status import Status as Status
 
 # Scenarios: the problem data, TOML in and out, the paper's two examples
 from ._scenario import (
+    ATTACKS as ATTACKS,
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
     AbstractActuationAttack as AbstractActuationAttack,
     ActuationAttack as ActuationAttack,
@@ -40,11 +41,13 @@ from ._scenario import (
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
     apply_overrides as apply_overrides,
+    load_attacked_scenario as load_attacked_scenario,
     load_scenario as load_scenario,
     random_scenario as random_scenario,
     scenario_from_dict as scenario_from_dict,
     scenario_to_dict as scenario_to_dict,
     scenario_to_toml as scenario_to_toml,
+    with_attack as with_attack,
 )
 
 # Design synthesis (set-up, numpy/scipy): graph matrices, CARE, G, bounds
@@ -76,18 +79,28 @@ from ._run import RunResult as RunResult, run as run
 from ._plots import plot_run as plot_run, plot_sweep as plot_sweep
 
 # The single-layer baseline and the comparison under CPL attacks (FDI, camouflage)
-from ._dynamics import single_layer_vector_field as single_layer_vector_field
+from ._dynamics import (
+    CPLAttackParams as CPLAttackParams,
+    SingleLayerParams as SingleLayerParams,
+    SingleLayerState as SingleLayerState,
+    build_cpl_attacks as build_cpl_attacks,
+    single_layer_vector_field as single_layer_vector_field,
+)
 from ._compare import CompareResult as CompareResult, compare as compare
 
 # Sweeps: specs, the in-process and Dask drivers, results on disk
 from ._batch import (
     AXES as AXES,
+    CPL_AXIS_FIELDS as CPL_AXIS_FIELDS,
+    RunValues as RunValues,
     SweepResult as SweepResult,
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
     prepare_sweep as prepare_sweep,
     run_sweep as run_sweep,
     run_sweep_dask as run_sweep_dask,
+    attack_strength_summary as attack_strength_summary,
+    run_values as run_values,
     scenario_for_run as scenario_for_run,
     to_grid as to_grid,
 )

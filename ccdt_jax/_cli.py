@@ -205,20 +205,25 @@ def _cmd_sweep(args) -> int:
 
 
 def _print_bound_ratios(dataset) -> None:
-    """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out."""
+    """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out; one
+    line per layer in a two-layer sweep."""
     from ._batch import left_out
 
-    ok = dataset["status"].values.astype(str) == Status.OK
-    ratio = dataset["bound_ratio"].values[ok]
     count, why = left_out(dataset)
     note = f" ({count} {_plural(count, 'run')} left out: {why})" if count else ""
-    if ratio.size == 0:
-        print(f"measured/theoretical bound: no run finished ok{note}")
-        return
-    inside = np.mean(ratio <= 1.0) * 100
-    print(f"measured/theoretical bound over {ratio.size} ok {_plural(ratio.size, 'run')}: "
-          f"median {np.median(ratio):.3f}, max {np.max(ratio):.3f}; {inside:.1f} % inside "
-          f"every bound{note}")
+    ok = dataset["status"].values.astype(str) == Status.OK
+    layers = (dataset["layer"].values.astype(str) if "layer" in dataset.coords
+              else np.full(ok.shape, ""))
+    for name in np.unique(layers):
+        ratio = dataset["bound_ratio"].values[ok & (layers == name)]
+        what = f" ({name} layer)" if name else ""
+        if ratio.size == 0:
+            print(f"measured/theoretical bound{what}: no run finished ok{note}")
+            continue
+        inside = np.mean(ratio <= 1.0) * 100
+        print(f"measured/theoretical bound{what} over {ratio.size} ok "
+              f"{_plural(ratio.size, 'run')}: median {np.median(ratio):.3f}, max "
+              f"{np.max(ratio):.3f}; {inside:.1f} % inside every bound{note}")
 
 
 def _plural(n: int, word: str) -> str:
@@ -275,9 +280,9 @@ def _cmd_tune(args) -> int:
 
 def _cmd_compare(args) -> int:
     quiet = args.json
-    from ._compare import compare, with_attack
+    from ._compare import compare
     from ._errors import ScenarioError
-    from ._scenario import load_scenario
+    from ._scenario import load_scenario, with_attack
 
     try:
         scenario = load_scenario(args.scenario, args.set, seed=args.seed)
@@ -482,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "per core)")
     tune.set_defaults(func=_cmd_tune)
 
-    from ._compare import ATTACKS
+    from ._scenario import ATTACKS
 
     compare = command("compare", "the twin-layer scheme against a single-layer baseline "
                                  "under the same CPL attack",

@@ -235,12 +235,25 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
     paths = []
     ratio = np.asarray(dataset["measured_ultimate_bound"] / dataset["theoretical_bound"])
     ok = np.asarray(dataset["status"]).astype(str) == Status.OK
+    layers = (np.asarray(dataset["layer"]).astype(str) if "layer" in dataset.coords
+              else np.full(ok.shape, ""))
     values = ratio[ok].ravel()
     values = values[np.isfinite(values)]
     fig, ax = new_figure(figsize=(7, 4))
     if values.size:
-        ax.hist(values, bins=min(60, max(10, values.size // 20)), color="tab:blue", alpha=0.8)
-    ax.axvline(1.0, color="tab:red", ls="--", label="theoretical bound")
+        bins = min(60, max(10, values.size // 20))
+        wide = values.min() > 0 and values.max() / values.min() > 50
+        edges = (np.geomspace(values.min(), values.max(), bins + 1) if wide
+                 else np.histogram_bin_edges(values, bins=bins))
+        if wide:  # the single layer's ratios can be 1,000 times the twin layer's
+            ax.set_xscale("log")
+        for name in np.unique(layers):  # one histogram per layer in a two-layer sweep
+            mine = ratio[ok & (layers == name)].ravel()
+            mine = mine[np.isfinite(mine)]
+            color = {"single": "tab:red"}.get(name, "tab:blue")
+            ax.hist(mine, bins=edges, color=color, alpha=0.6 if name else 0.8,
+                    label=f"{name} layer" if name else None)
+    ax.axvline(1.0, color="k", ls="--", label="theoretical bound")
     inside = np.mean(values <= 1.0) * 100 if values.size else float("nan")
     ax.set_xlabel(r"measured / theoretical ultimate bound, $\max_{tail}\|e_i\| / \bar e_i$")
     ax.set_ylabel("followers × runs")

@@ -76,6 +76,18 @@ def flaky_task(spec, index, out):
     return chunk_task(spec, index, out)
 
 
+def test_a_two_layer_cpl_sweep_on_dask_equals_the_in_process_one(tmp_path, client):
+    spec = _spec(grid={"fdi.*.slope": (0.02, 0.5), "seed": (0, 1)}, layers=("twin", "single"),
+                 attack="fdi")
+    local = run_sweep(spec, tmp_path / "local", progress=False)
+    remote = run_sweep_dask(spec, tmp_path / "dask", client=client, progress=False)
+    for key in KEYS:
+        np.testing.assert_array_equal(local.dataset[key].values, remote.dataset[key].values)
+    assert list(remote.dataset["layer"].values.astype(str)) == ["twin"] * 4 + ["single"] * 4
+    np.testing.assert_array_equal(remote.dataset["fdi.*.slope"].values,
+                                  local.dataset["fdi.*.slope"].values)
+
+
 def test_a_failing_chunk_is_retried_then_flagged_and_resume_completes_it(tmp_path, client):
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     spec = _spec()

@@ -98,3 +98,63 @@ def test_block_state_round_trip_keeps_every_run():
     back = from_block_state(to_block_state(_stack(states), np.array([0, 1, 1, 0])), params)
     for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(_stack(states))):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["example2", "random", "attack_library"])
+@pytest.mark.parametrize("configuration", [(0, 0, 0, 0), (0, 1, 1, 2, 0, 2)])
+def test_lane_single_layer_field_matches_the_single_run_one(name, configuration):
+    """The single layer in lanes: per-run FDI strengths, camouflage weights and attacker
+    states per configuration, and configuration 0 twin layer (no CPL attack) when there
+    are several, against single_layer_vector_field run by run. The attack library's
+    scenario has DoS on some links only, so FDI reaches both cut and uncut links."""
+    base = {"example2": lambda: cj.load_scenario("example2"),
+            "random": lambda: random_scenario(4),
+            "attack_library": lambda: attack_library_scenario(4)}[name]()
+    scenario, _ = cj.with_attack(base, "composite")
+    singles, states, batch = _block_of_runs(scenario, configuration)
+    attacks, x0 = cj.build_cpl_attacks(scenario)
+    rng = np.random.default_rng(1)
+    n_configs = max(configuration) + 1
+    weight_scale = rng.uniform(0.5, 3.0, n_configs)
+    if n_configs > 1:
+        weight_scale[0] = 0.0  # a twin-layer configuration
+    attacker_x = [x0 * rng.uniform(0.5, 2.0, x0.shape) for _ in range(n_configs)]
+    per_run, run_attackers = [], []
+    for r, c in enumerate(configuration):
+        fdi = 0.0 if weight_scale[c] == 0 else rng.uniform(0.1, 10.0)
+        per_run.append(eqx.tree_at(
+            lambda a: (a.fdi_bias, a.fdi_slope, a.fdi_bias_uncut, a.fdi_slope_uncut,
+                       a.camouflage_weights), attacks,
+            (attacks.fdi_bias * fdi, attacks.fdi_slope * fdi, attacks.fdi_bias_uncut * fdi,
+             attacks.fdi_slope_uncut * fdi, attacks.camouflage_weights * weight_scale[c])))
+        run_attackers.append(attacker_x[c])
+    assert np.abs(attacks.fdi_slope).sum() > 0 and np.abs(attacks.camouflage_weights).sum() > 0
+    if name == "attack_library":
+        assert np.abs(attacks.fdi_slope_uncut).sum() > 0
+    stacked = _stack(per_run)
+    stacked = eqx.tree_at(lambda a: a.camouflage_S, stacked, attacks.camouflage_S)
+    params = lane_params(batch, np.array(configuration), cpl_attacks=stacked)
+    y = to_block_state(_stack(states), np.array(configuration),
+                       attacker_states=jnp.asarray(np.stack(run_attackers)))
+    field = jax.jit(lane_vector_field)
+    for t in (0.2, 0.5, 1.3, 2.6):  # some under DoS, some not
+        d = field(t, y, params)
+        got = from_block_state(d, params)
+        want = [cj.single_layer_vector_field(
+            t, cj.SingleLayerState(states[r], jnp.asarray(run_attackers[r])),
+            cj.SingleLayerParams(singles[r], per_run[r])) for r in range(len(configuration))]
+        for a, b in zip(jax.tree_util.tree_leaves(got),
+                        jax.tree_util.tree_leaves(_stack([w.loop for w in want]))):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        attackers = jnp.moveaxis(params.read_shared(d.shared.attacker_states), -1, 0)
+        np.testing.assert_allclose(
+            jnp.broadcast_to(attackers, (len(configuration),) + x0.shape),
+            np.stack([w.attacker_states for w in want]), rtol=1e-12, atol=1e-12)
+        if n_configs > 1:  # the twin-layer runs are the twin-layer field
+            twin = [r for r, c in enumerate(configuration) if c == 0]
+            for r in twin:
+                plain = cj.vector_field(t, states[r], singles[r])
+                mine = jax.tree_util.tree_map(lambda x, r=r: x[r], got)
+                for a, b in zip(jax.tree_util.tree_leaves(mine),
+                                jax.tree_util.tree_leaves(plain)):
+                    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

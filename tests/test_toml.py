@@ -82,3 +82,16 @@ def test_dos_schedules_expand_to_the_papers_intervals():
     assert s1.dos.under_attack(0.5) == 1.0 and s1.dos.under_attack(1.53) == 0.0
     s2 = cj.load_scenario("example2")
     assert s2.dos.switch_times(30.0).shape == (30,)
+
+
+def test_a_star_index_sets_every_entry_of_a_list():
+    scenario = cj.load_scenario("example1", ["followers.*.attack.slope=[0.25, 0.5]"])
+    assert all(np.array_equal(np.asarray(f.attack.slope), [0.25, 0.5])
+               for f in scenario.followers)
+    attacked, _ = cj.with_attack(cj.load_scenario("example1"), "fdi")
+    data = cj.apply_overrides(cj.scenario_to_dict(attacked), ["fdi.*.slope=0.7"])
+    assert len(data["fdi"]) > 1 and {a["slope"] for a in data["fdi"]} == {0.7}
+    with pytest.raises(cj.ScenarioError, match="'fdi' is not a list"):
+        cj.apply_overrides({}, ["fdi.*.slope=0.7"])
+    with pytest.raises(cj.ScenarioError, match="'gains' is not a list"):
+        cj.apply_overrides({"gains": {"mu1": 1.0}}, ["gains.*.x=1"])

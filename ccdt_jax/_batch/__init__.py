@@ -2,15 +2,20 @@
 drivers. The names here are what the rest of the package and the public map use."""
 
 from ._context import (
+    RunValues as RunValues,
     SweepContext as SweepContext,
     prepare as prepare,
     prepare_sweep as prepare_sweep,
+    run_values as run_values,
 )
 from ._distributed import run_sweep_dask as run_sweep_dask
 from ._spec import (
     AXES as AXES,
+    CPL_AXIS_FIELDS as CPL_AXIS_FIELDS,
+    LAYERS as LAYERS,
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
 )
 from ._store import SweepResult as SweepResult, left_out as left_out, to_grid as to_grid
+from ._strength import attack_strength_summary as attack_strength_summary
 from ._sweep import run_sweep as run_sweep, scenario_for_run as scenario_for_run

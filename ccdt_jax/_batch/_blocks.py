@@ -15,13 +15,14 @@ import numpy as np
 from .._custom_types import Array, Bool, Float
 from .._dynamics import (
     BlockState,
+    CPLAttackParams,
     LaneParams,
     build_initial_state,
     lane_params,
     representatives,
     to_block_state,
 )
-from ._context import SweepContext, gain_G, run_values, too_stiff
+from ._context import SweepContext, gain_G, run_cpl_attacks, run_values, too_stiff
 
 
 class BlockInputs(eqx.Module):
@@ -117,12 +118,27 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
         tuple(jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)
               for g in base.groups),
     )
-    params = lane_params(batch, configuration, shared)
+    cpl, attackers = _block_cpl_attacks(ctx, rows)
+    params = lane_params(batch, configuration, shared, cpl)
     states = [build_initial_state(ctx.scenario, base, r.seed) for r in rows]
     y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
-                        configuration, shared)
+                        configuration, shared, attackers)
     stiff = np.array([too_stiff(ctx, r) for r in rows])
     run_active = ~stiff
     inputs = BlockInputs(params, y0, jnp.asarray(run_active),
                          jnp.asarray(shared_readers(params, run_active)), jnp.asarray(jump_ts))
     return inputs, stiff[: len(indices)]
+
+
+def _block_cpl_attacks(ctx: SweepContext, rows) -> tuple[CPLAttackParams | None,
+                                                         np.ndarray | None]:
+    """The CPL attacks of a block's runs, stacked on a leading batch axis (None when the
+    sweep runs only the twin layer), and the attackers' initial states (B, C, q)."""
+    if ctx.cpl_attacks is None:
+        return None, None
+    per_run = [run_cpl_attacks(ctx, r) for r in rows]
+    stacked = {name: jnp.asarray(np.stack([getattr(p, name) for p, _ in per_run]))
+               for name in ("fdi_bias", "fdi_slope", "fdi_bias_uncut", "fdi_slope_uncut",
+                            "camouflage_weights")}
+    cpl = CPLAttackParams(**stacked, camouflage_S=jnp.asarray(per_run[0][0].camouflage_S))
+    return cpl, np.stack([x0 for _, x0 in per_run])

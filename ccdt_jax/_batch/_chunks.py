@@ -73,4 +73,6 @@ def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Data
     coords = {"run": ("run", np.asarray(indices)), "follower": ("follower", followers)}
     for key in ctx.table:
         coords[key] = ("run", np.asarray(ctx.table[key])[np.asarray(indices)])
+    if "layer" in coords:
+        coords["layer"] = ("run", np.array([v.layer for v in values], dtype=object))
     return xr.Dataset(data, coords=coords)

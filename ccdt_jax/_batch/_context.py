@@ -13,10 +13,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._design import Design, synthesize, theorem_G
-from .._dynamics import ClosedLoopParams, build_params
+from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, build_params
 from .._errors import ScenarioError
-from .._scenario import DoSSchedule, PeriodicDoS, Scenario
-from ._spec import DOS_AXES, TWIN_LAYER_AXES, SweepSpec
+from .._scenario import (
+    DoSSchedule,
+    PeriodicDoS,
+    Scenario,
+    apply_overrides,
+    scenario_from_dict,
+    scenario_to_dict,
+    with_attack,
+)
+from ._spec import DOS_AXES, LAYERS, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
 
 #: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
 #: fastest linear rate is λ needs at least λ·T/3.5 steps over a horizon T.
@@ -36,6 +44,9 @@ class SweepContext:
       holds; the block size when sharing is off).
     - `jump_count`: the length of every block's padded list of DoS switch times.
     - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for :func:`stiffness_estimate`.
+    - `cpl_attacks`: when the single layer runs, the CPL attacks (numpy
+      :class:`CPLAttackParams`) and the attackers' initial states of each combination
+      of the CPL axes' values (keyed by :func:`cpl_key`), all built in :func:`prepare`.
     """
 
     spec: SweepSpec
@@ -48,6 +59,7 @@ class SweepContext:
     configuration: np.ndarray
     shared_lanes: int
     rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    cpl_attacks: dict | None = None
 
     @property
     def n_runs(self) -> int:
@@ -81,13 +93,20 @@ def check_run_budget(spec: SweepSpec, *, force: bool = False) -> None:
 
 
 def twin_layer_configurations(table: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
-    """Per run, an index of its twin-layer configuration: runs with equal μ1, μ3 and DoS
-    axes share one (numbered in order of first appearance)."""
+    """Per run, an index of its configuration: runs with equal μ1, μ3 and DoS axes share
+    one (numbered in order of first appearance); so do runs of one layer, and
+    single-layer runs with equal camouflage axes (camouflage reaches their observers).
+    """
     n = table["seed"].shape[0]
     g = scenario.gains
     defaults = {"mu1": g.mu1, "mu3": g.mu3}
     columns = [np.asarray(table[k], dtype=float) if k in table
                else np.full(n, defaults.get(k, 0.0)) for k in TWIN_LAYER_AXES]
+    if "layer" in table:
+        single = np.asarray(table["layer"]) == LAYERS.index("single")
+        columns.append(single.astype(float))
+        columns += [np.where(single, table[k], 0.0) for k in table
+                    if is_cpl_axis(k) and k.startswith("camouflage.")]
     keys = np.stack(columns, axis=1)
     _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(np.argsort(first))  # renumber in order of first appearance
@@ -115,6 +134,8 @@ def prepare(spec: SweepSpec, *, force: bool = False,
     elif spec.overrides:
         raise ScenarioError("prepare(scenario=...) takes the scenario as it is; apply the "
                             "spec's overrides to it first")
+    elif spec.attack not in (None, "scenario"):
+        scenario, _ = with_attack(scenario, spec.attack)
     design = synthesize(scenario)
     table = spec.run_table(default_seed=scenario.initial.seed)
     t_final = scenario.simulation.t_final
@@ -145,7 +166,62 @@ def prepare(spec: SweepSpec, *, force: bool = False,
     rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
     return SweepContext(spec, scenario, design, build_params(scenario, design), table,
                         scenario.simulation.output_times, jump_count, configuration, shared,
-                        rate_factors)
+                        rate_factors, _cpl_attacks(spec, scenario, table))
+
+
+def cpl_key(values: dict) -> tuple:
+    """The key of a run's CPL-axis values in `SweepContext.cpl_attacks`."""
+    return tuple(sorted((k, v) for k, v in values.items() if is_cpl_axis(k)))
+
+
+def cpl_overrides(values: dict) -> list[str]:
+    """The ``--set`` overrides that give a scenario a run's CPL-axis values."""
+    return [f"{key}={value!r}" for key, value in values.items() if is_cpl_axis(key)]
+
+
+def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | None:
+    """The CPL attacks of every combination of CPL-axis values among the single-layer runs,
+    each built (and so validated) once, before any compute starts."""
+    if not spec.single_layer:
+        return None
+    if not (scenario.fdi or scenario.camouflage):
+        raise ScenarioError(
+            "the sweep runs the single layer, but its scenario has no [[fdi]] or "
+            "[[camouflage]] attack; name one with attack = \"fdi\", \"camouflage\" or "
+            "\"composite\", or add the tables to the scenario")
+    single = np.asarray(table["layer"]) == LAYERS.index("single")
+    keys = [k for k in table if is_cpl_axis(k)]
+    combos = {tuple(float(table[k][r]) for k in keys) for r in np.flatnonzero(single)}
+    base = scenario_to_dict(scenario) if keys else None
+    out = {}
+    for combo in sorted(combos):
+        values = dict(zip(keys, combo))
+        attacked = scenario
+        if keys:
+            try:
+                attacked = scenario_from_dict(apply_overrides(base, cpl_overrides(values)))
+            except ScenarioError as exc:
+                raise ScenarioError(f"sweep axes {values}: {exc}") from None
+        params, x0 = build_cpl_attacks(attacked)
+        out[cpl_key(values)] = (CPLAttackParams(**{
+            f: np.asarray(getattr(params, f)) for f in _CPL_FIELDS}), x0)
+    return out
+
+
+def run_cpl_attacks(ctx: SweepContext, run: RunValues) -> tuple[CPLAttackParams, np.ndarray]:
+    """A run's CPL attacks and its attackers' initial states (zero attacks for a
+    twin-layer run, which they cannot reach)."""
+    params, x0 = ctx.cpl_attacks[cpl_key(run.swept)] if run.layer == "single" else (
+        next(iter(ctx.cpl_attacks.values())))
+    if run.layer == "twin":
+        params = CPLAttackParams(**{
+            f: getattr(params, f) if f == "camouflage_S" else np.zeros_like(getattr(params, f))
+            for f in _CPL_FIELDS})
+    return params, x0
+
+
+_CPL_FIELDS = ("fdi_bias", "fdi_slope", "fdi_bias_uncut", "fdi_slope_uncut", "camouflage_S",
+               "camouflage_weights")
 
 
 def gain_G(ctx: SweepContext, mu2: float) -> np.ndarray:
@@ -165,7 +241,9 @@ class RunValues:
       actuation-attack slope; `dbar`: d̄ (the scenario's, or its own times the scale).
     - `seed`: of its initial-state draw; `dos`: its DoS schedule.
     - `configuration`: its twin-layer configuration (see `SweepContext`).
-    - `swept`: the swept axes' values of this run, by axis name.
+    - `layer`: "twin" or "single".
+    - `swept`: the swept axes' values of this run, by axis name (CPL axes included;
+      not `layer`).
     """
 
     mu1: float
@@ -178,19 +256,21 @@ class RunValues:
     dos: DoSSchedule
     configuration: int
     swept: dict
+    layer: str = "twin"
 
 
 def run_values(ctx: SweepContext, index: int) -> RunValues:
     """The :class:`RunValues` of run `index`."""
     g = ctx.scenario.gains
-    swept = {k: float(v[index]) for k, v in ctx.table.items() if k != "seed"}
+    swept = {k: float(v[index]) for k, v in ctx.table.items() if k not in ("seed", "layer")}
+    layer = LAYERS[int(ctx.table["layer"][index])] if "layer" in ctx.table else "twin"
     scale = swept.get("attack_scale", 1.0)
     return RunValues(
         mu1=swept.get("mu1", g.mu1), mu2=swept.get("mu2", g.mu2), mu3=swept.get("mu3", g.mu3),
         omega=swept.get("omega", g.omega), attack_scale=scale,
         dbar=g.dbar if g.dbar is not None else ctx.design.dbar * scale,
         seed=int(ctx.table["seed"][index]), dos=schedule_of(ctx.scenario, swept),
-        configuration=int(ctx.configuration[index]), swept=swept)
+        configuration=int(ctx.configuration[index]), swept=swept, layer=layer)
 
 
 def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:

@@ -2,7 +2,9 @@
 
 A spec names a scenario and varies, over a Cartesian grid and/or random draws:
 μ1, μ2, μ3, ω, a scale on every actuation-attack slope, the periodic DoS pattern
-(period, duration, start) and the Monte Carlo seed of the initial states.
+(period, duration, start), the Monte Carlo seed of the initial states, the numeric
+fields of the CPL attacks (``fdi.*.slope``, ``camouflage.0.weights``, ...) and the layer
+that runs ("twin", the paper's scheme, or "single", the baseline the CPL attacks reach).
 """
 
 from __future__ import annotations
@@ -17,7 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import MALFORMED_INPUT, ScenarioError
-from .._scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, read_toml_file, spec_header
+from .._scenario import (
+    ATTACKS,
+    BUILTIN_SCENARIOS,
+    Scenario,
+    load_attacked_scenario,
+    read_toml_file,
+    spec_header,
+)
 
 
 @dataclass(frozen=True)
@@ -58,10 +67,17 @@ AXES = {
     "seed": Axis("seed of the initial-state draw", "initial.seed", "non-negative",
                  integer=True),
 }
+#: The CPL attacks' numeric fields that are sweep axes, by table: ``fdi.K.slope`` (K an
+#: index, or ``*`` for every entry), ``camouflage.K.weights``, ... Each is set as a
+#: number (every component, every target). They reach only the single layer; the
+#: camouflage fields change its observers, so they are part of a configuration.
+CPL_AXIS_FIELDS = {"fdi": ("bias", "slope"), "camouflage": ("weights", "initial_state")}
+#: The layers a spec can run: code (the run table's `layer` column) → name.
+LAYERS = ("twin", "single")
 DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
 #: The axes that change the twin layer and the regulator solvers (their configuration).
 TWIN_LAYER_AXES = tuple(k for k, a in AXES.items() if a.twin_layer)
-_SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine"}
+_SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine", "layer", "attack"}
 _ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs",
                 "share_twin_layer"}
 #: Runs integrated together when the spec does not say (a smaller sweep is one block).
@@ -92,6 +108,11 @@ class SweepSpec:
       against.
     - `save_trajectories`: run indices whose full trajectories are also written.
     - `max_runs`: refuse specs with more runs than this unless forced.
+    - `layers`: the layers to run, ("twin",) by default; ("twin", "single") runs both on
+      the same seeds (the run table's `layer` column varies slowest).
+    - `attack`: a named CPL attack (:data:`ccdt_jax.ATTACKS`) applied to the scenario
+      before its ``fdi.*`` and ``camouflage.*`` overrides and axes; None keeps the
+      scenario's own ``[[fdi]]`` and ``[[camouflage]]`` tables.
     """
 
     scenario: str
@@ -106,15 +127,20 @@ class SweepSpec:
     max_runs: int = 1_000_000
     name: str = "sweep"
     share_twin_layer: bool = True
+    layers: tuple[str, ...] = ("twin",)
+    attack: str | None = None
 
     def __post_init__(self):
+        _check_layers(self)
         for key in self.random:
-            if is_scenario_axis(key):
+            if is_scenario_axis(key) or is_cpl_axis(key):
                 raise ScenarioError(f"random axis '{key}': a scenario-field axis must be a grid "
                                     "axis ([axes])")
         for key in list(self.grid) + list(self.random):
+            if is_cpl_axis(key):
+                _check_cpl_axis(key, self.layers)
+                continue
             if is_scenario_axis(key):
-                _check_scenario_axis(key)
                 continue
             if key not in AXES:
                 hint = difflib.get_close_matches(key, sorted(AXES), n=1)
@@ -125,6 +151,13 @@ class SweepSpec:
         seen: dict[str, str] = {}
         for key in list(self.grid) + list(self.random):
             field_ = AXES[key].field if key in AXES and AXES[key].field else key
+            if is_cpl_axis(key):
+                table, index, name = key.split(".")
+                clash = [k for k in seen if is_cpl_axis(k) and k.split(".")[0] == table
+                         and k.split(".")[2] == name and "*" in (index, k.split(".")[1])]
+                if clash:
+                    raise ScenarioError(f"sweep axes {clash[0]!r} and {key!r} both set "
+                                        f"{key.split('.')[0]}.{index}.{name}; keep one")
             if field_ in seen:
                 raise ScenarioError(f"sweep axes {seen[field_]!r} and {key!r} name the same "
                                     f"field ({field_}); keep one of them")
@@ -166,10 +199,16 @@ class SweepSpec:
     @property
     def n_runs(self) -> int:
         grid = int(np.prod([len(v) for v in self.grid.values()])) if self.grid else 1
-        return grid * max(1, self.random_runs)
+        return grid * max(1, self.random_runs) * len(self.layers)
 
     def load_scenario(self) -> Scenario:
-        return load_scenario(self.scenario, list(self.overrides))
+        """The swept scenario: the spec's overrides applied, and its `attack` preset."""
+        return load_attacked_scenario(self.scenario, list(self.overrides), attack=self.attack)
+
+    @property
+    def single_layer(self) -> bool:
+        """Whether any run of the sweep is a single-layer run."""
+        return "single" in self.layers
 
     def fingerprint(self) -> str:
         """A hash of everything that changes the numbers (used to guard --resume)."""
@@ -178,6 +217,9 @@ class SweepSpec:
             "grid": self.grid, "random_runs": self.random_runs, "random": self.random,
             "random_seed": self.random_seed, "block_size": self.block_size,
             "share_twin_layer": self.share_twin_layer, "layout": _LAYOUT_VERSION,
+            # Only when set, so that twin-layer sweeps keep the fingerprints they had.
+            **({"layers": list(self.layers)} if self.layers != ("twin",) else {}),
+            **({"attack": self.attack} if self.attack is not None else {}),
         }, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -188,15 +230,29 @@ class SweepSpec:
         (the scenario's `initial.seed`), so a grid's points differ only in the swept
         values.
 
-        The axes that change the twin layer (the DoS axes, then μ1 and μ3) vary slowest,
-        so that consecutive runs (one block) share few twin-layer configurations; the
-        other grid axes follow in the order given, and random draws vary fastest. Axes
-        not swept are absent; `seed` is always present.
+        The layer (the `layer` column, codes into :data:`LAYERS`, present when the
+        single layer runs) varies slowest, then the axes that change the twin layer
+        (the DoS axes, then μ1 and μ3) and the camouflage axes, so that consecutive
+        runs (one block) share few configurations; the other grid axes follow in the
+        order given, and random draws vary fastest. Axes not swept are absent; `seed`
+        is always present.
         """
-        order = list(self.grid)
-        names = sorted(order, key=lambda k: (TWIN_LAYER_AXES.index(k) if k in TWIN_LAYER_AXES
-                                             else len(TWIN_LAYER_AXES), order.index(k)))
-        combos = list(itertools.product(*(self.grid[k] for k in names))) or [()]
+        grid = dict(self.grid)
+        if self.single_layer:
+            grid = {"layer": tuple(float(LAYERS.index(x)) for x in self.layers), **grid}
+        order = list(grid)
+
+        def rank(k):
+            if k == "layer":
+                return 0
+            if k in TWIN_LAYER_AXES:
+                return 1 + TWIN_LAYER_AXES.index(k)
+            if is_cpl_axis(k) and k.startswith("camouflage."):
+                return 1 + len(TWIN_LAYER_AXES)
+            return 2 + len(TWIN_LAYER_AXES)
+
+        names = sorted(order, key=lambda k: (rank(k), order.index(k)))
+        combos = list(itertools.product(*(grid[k] for k in names))) or [()]
         draws = max(1, self.random_runs)
         table = {k: np.repeat([c[i] for c in combos], draws) for i, k in enumerate(names)}
         rng = np.random.default_rng(self.random_seed)
@@ -217,17 +273,45 @@ class SweepSpec:
 _LAYOUT_VERSION = 3
 
 
+def is_cpl_axis(key: str) -> bool:
+    """A field of the CPL attacks (``fdi.*.slope``, ``camouflage.0.weights``): run per
+    run by the engine, not as a separate scenario."""
+    return key.split(".")[0] in CPL_AXIS_FIELDS
+
+
 def is_scenario_axis(key: str) -> bool:
-    """A dotted path into the scenario (``followers.0.attack.amplitude``, ``dos.random.seed``)."""
-    return "." in key
+    """A dotted path into the scenario (``followers.0.attack.amplitude``, ``dos.random.seed``)
+    that is not a CPL-attack axis: each of its values is a separate scenario (a variant)."""
+    return "." in key and not is_cpl_axis(key)
 
 
-def _check_scenario_axis(key: str) -> None:
-    if key.split(".")[0] in ("fdi", "camouflage"):
+def _check_cpl_axis(key: str, layers: tuple[str, ...]) -> None:
+    parts = key.split(".")
+    table = parts[0]
+    fields = CPL_AXIS_FIELDS[table]
+    if (len(parts) != 3 or not (parts[1] == "*" or parts[1].isdigit())
+            or parts[2] not in fields):
         raise ScenarioError(
-            f"sweep axis '{key}': sweeps run the twin-layer scheme, which FDI and camouflage "
-            "cannot reach, so this axis would change nothing; compare the layers under these "
-            "attacks with `ccdt compare`")
+            f"sweep axis '{key}': a {table} axis is {table}.K.FIELD with K an index or '*' "
+            f"(every entry) and FIELD one of {', '.join(fields)}, e.g. {table}.*.{fields[-1]}")
+    if "single" not in layers:
+        raise ScenarioError(
+            f"sweep axis '{key}': FDI and camouflage cannot reach the twin layer, so on its "
+            "own this axis would change nothing; add layer = [\"twin\", \"single\"] (or "
+            "\"single\") to the spec to run the single-layer baseline they reach")
+
+
+def _check_layers(spec: SweepSpec) -> None:
+    layers = spec.layers
+    if (not isinstance(layers, tuple) or not layers or len(set(layers)) != len(layers)
+            or any(x not in LAYERS for x in layers)):
+        raise ScenarioError(f"layer must be \"twin\", \"single\" or a list of both, got "
+                            f"{list(layers) if isinstance(layers, tuple) else layers!r}")
+    if spec.attack is not None and spec.attack not in ATTACKS:
+        raise ScenarioError(f"attack must be one of {', '.join(ATTACKS)}, got {spec.attack!r}")
+    if spec.attack not in (None, "none") and "single" not in layers:
+        raise ScenarioError(f"attack = {spec.attack!r} cannot reach the twin layer; add "
+                            "layer = [\"twin\", \"single\"] (or \"single\") to the spec")
 
 
 def scenario_axes(spec: SweepSpec) -> dict[str, tuple[float, ...]]:
@@ -347,7 +431,17 @@ def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
                                 for i in engine.get("save_trajectories", ())),
         max_runs=_integer(engine.get("max_runs", 1_000_000), "engine.max_runs", 1),
         name=str(data.get("name", Path(scenario).stem)),
+        layers=_layers(data.get("layer", "twin")),
+        attack=None if data.get("attack") is None else str(data["attack"]),
     )
+
+
+def _layers(value) -> tuple[str, ...]:
+    if isinstance(value, str):
+        return (value,)
+    if isinstance(value, list) and all(isinstance(x, str) for x in value):
+        return tuple(value)
+    raise ScenarioError(f"layer must be \"twin\", \"single\" or a list of both, got {value!r}")
 
 
 def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec:

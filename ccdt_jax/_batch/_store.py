@@ -188,12 +188,22 @@ class SweepResult:
         """Write the summary figures and ``summary.json`` beside the results (what
         ``ccdt sweep`` writes at the end), and return the summary."""
         from .._results import atomic_write_text, finite_or_none
+        from ._strength import attack_strength_summary, strength_axis
 
+        axis = strength_axis(self.dataset)
+        strength = attack_strength_summary(self.dataset, axis) if axis else None
         if figures:
             from .._plots import plot_sweep
+            from ._figures import plot_attack_strength
 
             self.figures = plot_sweep(self.dataset, self.out / "figures")
-        summary = finite_or_none(dict(self.stats, figures=[str(p) for p in self.figures]))
+            if strength is not None:
+                self.figures.append(plot_attack_strength(
+                    strength, self.out / "figures" / "attack_strength.png",
+                    str(self.dataset.attrs.get("sweep", ""))))
+        extra = {"attack_strength": strength} if strength is not None else {}
+        summary = finite_or_none(dict(self.stats, **extra,
+                                      figures=[str(p) for p in self.figures]))
         atomic_write_text(self.out / "summary.json", json.dumps(summary, indent=2) + "\n")
         return summary
 

@@ -17,9 +17,9 @@ from .._design import synthesize
 from .._errors import ScenarioError, SweepInterrupted
 from .._results import write_netcdf
 from .._run import run
-from .._scenario import load_scenario
+from .._scenario import load_attacked_scenario
 from ._chunks import dispatch_chunk, finish_chunk
-from ._context import SweepContext, check_run_budget, prepare, run_values
+from ._context import SweepContext, check_run_budget, cpl_overrides, prepare, run_values
 from ._engine import BlockEngine
 from ._spec import AXES, DOS_AXES, SweepSpec, is_scenario_axis, scenario_axes
 from ._store import (
@@ -34,11 +34,16 @@ from ._store import (
 
 
 def scenario_for_run(ctx: SweepContext, index: int):
-    """The single-run scenario of sweep run `index` (``ccdt run`` reproduces it)."""
+    """The single-run scenario of sweep run `index`, and the overrides that give it.
+
+    ``run(scenario, layer=run_values(ctx, index).layer)`` reproduces the run; so does
+    ``ccdt run`` with the overrides, when the spec names no `attack` preset.
+    """
     values = run_values(ctx, index)
     overrides = list(ctx.spec.overrides)
     overrides += [f"{key}={value!r}" for key, value in values.swept.items()
                   if is_scenario_axis(key)]
+    overrides += cpl_overrides(values.swept)
     for key in ("mu1", "mu2", "mu3", "omega"):
         if key in ctx.table:
             overrides.append(f"{AXES[key].field}={getattr(values, key)!r}")
@@ -50,7 +55,8 @@ def scenario_for_run(ctx: SweepContext, index: int):
     if p is not None and any(k in ctx.table for k in DOS_AXES):
         overrides += [f"dos.periodic.start={p.start!r}", f"dos.periodic.period={p.period!r}",
                       f"dos.periodic.duration={p.duration!r}"]
-    return load_scenario(ctx.spec.scenario, overrides, seed=values.seed), overrides
+    return load_attacked_scenario(ctx.spec.scenario, overrides, attack=ctx.spec.attack,
+                                  seed=values.seed), overrides
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: bool = False,
@@ -151,7 +157,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     for index in spec.save_trajectories:
         if 0 <= index < n_runs:
             scenario, _ = scenario_for_run(ctx, index)
-            result = run(scenario, check=False)
+            result = run(scenario, check=False, layer=run_values(ctx, index).layer)
             trajectories.append(str(write_netcdf(result.to_dataset(),
                                                  out / "trajectories" / f"run_{index:06d}.nc")))
     wall = time.perf_counter() - start

@@ -36,7 +36,11 @@ def done_chunks(out: Path) -> list[int]:
 
 
 def _for_zarr(dataset: xr.Dataset) -> xr.Dataset:
-    return dataset.assign(status=dataset["status"].astype(STATUS_DTYPE))
+    """Text variables as fixed-width strings (zarr stores no Python objects)."""
+    dataset = dataset.assign(status=dataset["status"].astype(STATUS_DTYPE))
+    if "layer" in dataset.coords:
+        dataset = dataset.assign_coords(layer=dataset["layer"].astype(STATUS_DTYPE))
+    return dataset
 
 
 def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, layout: dict, *,

@@ -10,8 +10,7 @@ import numpy as np
 
 from .._design import Design, synthesize
 from .._run import RunResult, run
-from .._scenario import Scenario
-from ._presets import with_attack
+from .._scenario import Scenario, with_attack
 
 
 @dataclass

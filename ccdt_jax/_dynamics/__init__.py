@@ -4,6 +4,7 @@
 from ._dos import under_attack as under_attack
 from ._lanes import (
     BlockState as BlockState,
+    LaneCPLAttacks as LaneCPLAttacks,
     LaneParams as LaneParams,
     lane_params as lane_params,
     lane_vector_field as lane_vector_field,
@@ -21,6 +22,7 @@ from ._params import (
     build_params as build_params,
 )
 from ._single_layer import (
+    CPLAttackParams as CPLAttackParams,
     SingleLayerParams as SingleLayerParams,
     SingleLayerState as SingleLayerState,
     build_cpl_attacks as build_cpl_attacks,

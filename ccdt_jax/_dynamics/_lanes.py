@@ -23,8 +23,15 @@ Run lane r reads shared lane `configuration[r]`. How it reads is static
 every run is its own configuration (the all-lanes layout, "sharing off"), a gather
 otherwise.
 
-The lane field is tested against the single-run field to 1e-12, with one and with
-several shared lanes.
+**The single layer.** The baseline of ``ccdt compare`` runs the observers and estimators
+on CPL data (:func:`single_layer_vector_field`), and the same split holds:
+camouflage's c_il([S_l; R] − Υ̂_i) in the observers and the attackers' own states x_l
+read no per-run state, so they live on the shared lanes (camouflage is then part of a
+configuration); FDI on the estimators' data and camouflage's c_il(x_l − ζ_i) are per run.
+The twin layer is the single layer with no CPL attack (:class:`LaneCPLAttacks` absent).
+
+The lane field is tested against the single-run fields (both layers) to 1e-12, with one
+and with several shared lanes.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ import numpy as np
 from .._custom_types import Array, Float, Int
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroupState
+from ._single_layer import CPLAttackParams
 from ._vector_field import _neighbour_disagreement, adaptive_gain_rate, attack_waveform
 
 #: How run lanes read their shared lane.
@@ -68,6 +76,27 @@ class LaneGroup(eqx.Module):
         return self.A.shape[-1]
 
 
+class LaneCPLAttacks(eqx.Module):
+    """The CPL attacks of a block of single-layer runs (see :class:`CPLAttackParams`).
+
+    - Per run lane (B), FDI as it enters ζ_i' (EQ200), already through μ2 G:
+      `fdi_bias`, `fdi_slope` are μ2 G Σ_j d_ij bias_ij and μ2 G Σ_j d_ij slope_ij over
+      the links DoS cuts (multiplied by the link state), `fdi_bias_uncut`,
+      `fdi_slope_uncut` the same over the others (None when DoS cuts every link); each
+      (N, q, B), zero for twin-layer runs.
+    - Per shared lane (S): `camouflage_weights` c_il (N, C, S); zero for twin-layer
+      configurations.
+    - Shared by the block: `camouflage_S`, each attacker's dynamics (C, q, q).
+    """
+
+    fdi_bias: Float[Array, "N q B"]
+    fdi_slope: Float[Array, "N q B"]
+    fdi_bias_uncut: Float[Array, "N q B"] | None
+    fdi_slope_uncut: Float[Array, "N q B"] | None
+    camouflage_S: Float[Array, "C q q"]
+    camouflage_weights: Float[Array, "N C S"]
+
+
 class LaneParams(eqx.Module):
     """:class:`ClosedLoopParams` for a block.
 
@@ -78,6 +107,7 @@ class LaneParams(eqx.Module):
       link masks and the containment weights.
     - `sharing` (static): "broadcast" (S = 1), "identity" (S = B, run r reads lane r)
       or "gather".
+    - `cpl_attacks`: the CPL attacks on single-layer runs, or None (every run twin layer).
     """
 
     S: Float[Array, "q q"]
@@ -98,6 +128,7 @@ class LaneParams(eqx.Module):
     dos_pinning_mask: Float[Array, "N M"]
     dos_cuts_every_link: bool = eqx.field(static=True, default=True)
     sharing: str = eqx.field(static=True, default="identity")
+    cpl_attacks: LaneCPLAttacks | None = None
 
     @property
     def batch_size(self) -> int:
@@ -118,11 +149,14 @@ class SharedLaneState(eqx.Module):
     - `leader_states`: x_k (EQ1), (M, q, S).
     - `leader_model_estimate`: Υ̂_i = [Ŝ_i; R̂_i] (EQ15), (N, p+q, q, S).
     - `regulator_solution_estimate`: per group, Ŷ_i = [Π̂_i; Γ̂_i] (EQ48), (g, n+m, q, S).
+    - `attacker_states`: the camouflage attackers' x_l, (C, q, S); C = 0 in a block with
+      no CPL attack.
     """
 
     leader_states: Float[Array, "M q S"]
     leader_model_estimate: Float[Array, "N p+q q S"]
     regulator_solution_estimate: tuple[Float[Array, "g n+m q S"], ...]
+    attacker_states: Float[Array, "C q S"]
 
 
 class RunGroupLaneState(eqx.Module):
@@ -189,7 +223,8 @@ def representatives(configuration: np.ndarray, shared_lanes: int) -> np.ndarray:
 
 
 def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None,
-                shared_lanes: int | None = None) -> LaneParams:
+                shared_lanes: int | None = None,
+                cpl_attacks: CPLAttackParams | None = None) -> LaneParams:
     """Lane layout of params whose per-run leaves carry a leading batch axis.
 
     **Arguments:**
@@ -201,6 +236,10 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
     - `configuration`: the shared lane of each run (host integers); runs on one lane
       must have the same μ1, μ3 and DoS schedule. Default: every run its own lane.
     - `shared_lanes`: the number of shared lanes (default: ``max(configuration) + 1``).
+    - `cpl_attacks`: for single-layer runs, a :class:`CPLAttackParams` whose FDI and
+      camouflage-weight leaves carry a leading batch axis (zero for twin-layer runs;
+      runs on one lane must have the same camouflage weights) and whose `camouflage_S`
+      is shared. Default: every run twin layer.
     """
     B = int(np.shape(batch.mu2)[0])
     configuration = np.arange(B) if configuration is None else np.asarray(configuration)
@@ -230,14 +269,37 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
         dos_adjacency_mask=batch.dos_adjacency_mask, dos_pinning_mask=batch.dos_pinning_mask,
         dos_cuts_every_link=batch.dos_cuts_every_link,
         sharing=sharing_mode(configuration, S),
+        cpl_attacks=None if cpl_attacks is None else _lane_cpl_attacks(
+            cpl_attacks, batch, first),
     )
 
 
+def _lane_cpl_attacks(cpl: CPLAttackParams, batch: ClosedLoopParams,
+                      first: np.ndarray) -> LaneCPLAttacks:
+    """FDI through each run's μ2 G, once, outside the solve: it then adds to ζ_i' after
+    the coupling's product with G, so the hot loop reads two arrays and fuses as the
+    twin layer's does."""
+    mu2, G = jnp.asarray(batch.mu2), jnp.asarray(batch.G)  # (B,), (B, q, q)
+
+    def through_G(v):  # (B, N, q) -> (N, q, B)
+        return _lanes(jnp.einsum("r,rab,rib->ria", mu2, G, jnp.asarray(v)))
+
+    uncut = not batch.dos_cuts_every_link
+    return LaneCPLAttacks(
+        fdi_bias=through_G(cpl.fdi_bias), fdi_slope=through_G(cpl.fdi_slope),
+        fdi_bias_uncut=through_G(cpl.fdi_bias_uncut) if uncut else None,
+        fdi_slope_uncut=through_G(cpl.fdi_slope_uncut) if uncut else None,
+        camouflage_S=jnp.asarray(cpl.camouflage_S),
+        camouflage_weights=_lanes(jnp.asarray(cpl.camouflage_weights)[first]))
+
+
 def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = None,
-                   shared_lanes: int | None = None) -> BlockState:
+                   shared_lanes: int | None = None,
+                   attacker_states: Float[Array, "B C q"] | None = None) -> BlockState:
     """A block state from single-run states stacked on a leading batch axis.
 
-    Each shared lane takes the twin-layer and solver state of its first run.
+    Each shared lane takes the twin-layer and solver state of its first run (and its
+    camouflage attackers' states x_l, when `attacker_states` is given: none otherwise).
     """
     B = int(states.state_estimate.shape[0])
     configuration = np.arange(B) if configuration is None else np.asarray(configuration)
@@ -248,6 +310,9 @@ def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = N
         leader_model_estimate=_lanes(states.leader_model_estimate[first]),
         regulator_solution_estimate=tuple(_lanes(g.regulator_solution_estimate[first])
                                           for g in states.groups),
+        attacker_states=(jnp.zeros((0, states.state_estimate.shape[-1], S))
+                         if attacker_states is None
+                         else _lanes(jnp.asarray(attacker_states)[first])),
     )
     runs = RunLaneState(
         state_estimate=_lanes(states.state_estimate),
@@ -352,9 +417,23 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
     d_leaders = jnp.einsum("ab,kbL->kaL", params.S, shared.leader_states)
     U = shared.leader_model_estimate  # (N, p+q, q, S)
-    dU = params.mu1[None, None, None, :] * _coupling(
+    coupling = _coupling(
         params, link, U,
         lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
+    cpl = params.cpl_attacks
+    x_c = shared.attacker_states
+    d_attackers = jnp.zeros_like(x_c)
+    if cpl is not None and x_c.shape[0]:
+        # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i). (With no
+        # attacker the term is skipped: zero-sized arrays would cost XLA its fusions.)
+        W = cpl.camouflage_weights  # (N, C, S)
+        upsilon_c = jnp.concatenate(
+            [cpl.camouflage_S, jnp.broadcast_to(params.R, (x_c.shape[0],) + params.R.shape)],
+            axis=1)
+        coupling = coupling + (jnp.einsum("icL,cab->iabL", W, upsilon_c)
+                               - W.sum(axis=1)[:, None, None, :] * U)
+        d_attackers = jnp.einsum("cab,cbL->caL", cpl.camouflage_S, x_c)
+    dU = params.mu1[None, None, None, :] * coupling
     S_hat, R_hat = U[:, :q], U[:, q:]
     d_Y = []
     for group, Y in zip(params.groups, shared.regulator_solution_estimate):
@@ -370,7 +449,7 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
         d_Y.append(-params.mu3[None, None, None, :] * (
             _shared_matmul(jnp.swapaxes(group.M, 1, 2), E)
             - jnp.concatenate([correction, zeros], axis=1)))
-    return SharedLaneState(d_leaders, dU, tuple(d_Y)), link
+    return SharedLaneState(d_leaders, dU, tuple(d_Y), d_attackers), link
 
 
 def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneState:
@@ -383,8 +462,20 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
     zeta = state.runs.state_estimate  # (N, q, B)
     coupling = _coupling(params, link, zeta, lambda P: read(
         jnp.einsum("ik,kaL->iaL", P, shared.leader_states)))
+    cpl = params.cpl_attacks
+    if cpl is not None and shared.attacker_states.shape[0]:
+        # The single layer's estimators: camouflage's Σ_l c_il(x_l − ζ_i).
+        W = cpl.camouflage_weights
+        coupling = (coupling + read(jnp.einsum("icL,caL->iaL", W, shared.attacker_states))
+                    - read(W.sum(axis=1))[:, None, :] * zeta)
     G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
     d_zeta = per_lane_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
+    if cpl is not None:
+        # FDI on the received estimates, through μ2 G (see LaneCPLAttacks): the links DoS
+        # cuts carry it only while they are up.
+        d_zeta = d_zeta + link[None, None, :] * (cpl.fdi_bias + cpl.fdi_slope * t)
+        if cpl.fdi_bias_uncut is not None:
+            d_zeta = d_zeta + cpl.fdi_bias_uncut + cpl.fdi_slope_uncut * t
     d_groups = []
     for group, gs, Y in zip(params.groups, state.runs.groups,
                             shared.regulator_solution_estimate):

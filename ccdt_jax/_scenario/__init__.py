@@ -19,6 +19,12 @@ from ._model import (
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
 )
+from ._presets import (
+    ATTACKS as ATTACKS,
+    is_cpl_override as is_cpl_override,
+    load_attacked_scenario as load_attacked_scenario,
+    with_attack as with_attack,
+)
 from ._random import random_scenario as random_scenario
 from ._toml import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,

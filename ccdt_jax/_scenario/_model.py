@@ -17,6 +17,7 @@ import numpy as np
 
 from .._errors import ScenarioError
 from ._actuation import AbstractActuationAttack, RampAttack
+from ._control import follower_matrices, leader_matrices
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._validate import _matrix, _positive, _vector
 
@@ -56,6 +57,13 @@ class Leaders:
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "initial_states", x0)
         object.__setattr__(self, "names", names)
+
+    @classmethod
+    def from_state_space(cls, system, initial_states, names=()) -> Leaders:
+        """Leaders from an autonomous ``control.StateSpace`` (S is its A, R its C; it
+        must have no inputs, or B = 0)."""
+        S, R = leader_matrices(system)
+        return cls(S, R, initial_states, tuple(names))
 
     @property
     def count(self) -> int:
@@ -133,6 +141,14 @@ class Follower:
             R=None if self.R is None else Rw, K=K, initial_state=x0, initial_estimate=z0,
             name=label,
         )
+
+    @classmethod
+    def from_state_space(cls, system, **fields) -> Follower:
+        """A follower from a ``control.StateSpace`` (A, B, C; D must be zero); `fields`
+        are the other arguments (`attack`, `Q`, `R`, `K`, `initial_state`, `name`, ...)."""
+        where = f"follower {fields['name']}" if fields.get("name") else "follower"
+        A, B, C = follower_matrices(system, where)
+        return cls(A, B, C, **fields)
 
     @property
     def state_size(self) -> int:

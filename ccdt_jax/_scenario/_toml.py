@@ -332,8 +332,10 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
 
     Keys are dotted paths (``gains.mu1``, ``followers.0.attack.slope``) or the bare
     names of gains, simulation, initial and periodic-DoS settings (``mu1``,
-    ``t_final``, ``seed``, ``duration``). Values are TOML literals (``3.5``,
-    ``[[1, 0], [0, 1]]``); the word ``default`` removes the key so its default applies.
+    ``t_final``, ``seed``, ``duration``). An index ``*`` means every entry of a list
+    (``fdi.*.slope`` sets the slope of every FDI attack). Values are TOML literals
+    (``3.5``, ``[[1, 0], [0, 1]]``); the word ``default`` removes the key so its default
+    applies.
     """
     data = copy.deepcopy(data)
     for item in overrides:
@@ -353,28 +355,42 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
                 f"--set: unknown key '{key}'{suggestion}; use a dotted path such as "
                 "gains.mu1 or one of: " + ", ".join(sorted(_SHORTHANDS))
             )
-        node: Any = data
-        for depth, part in enumerate(path[:-1]):
-            if isinstance(node, list):
-                try:
-                    node = node[int(part)]
-                except (ValueError, IndexError):
-                    raise ScenarioError(
-                        f"--set {key}: '{part}' is not an index into a list of {len(node)}"
-                    ) from None
-            else:
-                node = node.setdefault(part, {})
-            if not isinstance(node, dict | list):
-                raise ScenarioError(f"--set {key}: '{'.'.join(path[: depth + 1])}' is not a table")
-        leaf = path[-1]
-        value = _parse_value(raw)
+        _set_path(data, path, _parse_value(raw), key)
+    return data
+
+
+def _set_path(node: Any, path: tuple[str, ...], value: Any, key: str, depth: int = 0) -> None:
+    """Set `path` below `node` to `value` (``*`` descends into every list entry)."""
+    if depth == len(path) - 1:
         if isinstance(node, list):
             raise ScenarioError(f"--set {key}: cannot replace a whole list entry")
         if value == "default":
-            node.pop(leaf, None)
+            node.pop(path[-1], None)
         else:
-            node[leaf] = value
-    return data
+            node[path[-1]] = value
+        return
+    part = path[depth]
+    if isinstance(node, list):
+        if part == "*":
+            if not node:
+                raise ScenarioError(f"--set {key}: '{'.'.join(path[:depth])}' is empty")
+            children = node
+        else:
+            try:
+                children = [node[int(part)]]
+            except (ValueError, IndexError):
+                raise ScenarioError(
+                    f"--set {key}: '{part}' is not an index into a list of {len(node)}"
+                ) from None
+    else:
+        if part == "*" and part not in node:
+            raise ScenarioError(f"--set {key}: '{'.'.join(path[:depth]) or key}' is not a "
+                                "list, so '*' has nothing to range over")
+        children = [node.setdefault(part, {})]
+    for child in children:
+        if not isinstance(child, dict | list):
+            raise ScenarioError(f"--set {key}: '{'.'.join(path[: depth + 1])}' is not a table")
+        _set_path(child, path, value, key, depth + 1)
 
 
 def spec_header(data: dict, known_keys: set[str], kind: str,

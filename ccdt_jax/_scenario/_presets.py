@@ -1,4 +1,5 @@
-"""The named CPL attacks of ``ccdt compare``, each with a documented default strength.
+"""The named CPL attacks of ``ccdt compare`` and of sweeps (``attack = ...``), each with a
+documented default strength.
 
 Each preset turns a scenario into the same scenario under that attack, on top of its
 own DoS schedule and actuation attacks:
@@ -20,7 +21,9 @@ import dataclasses
 import numpy as np
 
 from .._errors import ScenarioError
-from .._scenario import CamouflageAttacker, FDIAttack, Scenario
+from ._cpl_attacks import CamouflageAttacker, FDIAttack
+from ._model import Scenario
+from ._toml import apply_overrides, load_scenario, scenario_from_dict, scenario_to_dict
 
 FDI_BIAS = 1.0
 FDI_SLOPE = 0.05
@@ -85,3 +88,27 @@ def with_attack(scenario: Scenario, attack: str) -> tuple[Scenario, dict]:
                       else ())
         attacked = dataclasses.replace(scenario, fdi=fdi, camouflage=camouflage)
     return attacked, {"name": attack, "description": ATTACKS[attack], **_describe(attacked)}
+
+
+def is_cpl_override(item: str) -> bool:
+    """A ``key=value`` override of an ``[[fdi]]`` or ``[[camouflage]]`` field."""
+    return item.split("=", 1)[0].strip().split(".")[0] in ("fdi", "camouflage")
+
+
+def load_attacked_scenario(source, overrides=(), *, attack: str | None = None,
+                           seed: int | None = None) -> Scenario:
+    """:func:`load_scenario` with a named CPL attack applied before the FDI and camouflage
+    overrides, so that ``attack = "fdi"`` and ``fdi.*.slope=0.2`` compose: the preset puts
+    an FDI attack on every link, the override sets their slope.
+
+    With `attack` None (or "scenario") the scenario's own ``[[fdi]]`` and
+    ``[[camouflage]]`` tables are used.
+    """
+    plain = [o for o in overrides if not is_cpl_override(o)]
+    cpl = [o for o in overrides if is_cpl_override(o)]
+    if attack in (None, "scenario"):
+        return load_scenario(source, plain + cpl, seed=seed)
+    scenario, _ = with_attack(load_scenario(source, plain, seed=seed), attack)
+    if not cpl:
+        return scenario
+    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), cpl))

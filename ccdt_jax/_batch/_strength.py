@@ -1,0 +1,60 @@
+"""How strong a CPL attack must be before the single layer breaks: a sweep's worst
+measured bound per layer against the attack strength.
+
+For a sweep that runs both layers along a CPL axis (``fdi.*.slope``,
+``camouflage.0.weights``, ...), at each strength and for each layer: the worst measured
+ultimate bound over the followers, max_i max_tail ‖e_i‖, of every seed; its median and
+its band (min to max) over the seeds; and the first strength at which a single-layer run
+leaves its bound ē_i (some follower's measured bound above its own ē_i). Only `ok` runs
+count; the others are counted as left out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from .._status import Status
+from ._spec import is_cpl_axis
+
+
+def strength_axis(dataset: xr.Dataset) -> str | None:
+    """The CPL axis a two-layer sweep varies (the first, if it varies several)."""
+    if "layer" not in dataset.coords:
+        return None
+    grid = [a for a in str(dataset.attrs.get("grid_axes", "")).split(",") if a]
+    axes = [a for a in grid if is_cpl_axis(a) and a in dataset.coords]
+    return axes[0] if axes else None
+
+
+def attack_strength_summary(dataset: xr.Dataset, axis: str) -> dict:
+    """Per layer and strength, the worst measured bound over the seeds (median, min, max),
+    the largest ē_i, and the first strength where the single layer leaves ē_i.
+
+    **Returns:** a JSON-ready dict: `axis`, `strengths`, `largest_theoretical_bound`,
+    per layer `median`, `low`, `high` and `runs` (ok runs per strength, None where none
+    is ok), `single_layer_leaves_bound_at` (None if it never does within the sweep) and
+    `left_out` (runs not ok).
+    """
+    strength = np.asarray(dataset[axis].values, dtype=float)
+    layer = np.asarray(dataset["layer"].values).astype(str)
+    ok = np.asarray(dataset["status"].values).astype(str) == Status.OK
+    measured = np.asarray(dataset["measured_ultimate_bound"].values)
+    theory = np.asarray(dataset["theoretical_bound"].values)
+    worst = np.where(ok, np.max(measured, axis=1), np.nan)
+    outside = ok & np.any(measured > theory, axis=1)
+    strengths = np.unique(strength)
+    summary = {"axis": axis, "strengths": strengths.tolist(),
+               "largest_theoretical_bound": float(np.max(theory)),
+               "left_out": int(np.sum(~ok)), "layers": {}}
+    for name in np.unique(layer):
+        rows = {"median": [], "low": [], "high": [], "runs": []}
+        for s in strengths:
+            values = worst[(layer == name) & (strength == s) & ok]
+            rows["runs"].append(int(values.size))
+            for key, f in (("median", np.median), ("low", np.min), ("high", np.max)):
+                rows[key].append(float(f(values)) if values.size else None)
+        summary["layers"][str(name)] = rows
+    leaves = [s for s in strengths if np.any(outside & (layer == "single") & (strength == s))]
+    summary["single_layer_leaves_bound_at"] = float(leaves[0]) if leaves else None
+    return summary
