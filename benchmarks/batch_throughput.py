@@ -24,7 +24,9 @@ Monte Carlo path of ``ccdt sweep NAME --runs N`` (random initial states):
   under the ``composite`` preset (FDI and camouflage at the ``ccdt compare`` strengths,
   whose fast transients need about 5 times the steps). Its accuracy is checked against
   ``ccdt_jax.run(..., layer="single")`` at rtol 1e-10 (there is no NumPy transcription
-  of the single layer), and its cost per run-step is reported beside the twin layer's.
+  of the single layer; its ‖e_i(t_f)‖ is O(1-10) under attack, so the 1e-6 target is
+  taken relative to max(1, ‖e_i(t_f)‖)), and its cost per run-step is reported beside
+  the twin layer's.
 
 Accuracy is measured for every competitor on the same runs, against DOP853 at
 rtol 1e-10 restarted at every DoS switch: the largest |‖e_i(t_f)‖ − reference| and the
@@ -224,7 +226,7 @@ def main():
     parser.add_argument("--block-size", type=int, default=128)
     parser.add_argument("--check-runs", type=int, default=3,
                         help="runs checked against the DOP853 reference (and baseline 1)")
-    parser.add_argument("--single-runs", type=int, default=256,
+    parser.add_argument("--single-runs", type=int, default=512,
                         help="runs for each single-layer row")
     parser.add_argument("--baseline2-batch", type=int, default=64)
     parser.add_argument("--baseline2-adaptive-batch", type=int, default=16)
@@ -331,7 +333,10 @@ def main():
             tails.append(single.metrics.measured_ultimate_bound)
         r = engine_row(args.scenario, args.single_runs, args.block_size, True, n_devices,
                        len(seeds), layers=("single",), attack=attack, overrides=overrides)
-        da = float(np.max(np.abs(r["final"] - np.array(finals))))
+        # The single layer's errors are O(1-10) under attack: the 1e-6 target on
+        # ‖e_i(t_f)‖ is taken relative to max(1, ‖e_i(t_f)‖).
+        finals = np.array(finals)
+        da = float(np.max(np.abs(r["final"] - finals) / np.maximum(1.0, np.abs(finals))))
         dr = float(np.max(np.abs(r["tail"] / np.array(tails) - 1)))
         name = f"ccdt_jax engine, blocks of {args.block_size}: single layer, {label}"
         rows[name] = {"runs_per_s": r["runs_per_s"], "compile_s": r["compile_s"],

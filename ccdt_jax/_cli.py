@@ -119,10 +119,14 @@ def _cmd_run(args) -> int:
     quiet = args.json
     from ._errors import ScenarioError
     from ._run import run
-    from ._scenario import load_scenario
+    from ._scenario import ATTACKS, load_attacked_scenario
 
     try:
-        scenario = load_scenario(args.scenario, args.set, seed=args.seed)
+        if args.attack is not None and args.attack not in ATTACKS:
+            raise ScenarioError(f"--attack must be one of {', '.join(ATTACKS)}, got "
+                                f"{args.attack!r}")
+        scenario = load_attacked_scenario(args.scenario, args.set, attack=args.attack,
+                                          seed=args.seed)
         from ._design import synthesize
 
         _log(not quiet, f"{scenario.name}: synthesizing the design")
@@ -445,6 +449,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="twin: the paper's double-layer scheme (default); single: the "
                           "baseline whose observers use CPL data, so the scenario's [[fdi]] "
                           "and [[camouflage]] reach it")
+    run.add_argument("--attack", default=None, metavar="NAME",
+                     help="apply a named CPL attack before the --set overrides of its fdi.* "
+                          "and camouflage.* fields (as a sweep spec's attack = NAME): "
+                          "none, fdi, camouflage, composite or scenario (default: the "
+                          "scenario's own tables)")
     run.set_defaults(func=_cmd_run)
 
     sweep = command("sweep", "Monte Carlo and gain sweeps, chunked to disk",

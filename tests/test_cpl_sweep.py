@@ -173,3 +173,21 @@ def test_ccdt_sweep_json_reports_layers(tmp_path, capsys):
     assert code == 0, summary
     assert summary["status_counts"] == {"ok": 4}
     assert summary["attack_strength"]["layers"]["single"]["runs"] == [1, 1]
+
+
+def test_ccdt_run_with_an_attack_reproduces_a_swept_single_layer_run(tmp_path, capsys):
+    spec = _spec(grid={"fdi.*.slope": (0.3,), "seed": (1,)}, attack="fdi",
+                 overrides=SHORT + ("fdi.*.bias=0.0",), block_size=2, chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "s", progress=False).dataset
+    _, overrides = scenario_for_run(prepare(spec), 1)
+    assert "fdi.*.slope=0.3" in overrides
+    argv = ["run", "example1", "--layer", "single", "--attack", "fdi", "--seed", "1",
+            "--out", str(tmp_path / "r"), "--json", "--no-figures"]
+    for item in overrides:
+        argv += ["--set", item]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(summary["measured_ultimate_bound"],
+                               ds["measured_ultimate_bound"].values[1], rtol=2e-5)
+    assert main(["run", "example1", "--attack", "fdii", "--json"]) == 2
+    assert "--attack must be one of" in json.loads(capsys.readouterr().out)["error"]

@@ -92,6 +92,8 @@ def test_set_overrides_fail_clearly(item):
 axis_names = st.sampled_from(["mu1", "mu2", "mu3", "omega", "seed", "attack_scale",
                               "dos_period", "dos_duration", "dos_start", "mu4",
                               "followers.0.attack.slope", "fdi.0.bias", "dos.random.seed",
+                              # CPL axes (they need the single layer) and malformed ones
+                              "fdi.*.slope", "camouflage.0.weights", "fdi.x.slope",
                               # aliases of the named axes: naming one field twice is an error
                               "gains.mu1", "gains.omega", "initial.seed",
                               "dos.periodic.period"])
@@ -107,9 +109,16 @@ axis_specs = st.one_of(st.lists(scalars, max_size=4),
                                         "save_trajectories", "workers", "share_twin_layer"]),
                        st.one_of(values, st.integers(-3, 3)), max_size=2),
        st.dictionaries(st.sampled_from(["runs", "seed", "mu1", "omega"]), values, max_size=2),
-       st.one_of(st.just("example1"), scalars))
-def test_sweep_specs_parse_or_fail_clearly(axes, engine, random, scenario):
+       st.one_of(st.just("example1"), scalars),
+       st.one_of(st.none(), st.sampled_from(["twin", "single", ["twin", "single"],
+                                             ["single", "single"], "double", 3, []])),
+       st.one_of(st.none(), st.sampled_from(["fdi", "composite", "none", "fdii", 1])))
+def test_sweep_specs_parse_or_fail_clearly(axes, engine, random, scenario, layer, attack):
     data = {"scenario": scenario, "axes": axes, "engine": engine, "random": random}
+    if layer is not None:
+        data["layer"] = layer
+    if attack is not None:
+        data["attack"] = attack
 
     def build(d):
         spec = spec_from_dict(d)

@@ -37,7 +37,7 @@ def scenario_for_run(ctx: SweepContext, index: int):
     """The single-run scenario of sweep run `index`, and the overrides that give it.
 
     ``run(scenario, layer=run_values(ctx, index).layer)`` reproduces the run; so does
-    ``ccdt run`` with the overrides, when the spec names no `attack` preset.
+    ``ccdt run SCENARIO --layer LAYER [--attack ATTACK] --set ...`` with the overrides.
     """
     values = run_values(ctx, index)
     overrides = list(ctx.spec.overrides)
