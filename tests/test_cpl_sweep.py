@@ -191,3 +191,21 @@ def test_ccdt_run_with_an_attack_reproduces_a_swept_single_layer_run(tmp_path, c
                                ds["measured_ultimate_bound"].values[1], rtol=2e-5)
     assert main(["run", "example1", "--attack", "fdii", "--json"]) == 2
     assert "--attack must be one of" in json.loads(capsys.readouterr().out)["error"]
+
+
+def test_the_camouflage_initial_state_is_a_configuration_axis(tmp_path):
+    spec = _spec(layers=("single",), attack="camouflage",
+                 grid={"camouflage.*.initial_state": (1.0, 6.0), "seed": (0, 1)},
+                 block_size=4, chunk_size=4)
+    ctx = prepare(spec)
+    assert len(set(ctx.configuration)) == 2 and ctx.shared_lanes == 2
+    ds = run_sweep(spec, tmp_path / "s", progress=False).dataset
+    for index in (0, 3):
+        scenario, _ = scenario_for_run(ctx, index)
+        value = ds["camouflage.*.initial_state"].values[index]
+        assert np.all(np.asarray(scenario.camouflage[0].initial_state) == value)
+        single = cj.run(scenario, layer="single")
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].values[index],
+                                   single.metrics.measured_ultimate_bound, rtol=2e-5)
+    worst = ds["measured_ultimate_bound"].max("follower").values
+    assert not np.isclose(worst[0], worst[2])  # where the attacker starts matters
