@@ -209,3 +209,12 @@ def test_the_camouflage_initial_state_is_a_configuration_axis(tmp_path):
                                    single.metrics.measured_ultimate_bound, rtol=2e-5)
     worst = ds["measured_ultimate_bound"].max("follower").values
     assert not np.isclose(worst[0], worst[2])  # where the attacker starts matters
+
+
+def test_the_single_layer_unattacked_is_the_twin_layer(tmp_path):
+    # With no CPL attack the two layers integrate the same equations.
+    spec = _spec(attack="none", grid={"seed": (0, 1)}, block_size=2, chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "s", progress=False).dataset
+    layer = ds["layer"].values.astype(str)
+    bound = ds["measured_ultimate_bound"].values
+    np.testing.assert_allclose(bound[layer == "single"], bound[layer == "twin"], rtol=1e-6)

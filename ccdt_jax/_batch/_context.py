@@ -184,11 +184,12 @@ def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | Non
     each built (and so validated) once, before any compute starts."""
     if not spec.single_layer:
         return None
-    if not (scenario.fdi or scenario.camouflage):
+    if not (scenario.fdi or scenario.camouflage) and spec.attack is None:
         raise ScenarioError(
             "the sweep runs the single layer, but its scenario has no [[fdi]] or "
             "[[camouflage]] attack; name one with attack = \"fdi\", \"camouflage\" or "
-            "\"composite\", or add the tables to the scenario")
+            "\"composite\" (or attack = \"none\" for the single layer unattacked), or add "
+            "the tables to the scenario")
     single = np.asarray(table["layer"]) == LAYERS.index("single")
     keys = [k for k in table if is_cpl_axis(k)]
     combos = {tuple(float(table[k][r]) for k in keys) for r in np.flatnonzero(single)}

@@ -149,14 +149,14 @@ class SharedLaneState(eqx.Module):
     - `leader_states`: x_k (EQ1), (M, q, S).
     - `leader_model_estimate`: Υ̂_i = [Ŝ_i; R̂_i] (EQ15), (N, p+q, q, S).
     - `regulator_solution_estimate`: per group, Ŷ_i = [Π̂_i; Γ̂_i] (EQ48), (g, n+m, q, S).
-    - `attacker_states`: the camouflage attackers' x_l, (C, q, S); C = 0 in a block with
-      no CPL attack.
+    - `attacker_states`: the camouflage attackers' x_l, (C, q, S); None in a block with
+      no camouflage attacker (so a twin-layer block's state is what it always was).
     """
 
     leader_states: Float[Array, "M q S"]
     leader_model_estimate: Float[Array, "N p+q q S"]
     regulator_solution_estimate: tuple[Float[Array, "g n+m q S"], ...]
-    attacker_states: Float[Array, "C q S"]
+    attacker_states: Float[Array, "C q S"] | None = None
 
 
 class RunGroupLaneState(eqx.Module):
@@ -310,8 +310,7 @@ def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = N
         leader_model_estimate=_lanes(states.leader_model_estimate[first]),
         regulator_solution_estimate=tuple(_lanes(g.regulator_solution_estimate[first])
                                           for g in states.groups),
-        attacker_states=(jnp.zeros((0, states.state_estimate.shape[-1], S))
-                         if attacker_states is None
+        attacker_states=(None if attacker_states is None or np.shape(attacker_states)[1] == 0
                          else _lanes(jnp.asarray(attacker_states)[first])),
     )
     runs = RunLaneState(
@@ -422,10 +421,9 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
         lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
     cpl = params.cpl_attacks
     x_c = shared.attacker_states
-    d_attackers = jnp.zeros_like(x_c)
-    if cpl is not None and x_c.shape[0]:
-        # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i). (With no
-        # attacker the term is skipped: zero-sized arrays would cost XLA its fusions.)
+    d_attackers = None if x_c is None else jnp.zeros_like(x_c)
+    if cpl is not None and x_c is not None:
+        # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i).
         W = cpl.camouflage_weights  # (N, C, S)
         upsilon_c = jnp.concatenate(
             [cpl.camouflage_S, jnp.broadcast_to(params.R, (x_c.shape[0],) + params.R.shape)],
@@ -463,7 +461,7 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
     coupling = _coupling(params, link, zeta, lambda P: read(
         jnp.einsum("ik,kaL->iaL", P, shared.leader_states)))
     cpl = params.cpl_attacks
-    if cpl is not None and shared.attacker_states.shape[0]:
+    if cpl is not None and shared.attacker_states is not None:
         # The single layer's estimators: camouflage's Σ_l c_il(x_l − ζ_i).
         W = cpl.camouflage_weights
         coupling = (coupling + read(jnp.einsum("icL,caL->iaL", W, shared.attacker_states))
