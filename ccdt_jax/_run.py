@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,7 +112,10 @@ def _status(sol: diffrax.Solution, observation: Observation) -> str:
     return Status.OK.value if finite else Status.DIVERGED.value
 
 
-_COMPILED: dict = {}
+#: The compiled single-run solves, most recently used last. Bounded: each compiled program
+#: holds memory mappings, of which a process may have only vm.max_map_count.
+_COMPILED: OrderedDict = OrderedDict()
+_COMPILED_KEEP = 16
 
 
 def _tolerances(sim):
@@ -129,12 +133,15 @@ def _compiled_solve(params, y0, ts, sim, field=vector_field):
     key = (treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves), ts.shape,
            sim.max_steps, field)
     if key in _COMPILED:
+        _COMPILED.move_to_end(key)
         return _COMPILED[key], 0.0
     start = time.perf_counter()
     lowered = solve.lower(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps,
                           field=field)
     compiled = lowered.compile()
     _COMPILED[key] = compiled
+    while len(_COMPILED) > _COMPILED_KEEP:
+        _COMPILED.popitem(last=False)
     return compiled, time.perf_counter() - start
 
 

@@ -159,3 +159,14 @@ def test_divergence_is_reported_not_hidden():
     with pytest.raises(cj.SolveError) as info:
         cj.run(scenario)
     assert info.value.result.status != "ok"
+
+
+def test_a_horizon_with_too_many_dos_attacks_is_refused_before_expanding_them():
+    # Found by the fuzzer: t_final = 1e7 with a saved grid of 1e5 points is accepted, but
+    # Example 1's periodic DoS (period 2) would expand to 5 million attacks.
+    with pytest.raises(cj.ScenarioError, match=r"dos.periodic \(period 2, 5,000,000 attacks\)"
+                                               r" puts more than 100,000 DoS attacks"):
+        cj.load_scenario("example1", ["t_final=1e7", "dt_output=100.0"])
+    with pytest.raises(cj.ScenarioError, match=r"dos.random \(rate 5\) puts more than"):
+        cj.load_scenario("example1", ["t_final=1e6", "dt_output=10.0", "dos.periodic=default",
+                                      "dos.random.rate=5.0", "dos.random.mean_duration=0.01"])

@@ -141,6 +141,18 @@ def test_repeated_runs_of_one_shape_reuse_the_compiled_solve():
     assert again.solver_stats["num_steps"] != first.solver_stats["num_steps"]
 
 
+def test_the_cache_of_compiled_solves_is_bounded(monkeypatch):
+    # Each compiled program holds memory mappings (a process has vm.max_map_count).
+    from ccdt_jax import _run
+
+    monkeypatch.setattr(_run, "_COMPILED_KEEP", 1)
+    scenario = cj.load_scenario("example1", ["t_final=0.5"])
+    cj.run(scenario, layer="twin")
+    cj.run(scenario, layer="single")  # another field: another program
+    assert len(_run._COMPILED) == 1
+    assert cj.run(scenario, layer="single").solver_stats["compile_s"] == 0.0
+
+
 def test_the_public_map_names_every_user_facing_entry_point():
     import ccdt_jax as cj
 

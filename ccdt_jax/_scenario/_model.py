@@ -251,9 +251,22 @@ class RandomDoS:
             t += gap
             if t >= t_final:
                 break
+            if len(out) == MAX_DOS_ATTACKS:
+                raise ScenarioError(_too_many_attacks(f"dos.random (rate {self.rate:g})",
+                                                      t_final))
             out.append((t, t + duration))
             t += duration
         return np.array(out, dtype=np.float64).reshape(-1, 2)
+
+
+#: At most this many DoS attacks before t_final: each is two switch times the solver must
+#: step to, and expanding more would be an allocation, not a simulation.
+MAX_DOS_ATTACKS = 100_000
+
+
+def _too_many_attacks(what: str, t_final: float) -> str:
+    return (f"{what} puts more than {MAX_DOS_ATTACKS:,} DoS attacks before t_final = "
+            f"{t_final:g}; shorten t_final or lengthen the period")
 
 
 @dataclass(frozen=True)
@@ -321,18 +334,22 @@ class DoSSchedule:
         if self.periodic is not None and self.periodic.duration > 0:
             p = self.periodic
             count = max(0, math.ceil((t_final - p.start) / p.period))
+            if count > MAX_DOS_ATTACKS:
+                raise ScenarioError(_too_many_attacks(
+                    f"dos.periodic (period {p.period:g}, {count:,} attacks)", t_final))
             starts = p.start + p.period * np.arange(count)
             pieces.append(np.stack([starts, starts + p.duration], axis=1))
         merged = np.concatenate(pieces, axis=0)
         merged = merged[merged[:, 0] < t_final]
         merged = merged[np.argsort(merged[:, 0], kind="stable")]
-        for k in range(1, merged.shape[0]):
-            if merged[k, 0] < merged[k - 1, 1]:
-                raise ScenarioError(
-                    f"dos: the interval [{merged[k, 0]}, {merged[k, 1]}) overlaps "
-                    f"[{merged[k - 1, 0]}, {merged[k - 1, 1]}); explicit intervals must not "
-                    "overlap the periodic pattern"
-                )
+        overlapping = np.flatnonzero(merged[1:, 0] < merged[:-1, 1]) + 1
+        if overlapping.size:
+            k = int(overlapping[0])
+            raise ScenarioError(
+                f"dos: the interval [{merged[k, 0]}, {merged[k, 1]}) overlaps "
+                f"[{merged[k - 1, 0]}, {merged[k - 1, 1]}); explicit intervals must not "
+                "overlap the periodic pattern"
+            )
         return merged
 
     def switch_times(self, t_final: float) -> np.ndarray:
