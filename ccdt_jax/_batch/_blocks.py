@@ -137,8 +137,8 @@ def _block_cpl_attacks(ctx: SweepContext, rows) -> tuple[CPLAttackParams | None,
     if ctx.cpl_attacks is None:
         return None, None
     per_run = [run_cpl_attacks(ctx, r) for r in rows]
-    stacked = {name: jnp.asarray(np.stack([getattr(p, name) for p, _ in per_run]))
-               for name in ("fdi_bias", "fdi_slope", "fdi_bias_uncut", "fdi_slope_uncut",
-                            "camouflage_weights")}
-    cpl = CPLAttackParams(**stacked, camouflage_S=jnp.asarray(per_run[0][0].camouflage_S))
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack(a)),
+                                     *(p for p, _ in per_run))
+    cpl = eqx.tree_at(lambda p: p.camouflage_S, stacked,
+                      jnp.asarray(per_run[0][0].camouflage_S))  # shared by the block
     return cpl, np.stack([x0 for _, x0 in per_run])

@@ -10,20 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import equinox as eqx
+import jax
 import numpy as np
 
 from .._design import Design, synthesize, theorem_G
 from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, build_params
 from .._errors import ScenarioError
-from .._scenario import (
-    DoSSchedule,
-    PeriodicDoS,
-    Scenario,
-    apply_overrides,
-    scenario_from_dict,
-    scenario_to_dict,
-    with_attack,
-)
+from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
 from ._spec import DOS_AXES, LAYERS, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
 
 #: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
@@ -193,36 +187,31 @@ def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | Non
     single = np.asarray(table["layer"]) == LAYERS.index("single")
     keys = [k for k in table if is_cpl_axis(k)]
     combos = {tuple(float(table[k][r]) for k in keys) for r in np.flatnonzero(single)}
-    base = scenario_to_dict(scenario) if keys else None
     out = {}
     for combo in sorted(combos):
         values = dict(zip(keys, combo))
-        attacked = scenario
-        if keys:
-            try:
-                attacked = scenario_from_dict(apply_overrides(base, cpl_overrides(values)))
-            except ScenarioError as exc:
-                raise ScenarioError(f"sweep axes {values}: {exc}") from None
+        try:
+            attacked = override_scenario(scenario, cpl_overrides(values)) if keys else scenario
+        except ScenarioError as exc:
+            raise ScenarioError(f"sweep axes {values}: {exc}") from None
         params, x0 = build_cpl_attacks(attacked)
-        out[cpl_key(values)] = (CPLAttackParams(**{
-            f: np.asarray(getattr(params, f)) for f in _CPL_FIELDS}), x0)
+        out[cpl_key(values)] = (jax.tree_util.tree_map(np.asarray, params), x0)
+    # A twin-layer run: no attack reaches it (the attackers' dynamics kept for the block).
+    params, x0 = next(iter(out.values()))
+    out[_TWIN] = (eqx.tree_at(lambda p: p.camouflage_S,
+                              jax.tree_util.tree_map(np.zeros_like, params),
+                              params.camouflage_S), x0)
     return out
+
+
+#: The key of the twin-layer runs' (zero) CPL attacks in `SweepContext.cpl_attacks`.
+_TWIN = ("layer", "twin")
 
 
 def run_cpl_attacks(ctx: SweepContext, run: RunValues) -> tuple[CPLAttackParams, np.ndarray]:
     """A run's CPL attacks and its attackers' initial states (zero attacks for a
     twin-layer run, which they cannot reach)."""
-    params, x0 = ctx.cpl_attacks[cpl_key(run.swept)] if run.layer == "single" else (
-        next(iter(ctx.cpl_attacks.values())))
-    if run.layer == "twin":
-        params = CPLAttackParams(**{
-            f: getattr(params, f) if f == "camouflage_S" else np.zeros_like(getattr(params, f))
-            for f in _CPL_FIELDS})
-    return params, x0
-
-
-_CPL_FIELDS = ("fdi_bias", "fdi_slope", "fdi_bias_uncut", "fdi_slope_uncut", "camouflage_S",
-               "camouflage_weights")
+    return ctx.cpl_attacks[cpl_key(run.swept) if run.layer == "single" else _TWIN]
 
 
 def gain_G(ctx: SweepContext, mu2: float) -> np.ndarray:

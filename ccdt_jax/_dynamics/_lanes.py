@@ -84,8 +84,10 @@ class LaneCPLAttacks(eqx.Module):
       the links DoS cuts (multiplied by the link state), `fdi_bias_uncut`,
       `fdi_slope_uncut` the same over the others (None when DoS cuts every link); each
       (N, q, B), zero for twin-layer runs.
-    - Per shared lane (S): `camouflage_weights` c_il (N, C, S); zero for twin-layer
-      configurations.
+    - Per shared lane (S): `camouflage_weights` c_il (N, C, S), zero for twin-layer
+      configurations, and what of camouflage does not change in time, computed once:
+      `camouflage_total` Σ_l c_il (N, S) and `camouflage_model` Σ_l c_il [S_l; R]
+      (N, p+q, q, S).
     - Shared by the block: `camouflage_S`, each attacker's dynamics (C, q, q).
     """
 
@@ -95,6 +97,8 @@ class LaneCPLAttacks(eqx.Module):
     fdi_slope_uncut: Float[Array, "N q B"] | None
     camouflage_S: Float[Array, "C q q"]
     camouflage_weights: Float[Array, "N C S"]
+    camouflage_total: Float[Array, "N S"]
+    camouflage_model: Float[Array, "N p+q q S"]
 
 
 class LaneParams(eqx.Module):
@@ -285,12 +289,16 @@ def _lane_cpl_attacks(cpl: CPLAttackParams, batch: ClosedLoopParams,
         return _lanes(jnp.einsum("r,rab,rib->ria", mu2, G, jnp.asarray(v)))
 
     uncut = not batch.dos_cuts_every_link
+    S_c = jnp.asarray(cpl.camouflage_S)
+    W = _lanes(jnp.asarray(cpl.camouflage_weights)[first])  # (N, C, S)
+    upsilon_c = jnp.concatenate(
+        [S_c, jnp.broadcast_to(batch.R, (S_c.shape[0],) + batch.R.shape)], axis=1)
     return LaneCPLAttacks(
         fdi_bias=through_G(cpl.fdi_bias), fdi_slope=through_G(cpl.fdi_slope),
         fdi_bias_uncut=through_G(cpl.fdi_bias_uncut) if uncut else None,
         fdi_slope_uncut=through_G(cpl.fdi_slope_uncut) if uncut else None,
-        camouflage_S=jnp.asarray(cpl.camouflage_S),
-        camouflage_weights=_lanes(jnp.asarray(cpl.camouflage_weights)[first]))
+        camouflage_S=S_c, camouflage_weights=W, camouflage_total=W.sum(axis=1),
+        camouflage_model=jnp.einsum("icL,cab->iabL", W, upsilon_c))
 
 
 def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = None,
@@ -424,12 +432,8 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
     d_attackers = None if x_c is None else jnp.zeros_like(x_c)
     if cpl is not None and x_c is not None:
         # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i).
-        W = cpl.camouflage_weights  # (N, C, S)
-        upsilon_c = jnp.concatenate(
-            [cpl.camouflage_S, jnp.broadcast_to(params.R, (x_c.shape[0],) + params.R.shape)],
-            axis=1)
-        coupling = coupling + (jnp.einsum("icL,cab->iabL", W, upsilon_c)
-                               - W.sum(axis=1)[:, None, None, :] * U)
+        coupling = coupling + (cpl.camouflage_model
+                               - cpl.camouflage_total[:, None, None, :] * U)
         d_attackers = jnp.einsum("cab,cbL->caL", cpl.camouflage_S, x_c)
     dU = params.mu1[None, None, None, :] * coupling
     S_hat, R_hat = U[:, :q], U[:, q:]
@@ -463,9 +467,9 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
     cpl = params.cpl_attacks
     if cpl is not None and shared.attacker_states is not None:
         # The single layer's estimators: camouflage's Σ_l c_il(x_l − ζ_i).
-        W = cpl.camouflage_weights
-        coupling = (coupling + read(jnp.einsum("icL,caL->iaL", W, shared.attacker_states))
-                    - read(W.sum(axis=1))[:, None, :] * zeta)
+        attackers = jnp.einsum("icL,caL->iaL", cpl.camouflage_weights, shared.attacker_states)
+        coupling = (coupling + read(attackers)
+                    - read(cpl.camouflage_total)[:, None, :] * zeta)
     G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
     d_zeta = per_lane_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
     if cpl is not None:

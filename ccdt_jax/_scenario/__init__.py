@@ -30,6 +30,7 @@ from ._toml import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
     apply_overrides as apply_overrides,
     load_scenario as load_scenario,
+    override_scenario as override_scenario,
     read_toml_file as read_toml_file,
     scenario_from_dict as scenario_from_dict,
     scenario_to_dict as scenario_to_dict,

@@ -23,7 +23,7 @@ import numpy as np
 from .._errors import ScenarioError
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import Scenario
-from ._toml import apply_overrides, load_scenario, scenario_from_dict, scenario_to_dict
+from ._toml import load_scenario, override_scenario
 
 FDI_BIAS = 1.0
 FDI_SLOPE = 0.05
@@ -109,6 +109,4 @@ def load_attacked_scenario(source, overrides=(), *, attack: str | None = None,
     if attack in (None, "scenario"):
         return load_scenario(source, plain + cpl, seed=seed)
     scenario, _ = with_attack(load_scenario(source, plain, seed=seed), attack)
-    if not cpl:
-        return scenario
-    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), cpl))
+    return override_scenario(scenario, cpl) if cpl else scenario

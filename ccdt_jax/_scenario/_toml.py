@@ -393,6 +393,12 @@ def _set_path(node: Any, path: tuple[str, ...], value: Any, key: str, depth: int
         _set_path(child, path, value, key, depth + 1)
 
 
+def override_scenario(scenario: Scenario, overrides) -> Scenario:
+    """`scenario` with ``key=value`` overrides applied (through its TOML tables, so they
+    are validated as a loaded scenario's are)."""
+    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), list(overrides)))
+
+
 def spec_header(data: dict, known_keys: set[str], kind: str,
                 base_dir: Path | None) -> tuple[str, tuple[str, ...]]:
     """The scenario and the ``--set`` overrides of a sweep or tuning spec (`kind`).
