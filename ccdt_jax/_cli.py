@@ -88,12 +88,12 @@ def _print_table(summary: dict) -> None:
     print(f"scenario {summary['scenario']}  seed {summary['seed']}  status {summary['status']}")
     print(f"tail window [{lo:.4g}, {hi:.4g}] s")
     print(f"{'follower':>9} {'max|e_i| tail':>14} {'bound e_i':>11} {'max|eps_i| tail':>16} "
-          f"{'bound eps_i':>12}  within")
-    for name, e, eb, eps, epsb in rows:
+          f"{'bound eps_i':>12}  within  against the window before")
+    for (name, e, eb, eps, epsb), trend in zip(rows, summary["bound_trend"]):
         inside = ("—" if e is None else
                   "yes" if (eb is not None and e <= eb) else "no")
         print(f"{name:>9} {_num(e, 14)} {_num(eb, 11)} {_num(eps, 16)} {_num(epsb, 12)}  "
-              f"{inside}")
+              f"{inside:>6}  {trend}")
     if summary["status"] != Status.OK:
         print(f"no measured bounds: the run ended with status {summary['status']}")
     mu = summary["mu_bounds"]
@@ -113,6 +113,19 @@ def _print_table(summary: dict) -> None:
     stats = summary["solver_stats"]
     print(f"{stats['num_steps']} steps ({stats['num_rejected_steps']} rejected); compile "
           f"{stats['compile_s']:.2f} s, solve {stats['solve_s']:.2f} s")
+    check = stats.get("verification")
+    if check:
+        if check.get("worst_gap") is None:
+            verdict = f"the second solve ended {check['second_solve']}"
+        else:
+            verdict = (f"largest change {check['worst_gap']:.3g} x verify_tolerance "
+                       f"({check['worst_metric']})")
+        print(f"convergence: {'converged' if check['converged'] else 'NOT converged'}; "
+              f"a solve at rtol {check['rtol']:.3g} ({check['num_steps']} steps, "
+              f"{check['solve_s']:.2f} s): {verdict}")
+    if summary["status"] == Status.OK and "growing" in summary["bound_trend"]:
+        print("the bound is still growing from the window before the tail: the tail "
+              "measures no ultimate bound yet; lengthen t_final")
 
 
 def _cmd_run(args) -> int:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from ._custom_types import Array, Float, Scalar
 from ._outputs import Observation
@@ -21,6 +22,13 @@ def tail_max(values: Float[Array, "T ..."], ts: Float[Array, " T"], tail_start: 
     """max over the saved times t ≥ tail_start of `values`, per trailing entry."""
     in_tail = (ts >= tail_start).reshape((-1,) + (1,) * (values.ndim - 1))
     return jnp.max(jnp.where(in_tail, values, -jnp.inf), axis=0)
+
+
+def window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"], start: Scalar,
+               stop: Scalar):
+    """max over the saved times start ≤ t < stop of `values`, per trailing entry."""
+    inside = ((ts >= start) & (ts < stop)).reshape((-1,) + (1,) * (values.ndim - 1))
+    return jnp.max(jnp.where(inside, values, -jnp.inf), axis=0)
 
 
 def settling_time(norms: Float[Array, " T"], ts: Float[Array, " T"], tolerance: Scalar):
@@ -43,6 +51,8 @@ class RunMetrics(eqx.Module):
 
     - `measured_ultimate_bound`: max_{t in tail} ‖e_i(t)‖, per follower.
     - `epsilon_measured_bound`: max_{t in tail} ‖ε_i(t)‖, per follower.
+    - `previous_window_bound`: the same maximum over the window of the same length just
+      before the tail (−inf where there is none): whether the bound is still changing.
     - `max_containment_error`: max over the whole horizon of ‖e_i(t)‖, per follower.
     - `leader_model_settling_time`: when ‖Υ̃‖ (all followers) stays below the tolerance.
     - `control_effort`: ∫‖u_i‖² dt over the horizon, per follower.
@@ -50,6 +60,7 @@ class RunMetrics(eqx.Module):
 
     measured_ultimate_bound: Float[Array, " N"]
     epsilon_measured_bound: Float[Array, " N"]
+    previous_window_bound: Float[Array, " N"]
     max_containment_error: Float[Array, " N"]
     leader_model_settling_time: Scalar
     control_effort: Float[Array, " N"]
@@ -63,7 +74,27 @@ def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetr
     return RunMetrics(
         measured_ultimate_bound=tail_max(e_norm, ts, tail_start),
         epsilon_measured_bound=tail_max(eps_norm, ts, tail_start),
+        previous_window_bound=window_max(e_norm, ts, 2 * tail_start - ts[-1], tail_start),
         max_containment_error=jnp.max(e_norm, axis=0),
         leader_model_settling_time=settling_time(upsilon_norm, ts, settling_tolerance),
         control_effort=obs.control_energy[-1],
     )
+
+
+#: How much the bound may change from the window before the tail to the tail itself and
+#: still be called steady (relative).
+STEADY_WITHIN = 0.01
+
+
+def bound_trend(tail_bound, previous_bound) -> list[str]:
+    """Per follower: "steady", "decaying" or "growing", from the tail window's bound
+    against the window of the same length before it (STEADY_WITHIN apart at most)."""
+    words = []
+    for now, before in zip(np.asarray(tail_bound, float), np.asarray(previous_bound, float)):
+        if not (np.isfinite(now) and np.isfinite(before)):
+            words.append("unknown")
+        elif abs(now - before) <= STEADY_WITHIN * max(abs(now), abs(before)):
+            words.append("steady")
+        else:
+            words.append("growing" if now > before else "decaying")
+    return words

@@ -16,8 +16,11 @@ from ._dynamics import (
     BlockState,
     ClosedLoopParams,
     ClosedLoopState,
+    ErrorCoordinatesParams,
+    ErrorCoordinatesState,
     LaneParams,
     control_signals,
+    error_signals,
     per_lane_matvec,
     under_attack,
 )
@@ -148,3 +151,69 @@ def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
         leader_model_error_norm=jnp.sqrt(jnp.sum(upsilon_error**2, axis=(0, 1, 2))),
         control_energy=energy,
     )
+
+
+def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
+                              params: ErrorCoordinatesParams) -> Observation:
+    """The :class:`Observation` at time t of a state in error coordinates.
+
+    The errors are read off the state, never formed as differences of large numbers:
+    e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with C_iΠ_i = R), ε_i, Υ̃_i, ζ̃_i and Ỹ_i.
+    """
+    loop = params.loop
+    N = loop.n_followers
+    p, q = loop.R.shape
+    n_max = max(g.state_size for g in loop.groups)
+    m_max = max(g.input_size for g in loop.groups)
+    leader_output = state.leader_states @ loop.R.T
+    target = loop.containment_weights @ state.leader_states
+    z_err = state.state_estimation_error
+    zeta = target + z_err
+    error = jnp.zeros((N, p))
+    output = jnp.zeros((N, p))
+    tracking, plant = _padded(N, n_max), _padded(N, n_max)
+    compensation, control, attack = _padded(N, m_max), _padded(N, m_max), _padded(N, m_max)
+    regulator = jnp.full((N, n_max + m_max, q), jnp.nan)
+    rho, energy = jnp.zeros(N), jnp.zeros(N)
+    for group, gs in zip(loop.groups, state.groups):
+        idx, n, m = np.asarray(group.index), group.state_size, group.input_size
+        sig = error_signals(t, group, gs, zeta[idx], loop.omega)
+        Pi_err = gs.regulator_error[:, :n, :]
+        Pi_hat = group.regulator_solution[:, :n, :] + Pi_err
+        x = gs.tracking_error + jnp.einsum("gnq,gq->gn", Pi_hat, zeta[idx])
+        e = (jnp.einsum("gpn,gn->gp", group.C, gs.tracking_error)
+             + jnp.einsum("gpn,gnq,gq->gp", group.C, Pi_err, zeta[idx])
+             + z_err[idx] @ loop.R.T)
+        error = error.at[idx].set(e)
+        output = output.at[idx].set(jnp.einsum("gpn,gn->gp", group.C, x))
+        tracking = tracking.at[idx, :n].set(gs.tracking_error)
+        plant = plant.at[idx, :n].set(x)
+        compensation = compensation.at[idx, :m].set(sig.compensation)
+        control = control.at[idx, :m].set(sig.control_input)
+        attack = attack.at[idx, :m].set(sig.attack)
+        regulator = regulator.at[idx, : n + m].set(gs.regulator_error)
+        rho = rho.at[idx].set(gs.adaptive_gain)
+        energy = energy.at[idx].set(gs.control_energy)
+    return Observation(
+        output=output,
+        leader_output=leader_output,
+        containment_error=error,
+        tracking_error=tracking,
+        leader_model_error=state.leader_model_error,
+        state_estimation_error=z_err,
+        regulator_error=regulator,
+        adaptive_gain=rho,
+        compensation=compensation,
+        control_input=control,
+        attack=attack,
+        plant_state=plant,
+        control_energy=energy,
+        under_attack=under_attack(t, loop.dos_switch_times),
+    )
+
+
+@eqx.filter_jit
+def observe_error_trajectory(ts, states: ErrorCoordinatesState,
+                             params: ErrorCoordinatesParams) -> Observation:
+    """:func:`observe_error_coordinates` at every saved time."""
+    return jax.vmap(observe_error_coordinates, in_axes=(0, 0, None))(ts, states, params)

@@ -23,17 +23,21 @@ from ._dynamics import (
     SingleLayerParams,
     SingleLayerState,
     build_cpl_attacks,
+    build_error_params,
     build_initial_state,
     build_params,
+    error_coordinates_vector_field,
     single_layer_vector_field,
+    to_error_coordinates,
     vector_field,
 )
-from ._errors import SolveError
-from ._metrics import RunMetrics, run_metrics
-from ._outputs import Observation, observe_trajectory
+from ._errors import ScenarioError, SolveError
+from ._metrics import RunMetrics, bound_trend, run_metrics
+from ._outputs import Observation, observe_error_trajectory, observe_trajectory
 from ._scenario import Scenario
 from ._simulate import solve
 from ._status import Status
+from ._verdict import converged, convergence_gaps, worst_gap
 
 
 @dataclass
@@ -176,24 +180,39 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
     field_, solve_params, solve_y0 = vector_field, params, y0
-    if layer == "single":
+    observe_fn = observe_trajectory
+    if sim.coordinates == "error":
+        if layer != "twin":
+            raise ScenarioError("simulation.coordinates = 'error' integrates the twin "
+                                "layer; the single layer runs in the original coordinates")
+        _check_regulator_solutions(scenario, design)
+        solve_params = build_error_params(scenario, params)
+        solve_y0 = to_error_coordinates(y0, solve_params)
+        field_, observe_fn = error_coordinates_vector_field, observe_error_trajectory
+    elif layer == "single":
         attacks, attacker_x0 = build_cpl_attacks(scenario)
         field_ = single_layer_vector_field
         solve_params = SingleLayerParams(params, attacks)
         solve_y0 = SingleLayerState(y0, jnp.asarray(attacker_x0))
 
     compiled, compile_s = _compiled_solve(solve_params, solve_y0, ts, sim, field_)
-    start = time.perf_counter()
-    sol = compiled(solve_params, solve_y0, ts, *_tolerances(sim), max_steps=sim.max_steps,
-                   field=field_)
-    jax.block_until_ready(sol.ys)
-    solve_s = time.perf_counter() - start
-    ys = sol.ys.loop if layer == "single" else sol.ys
 
-    observation = observe_trajectory(sol.ts, ys, params)
-    metrics = run_metrics(sol.ts, observation, sim.tail_start, sim.settling_tolerance)
-    observation, metrics = jax.tree_util.tree_map(np.asarray, (observation, metrics))
-    status = _status(sol, observation)
+    def measured(rtol, atol):
+        start = time.perf_counter()
+        sol = compiled(solve_params, solve_y0, ts, jnp.asarray(rtol), jnp.asarray(atol),
+                       max_steps=sim.max_steps, field=field_)
+        jax.block_until_ready(sol.ys)
+        seconds = time.perf_counter() - start
+        ys = sol.ys.loop if layer == "single" else sol.ys
+        obs = observe_fn(sol.ts, ys, solve_params if sim.coordinates == "error" else params)
+        mets = run_metrics(sol.ts, obs, sim.tail_start, sim.settling_tolerance)
+        obs, mets = jax.tree_util.tree_map(np.asarray, (obs, mets))
+        return sol, ys, obs, mets, _status(sol, obs), seconds
+
+    sol, ys, observation, metrics, status, solve_s = measured(sim.rtol, sim.atol)
+    verification = None
+    if status == Status.OK:
+        status, verification = _verify(metrics, measured, design, sim)
     if status != Status.OK:
         # A run that did not finish never shows a number that looks like a result: its
         # metrics are NaN (null in JSON); its partial trajectories are kept.
@@ -206,17 +225,21 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "rtol": sim.rtol,
         "atol": sim.atol,
         "solver": "Tsit5 + PIDController, DoS switches as jump_ts",
+        "coordinates": sim.coordinates,
         "layer": layer,
         "result": status,
         "compile_s": compile_s,
         "solve_s": solve_s,
+        "verification": verification,
         "wall_s": time.perf_counter() - started,
     }
     error = None
     if status != Status.OK:
         reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
         last = float(reached[-1]) if reached.size else float(ts[0])
-        hint = (f"raise simulation.max_steps (now {sim.max_steps})"
+        hint = (_unconverged_hint(scenario, verification)
+                if status == Status.UNCONVERGED
+                else f"raise simulation.max_steps (now {sim.max_steps})"
                 if status == Status.MAX_STEPS_REACHED
                 else f"the solver said: {diffrax.RESULTS[sol.result]}"
                 if status == Status.SOLVER_FAILED else "check the gains and the attack slopes")
@@ -236,6 +259,61 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     return result
 
 
+def _verify(metrics: RunMetrics, measured, design: Design, sim) -> tuple[str, dict]:
+    """The convergence verdict of an "ok" solve: a second solve at tolerances times
+    `sim.verify_rtol_factor`, its metrics against the first's (see ``_verdict``)."""
+    factor = sim.verify_rtol_factor
+    sol, _, _, check, check_status, seconds = measured(sim.rtol * factor, sim.atol * factor)
+    record = {"rtol": sim.rtol * factor, "atol": sim.atol * factor,
+              "num_steps": int(sol.stats["num_steps"]), "solve_s": seconds,
+              "tolerance": sim.verify_tolerance, "second_solve": check_status}
+    if check_status != Status.OK:
+        record.update(converged=False, worst_metric=None, worst_gap=None)
+        return Status.UNCONVERGED.value, record
+    as_dict = {k: getattr(m, k) for m in (metrics,) for k in _VERIFIED}
+    gaps = convergence_gaps(as_dict, {k: getattr(check, k) for k in _VERIFIED},
+                            error_bounds=design.error_bounds,
+                            epsilon_bounds=design.epsilon_bounds,
+                            tolerance=sim.verify_tolerance, dt_output=sim.dt_output)
+    name, gap = worst_gap(gaps)
+    ok = bool(converged(gaps))
+    record.update(converged=ok, worst_metric=name, worst_gap=gap)
+    return (Status.OK.value if ok else Status.UNCONVERGED.value), record
+
+
+_VERIFIED = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
+             "control_effort", "leader_model_settling_time")
+
+
+def _unconverged_hint(scenario: Scenario, verification: dict | None) -> str:
+    if verification and verification.get("worst_metric"):
+        what = (f"a solve at rtol {verification['rtol']:.3g} moved "
+                f"{verification['worst_metric']} by {verification['worst_gap']:.3g} times "
+                f"simulation.verify_tolerance")
+    else:
+        what = (f"the second solve at rtol {verification['rtol']:.3g} ended "
+                f"{verification['second_solve']!r}" if verification else "no second solve")
+    growth = float(np.max(np.linalg.eigvals(np.asarray(scenario.leaders.S)).real))
+    if growth > 0 and scenario.simulation.coordinates == "original":
+        return (f"{what}; the leaders grow like exp({growth:.3g} t), so in the original "
+                "coordinates the errors are differences of large numbers: set "
+                "simulation.coordinates = 'error'")
+    return f"{what}; tighten simulation.rtol and atol, or shorten t_final"
+
+
+def _check_regulator_solutions(scenario: Scenario, design: Design) -> None:
+    """The error coordinates need the exact solution Y_i of EQ10 (it need not be unique)."""
+    S, R = np.asarray(scenario.leaders.S), np.asarray(scenario.leaders.R)
+    for f, d in zip(scenario.followers, design.followers):
+        residual = max(np.max(np.abs(f.A @ d.Pi + f.B @ d.Gamma - d.Pi @ S)),
+                       np.max(np.abs(f.C @ d.Pi - R)))
+        if residual > 1e-9 * max(1.0, np.max(np.abs(d.Pi))):
+            raise ScenarioError(
+                f"simulation.coordinates = 'error': the regulator equations of follower "
+                f"{f.name} have no exact solution (residual {residual:.3g}), which the error "
+                "coordinates are taken against; use coordinates = 'original'")
+
+
 def _floats(values) -> list:
     return [float(v) for v in np.asarray(values).reshape(-1)]
 
@@ -251,6 +329,8 @@ def run_summary(result: RunResult) -> dict:
         "t_final": sim.t_final,
         "tail_window": [sim.tail_start, sim.t_final],
         "measured_ultimate_bound": _floats(m.measured_ultimate_bound),
+        "previous_window_bound": _floats(m.previous_window_bound),
+        "bound_trend": bound_trend(m.measured_ultimate_bound, m.previous_window_bound),
         "theoretical_bound": _floats(d.error_bounds),
         "epsilon_measured_bound": _floats(m.epsilon_measured_bound),
         "epsilon_theoretical_bound": _floats(d.epsilon_bounds),

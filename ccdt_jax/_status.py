@@ -20,6 +20,8 @@ class Status(enum.StrEnum):
     TOO_STIFF = "too_stiff"
     PENDING = "pending"
     CHUNK_FAILED = "chunk_failed"
+    # Last, so the codes of the statuses above stay what older stores hold.
+    UNCONVERGED = "unconverged"
 
     @property
     def description(self) -> str:
@@ -46,10 +48,13 @@ _DESCRIPTIONS = {
                       "by a factor of ten; the run was not integrated",
     Status.PENDING: "not computed yet (a Dask store's template)",
     Status.CHUNK_FAILED: "the run's chunk failed on every try; --resume recomputes it",
+    Status.UNCONVERGED: "the solve finished, but a second solve at a tighter tolerance "
+                        "(simulation.verify_rtol_factor) gave metrics that differ by more "
+                        "than simulation.verify_tolerance: the numbers are not converged",
 }
 
 #: The statuses a run can end with (those a metric can be reported for, or not).
 RUN_STATUSES = (Status.OK, Status.MAX_STEPS_REACHED, Status.DIVERGED, Status.SOLVER_FAILED,
-                Status.TOO_STIFF)
+                Status.TOO_STIFF, Status.UNCONVERGED)
 #: Every status a sweep's finished store may hold.
 STORED_STATUSES = RUN_STATUSES + (Status.CHUNK_FAILED,)

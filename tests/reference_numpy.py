@@ -226,3 +226,171 @@ def reference_state_from_jax(loop: ReferenceLoop, state, params) -> dict:
             st["rho"][i] = float(group_state.adaptive_gain[row])
             st["E"][i] = float(group_state.control_energy[row])
     return st
+
+
+class ErrorCoordinatesReference:
+    """The closed loop in error coordinates, transcribed agent by agent from the paper's
+    Kronecker forms, for scipy's implicit Radau.
+
+    Written apart from ``ccdt_jax/_dynamics/_error_coordinates.py``: the regulator
+    residual is Φ̂_iΔ̂_i − vec([0; R̂_i]) in Kronecker form, rewritten as
+    Φ̂_iΔ̃_i − (S̃_iᵀ ⊗ N_i)Δ_i − vec([0; R̃_i]) with the exact Δ_i from a least-squares
+    solve of Φ_iΔ_i = vec([0; R]); the containment weights come from EQ13's Kronecker
+    system. The state per follower is Υ̃_i, ζ̃_i, ε_i, Δ̃_i, ρ̂_i and the energy.
+    """
+
+    def __init__(self, scenario, design):
+        self.loop = ReferenceLoop(scenario, design)
+        lp = self.loop
+        L = np.diag(lp.a.sum(axis=1)) - lp.a
+        # ζ*_i = Σ_k W_ik x_k solves Σ_k (L/M + diag g_k) ζ* = Σ_k (L/M + diag g_k) 1 x_k.
+        psis = [L / lp.M + np.diag(lp.g[:, k]) for k in range(lp.M)]
+        total = sum(psis)
+        self.W = np.linalg.solve(total, np.stack([P @ np.ones(lp.N) for P in psis], axis=1))
+        self.Delta, self.Mi, self.Ni = [], [], []
+        for f in lp.fol:
+            n, m = f.state_size, f.input_size
+            Mi = np.block([[f.A, f.B], [f.C, np.zeros((lp.p, m))]])
+            Ni = np.zeros((n + lp.p, n + m))
+            Ni[:n, :n] = np.eye(n)
+            Phi = np.kron(np.eye(lp.q), Mi) - np.kron(lp.S.T, Ni)
+            R_star = vec(np.vstack([np.zeros((n, lp.q)), lp.R]))
+            delta, *_ = np.linalg.lstsq(Phi, R_star, rcond=None)
+            assert np.allclose(Phi @ delta, R_star, atol=1e-10)
+            self.Delta.append(delta)
+            self.Mi.append(Mi)
+            self.Ni.append(Ni)
+
+    def sizes(self):
+        lp = self.loop
+        out = [("xk", k, lp.q) for k in range(lp.M)]
+        for i, f in enumerate(lp.fol):
+            n, m = f.state_size, f.input_size
+            out += [("U", i, (lp.p + lp.q) * lp.q), ("z", i, lp.q), ("eps", i, n),
+                    ("D", i, (n + m) * lp.q), ("rho", i, 1), ("E", i, 1)]
+        return out
+
+    def unpack(self, y):
+        st = {key: [None] * self.loop.N for key in ("U", "z", "eps", "D", "rho", "E")}
+        st["xk"] = [None] * self.loop.M
+        pos = 0
+        for key, i, size in self.sizes():
+            chunk = y[pos:pos + size]
+            pos += size
+            if key == "U":
+                chunk = unvec(chunk, self.loop.p + self.loop.q)
+            elif key in ("rho", "E"):
+                chunk = float(chunk[0])
+            st[key][i] = chunk
+        return st
+
+    def pack(self, st):
+        parts = []
+        for key, i, _ in self.sizes():
+            value = vec(st[key][i]) if key == "U" else st[key][i]
+            parts.append(np.atleast_1d(np.asarray(value, dtype=float)))
+        return np.concatenate(parts)
+
+    def from_original(self, st):
+        """The error coordinates of a ReferenceLoop state dict."""
+        lp = self.loop
+        X = np.stack(st["xk"])
+        target = self.W @ X
+        out = {"xk": list(st["xk"]), "rho": list(st["rho"]), "E": list(st["E"])}
+        out["U"] = [U - lp.Upsilon for U in st["U"]]
+        out["z"] = [st["z"][i] - target[i] for i in range(lp.N)]
+        out["D"] = [st["D"][i] - self.Delta[i] for i in range(lp.N)]
+        out["eps"] = []
+        for i, f in enumerate(lp.fol):
+            Pi_hat = unvec(st["D"][i], f.state_size + f.input_size)[: f.state_size]
+            out["eps"].append(st["x"][i] - Pi_hat @ st["z"][i])
+        return out
+
+    def rhs_state(self, t, st):
+        lp = self.loop
+        attacked = 1.0 if lp.attacked(t) else 0.0
+        d = lp.a * (1.0 - attacked * lp.cut_a)
+        dk = lp.g * (1.0 - attacked * lp.cut_g)
+        X = np.stack(st["xk"])
+        target = self.W @ X
+        out = {key: [None] * len(val) for key, val in st.items()}
+        for k in range(lp.M):
+            out["xk"][k] = lp.S @ st["xk"][k]
+        for i, f in enumerate(lp.fol):
+            n, m = f.state_size, f.input_size
+            # Υ̃_i' (EQ15 minus Υ' = 0)
+            acc = sum(d[i, j] * (st["U"][j] - st["U"][i]) for j in range(lp.N))
+            acc = acc - dk[i].sum() * st["U"][i]
+            out["U"][i] = lp.mu1 * acc
+            S_tilde, R_tilde = st["U"][i][: lp.q], st["U"][i][lp.q:]
+            S_hat = lp.S + S_tilde
+            zeta = target[i] + st["z"][i]
+            # the coupling of ζ = ζ* + ζ̃; that of ζ* is written out from the leaders
+            c = np.zeros(lp.q)
+            for j in range(lp.N):
+                c += d[i, j] * (st["z"][j] - st["z"][i])
+            c -= dk[i].sum() * st["z"][i]
+            star = sum(d[i, j] * (self.W[j] - self.W[i]) for j in range(lp.N)) + dk[i] \
+                - dk[i].sum() * self.W[i]
+            if attacked and np.any(d != 0):  # a partial cut; zero on a whole network
+                c += star @ X
+            Gc = lp.mu2 * lp.G @ c
+            out["z"][i] = S_hat @ st["z"][i] + S_tilde @ target[i] + Gc
+            # EQ48, residual in Kronecker form
+            Mi, Ni = self.Mi[i], self.Ni[i]
+            Phi_hat = np.kron(np.eye(lp.q), Mi) - np.kron(S_hat.T, Ni)
+            residual = (Phi_hat @ st["D"][i] - np.kron(S_tilde.T, Ni) @ self.Delta[i]
+                        - vec(np.vstack([np.zeros((n, lp.q)), R_tilde])))
+            dD = -lp.mu3 * Phi_hat.T @ residual
+            out["D"][i] = dD
+            E1 = unvec(residual, n + lp.p)[:n]
+            Y_hat = unvec(self.Delta[i] + st["D"][i], n + m)
+            Pi_hat, Gamma_hat = Y_hat[:n], Y_hat[n:]
+            dPi = unvec(dD, n + m)[:n]
+            eps = st["eps"][i]
+            row = eps @ lp.P[i] @ f.B
+            s = np.linalg.norm(row)
+            chi_hat = f.B.T @ lp.P[i] @ eps / (s + lp.omega) * st["rho"][i]
+            u = Gamma_hat @ zeta + lp.K[i] @ eps - chi_hat
+            chi = f.attack(t)
+            out["eps"][i] = ((f.A + f.B @ lp.K[i]) @ eps + E1 @ zeta - Pi_hat @ Gc
+                             - dPi @ zeta + f.B @ (chi - chi_hat))
+            out["rho"][i] = s + 2 * lp.omega * min(1.0, s / lp.dbar)
+            out["E"][i] = float(u @ u)
+        return out
+
+    def rhs(self, t, y):
+        return self.pack(self.rhs_state(t, self.unpack(y)))
+
+    def containment_error(self, st):
+        """e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i."""
+        lp = self.loop
+        target = self.W @ np.stack(st["xk"])
+        rows = []
+        for i, f in enumerate(lp.fol):
+            n, m = f.state_size, f.input_size
+            Pi_tilde = unvec(st["D"][i], n + m)[:n]
+            rows.append(f.C @ st["eps"][i] + f.C @ Pi_tilde @ (target[i] + st["z"][i])
+                        + lp.R @ st["z"][i])
+        return np.stack(rows)
+
+    def solve(self, y0, ts, rtol=1e-10, atol=1e-12, method="Radau"):
+        """scipy's `method` restarted at every DoS switch, evaluated at `ts`."""
+        lp = self.loop
+        t_final = ts[-1]
+        switches = lp.attack_intervals.reshape(-1)
+        switches = switches[(switches > ts[0]) & (switches < t_final)]
+        edges = np.concatenate([[ts[0]], switches, [t_final]])
+        out = np.empty((ts.shape[0], y0.shape[0]))
+        y = y0
+        for a, b in zip(edges[:-1], edges[1:]):
+            mask = (ts >= a) & ((ts < b) if b < t_final else (ts <= b))
+            t_eval = np.union1d(ts[mask], [b])
+            sol = scipy.integrate.solve_ivp(self.rhs, (a, b), y, method=method, rtol=rtol,
+                                            atol=atol, t_eval=t_eval)
+            if not sol.success:
+                raise RuntimeError(sol.message)
+            keep = np.isin(t_eval, ts[mask])
+            out[mask] = sol.y.T[keep]
+            y = sol.y[:, -1]
+        return out

@@ -8,7 +8,7 @@ import numpy as np
 import xarray as xr
 
 from .._status import Status
-from ._context import SweepContext, run_values
+from ._context import SweepContext, run_values, theoretical_bounds
 from ._engine import BlockEngine
 
 
@@ -46,12 +46,9 @@ def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
 
 
 def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
-    d = ctx.design
     followers = [f.name for f in ctx.scenario.followers]
     values = [run_values(ctx, int(i)) for i in indices]
-    scale = np.array([v.dbar for v in values]) / d.dbar if d.dbar > 0 else np.ones(len(values))
-    theory = scale[:, None] * d.error_bounds[None, :]
-    eps_theory = scale[:, None] * d.epsilon_bounds[None, :]
+    theory, eps_theory = theoretical_bounds(ctx, values)
     mub = metrics["measured_ultimate_bound"]
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.max(mub / theory, axis=1)

@@ -130,6 +130,11 @@ def prepare(spec: SweepSpec, *, force: bool = False,
                             "spec's overrides to it first")
     elif spec.attack not in (None, "scenario"):
         scenario, _ = with_attack(scenario, spec.attack)
+    if scenario.simulation.coordinates != "original":
+        raise ScenarioError(
+            f"simulation.coordinates = {scenario.simulation.coordinates!r}: sweeps integrate "
+            "the original coordinates (the engine's lanes); run the error coordinates one "
+            "run at a time with ccdt run, or set coordinates = 'original'")
     design = synthesize(scenario)
     table = spec.run_table(default_seed=scenario.initial.seed)
     t_final = scenario.simulation.t_final
@@ -261,6 +266,15 @@ def run_values(ctx: SweepContext, index: int) -> RunValues:
         dbar=g.dbar if g.dbar is not None else ctx.design.dbar * scale,
         seed=int(ctx.table["seed"][index]), dos=schedule_of(ctx.scenario, swept),
         configuration=int(ctx.configuration[index]), swept=swept, layer=layer)
+
+
+def theoretical_bounds(ctx: SweepContext, values: list[RunValues]):
+    """ē_i and the ε bounds of each run (n, N): the design's, scaled by the run's d̄
+    (the bounds are linear in d̄, end of the Theorem 4 proof)."""
+    d = ctx.design
+    scale = (np.array([v.dbar for v in values]) / d.dbar if d.dbar > 0
+             else np.ones(len(values)))
+    return scale[:, None] * d.error_bounds[None, :], scale[:, None] * d.epsilon_bounds[None, :]
 
 
 def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:

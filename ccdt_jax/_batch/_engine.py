@@ -33,11 +33,12 @@ from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes
 from .._status import RUN_STATUSES
+from .._verdict import converged, convergence_gaps
 from ._blocks import BlockInputs, block_inputs
-from ._context import SweepContext
+from ._context import SweepContext, run_values, theoretical_bounds
 
 #: The integer codes of the run statuses, as the jitted solve returns them.
-OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF = (s.code for s in RUN_STATUSES)
+OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF, UNCONVERGED = (s.code for s in RUN_STATUSES)
 _DIVERGED_ABOVE = 1e100
 #: A run whose probe step at the block's end (a step that would cross the horizon in
 #: max_steps / 10 steps) has an error this many times the tolerance needs steps of at
@@ -174,6 +175,13 @@ class BlockEngine:
         self.max_steps = sim.max_steps
         self.tail = (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
                      jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+        # The convergence verdict's second solve: the same program, tighter tolerances.
+        factor = sim.verify_rtol_factor
+        self.verify_tail = (self.tail[0], jnp.asarray(sim.rtol * factor),
+                            jnp.asarray(sim.atol * factor)) + self.tail[3:]
+        #: Seconds the device threads spent in verification solves (reported by sweeps).
+        self.verify_s = 0.0
+        self.solve_s = 0.0
         first = np.arange(0, min(ctx.block_size, ctx.n_runs))
         sample, _ = block_inputs(ctx, first)
         start = time.perf_counter()
@@ -195,30 +203,66 @@ class BlockEngine:
     def device_of(self, members: np.ndarray) -> int:
         return int(members[0] // self.ctx.block_size) % len(self.devices)
 
-    def _launch(self, inputs: BlockInputs, device: int):
-        """Run the block's solve on `device`, in that device's own thread.
+    def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False):
+        """Run the block's solve on `device`, in that device's own thread (`verify`: at
+        the verdict's tighter tolerances).
 
         A call of the compiled solve returns only when the solve is done (XLA's CPU
         client runs a while loop in the calling thread), so each device gets a thread
         of its own; XLA drops the GIL while it computes, and the devices work at once.
         """
+        import time
+
+        tail = self.verify_tail if verify else self.tail
+
         def work():
-            placed = jax.device_put((inputs,) + self.tail, self.devices[device])
+            start = time.perf_counter()
+            placed = jax.device_put((inputs,) + tail, self.devices[device])
             out = self.compiled[device](*placed, max_steps=self.max_steps)
-            return jax.tree_util.tree_map(np.asarray, out)
+            out = jax.tree_util.tree_map(np.asarray, out)
+            seconds = time.perf_counter() - start
+            if verify:
+                self.verify_s += seconds
+            else:
+                self.solve_s += seconds
+            return out
 
         return self._threads[device].submit(work)
 
     def dispatch(self, members: np.ndarray):
-        """Start the solve of the block of runs `members` (JAX dispatches it asynchronously)."""
+        """Start the solve of the block of runs `members`, and its verification solve
+        (both queued on the block's device thread)."""
         inputs, stiff = block_inputs(self.ctx, members)
         device = self.device_of(members)
-        launched = self._launch(inputs, device) if not np.all(stiff) else None
-        return members, inputs, stiff, device, launched
+        launched = verifying = None
+        if not np.all(stiff):
+            launched = self._launch(inputs, device)
+            verifying = self._launch(inputs, device, verify=True)
+        return members, inputs, stiff, device, (launched, verifying)
+
+    def _verdict(self, members, inputs, device, status, metrics, verifying):
+        """Mark the "ok" runs whose verification solve disagrees as unconverged."""
+        ok = np.flatnonzero(status == OK)
+        if len(ok) == 0:
+            return
+        got, code, *_ = verifying.result()
+        if np.any(code[ok] != OK):
+            # The tighter solve of the whole block may have stalled on a run this block
+            # has since flagged; solve the ok runs again on their own.
+            got, code, *_ = self._launch(inputs.only(ok), device, verify=True).result()
+        B = self.ctx.block_size
+        padded = np.concatenate([members, np.full(B - len(members), members[0])])
+        theory, eps_theory = theoretical_bounds(self.ctx,
+                                                [run_values(self.ctx, int(i)) for i in padded])
+        sim = self.ctx.scenario.simulation
+        gaps = convergence_gaps(metrics, got, error_bounds=theory.T, epsilon_bounds=eps_theory.T,
+                                tolerance=sim.verify_tolerance, dt_output=sim.dt_output)
+        agree = converged(gaps) & (code == OK)
+        status[ok[~agree[ok]]] = UNCONVERGED
 
     def collect(self, pending) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""
-        members, inputs, stiff, device, launched = pending
+        members, inputs, stiff, device, (launched, verifying) = pending
         n = len(members)
         B = self.ctx.block_size
         N = self.ctx.scenario.n_followers
@@ -249,6 +293,8 @@ class BlockEngine:
                 break
             todo = keep
             launched = self._launch(inputs.only(todo), device)
+        if verifying is not None:
+            self._verdict(members, inputs, device, status, metrics, verifying)
         for k in metrics:
             metrics[k][..., status != OK] = np.nan
         metrics = {k: (v[..., :n].T if v.ndim == 2 else v[:n]) for k, v in metrics.items()}

@@ -110,7 +110,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     todo = [c for c in range(n_chunks) if c not in done]
     # No more devices than blocks: a device that gets no block is not compiled for.
     devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
-    compile_s, computed = 0.0, 0
+    compile_s, computed, verification = 0.0, 0, None
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name}", dynamic_ncols=True)
     bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
@@ -144,6 +144,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
         finally:
             engine.close()
         steady_s = time.perf_counter() - steady_start
+        verification = verification_cost(engine)
     else:
         steady_s = 0.0
     bar.close()
@@ -165,8 +166,19 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                         wall_s=wall, compile_s=compile_s, busy_s=steady_s,
                         devices=len(devices), block_size=block, chunk_size=chunk,
                         chunks=n_chunks, resumed_chunks=len(done),
-                        recomputed_chunks=recomputed, trajectories=trajectories)
+                        recomputed_chunks=recomputed, trajectories=trajectories,
+                        verification=verification)
     return SweepResult(dataset=dataset, out=out, stats=stats)
+
+
+def verification_cost(engine) -> dict:
+    """What the convergence verdict cost: the device seconds of the nominal and the
+    verification solves, and the verification's share of them."""
+    total = engine.solve_s + engine.verify_s
+    sim = engine.ctx.scenario.simulation
+    return {"rtol_factor": sim.verify_rtol_factor, "tolerance": sim.verify_tolerance,
+            "solve_s": engine.solve_s, "verify_s": engine.verify_s,
+            "verify_share": engine.verify_s / total if total > 0 else None}
 
 
 def _collect(recomputed: list, progress: bool):

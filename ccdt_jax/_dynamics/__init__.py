@@ -2,6 +2,15 @@
 (single run, and a block of runs in lane layout), the DoS switch."""
 
 from ._dos import under_attack as under_attack
+from ._error_coordinates import (
+    ErrorCoordinatesParams as ErrorCoordinatesParams,
+    ErrorCoordinatesState as ErrorCoordinatesState,
+    ErrorGroupState as ErrorGroupState,
+    build_error_params as build_error_params,
+    error_coordinates_vector_field as error_coordinates_vector_field,
+    error_signals as error_signals,
+    to_error_coordinates as to_error_coordinates,
+)
 from ._lanes import (
     BlockState as BlockState,
     LaneCPLAttacks as LaneCPLAttacks,

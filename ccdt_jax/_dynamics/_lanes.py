@@ -45,7 +45,7 @@ from .._custom_types import Array, Float, Int
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroupState
 from ._single_layer import CPLAttackParams
-from ._vector_field import _neighbour_disagreement, adaptive_gain_rate, attack_waveform
+from ._vector_field import adaptive_gain_rate, attack_waveform, neighbour_disagreement
 
 #: How run lanes read their shared lane.
 SHARING_MODES = ("broadcast", "gather", "identity")
@@ -406,7 +406,7 @@ def _coupling(params: LaneParams, link, values, pinned_of):
     per-lane link state, the others (with `dos.edges`) are always up.
     """
     def part(A, P):
-        return _neighbour_disagreement(A, P, values, pinned_of(P))
+        return neighbour_disagreement(A, P, values, pinned_of(P))
 
     lanes = (1,) * (values.ndim - 1) + (-1,)
     if params.dos_cuts_every_link:

@@ -18,7 +18,7 @@ from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroup, FollowerGroupState
 
 
-def _neighbour_disagreement(adjacency, pinning, values, pinned_leader_values):
+def neighbour_disagreement(adjacency, pinning, values, pinned_leader_values):
     """Σ_j d_ij (v_j − v_i) + Σ_k d_ik (v_k − v_i) for every follower i at once.
 
     `pinned_leader_values` is Σ_k d_ik v_k, already summed over the leaders.
@@ -46,6 +46,12 @@ def regulator_solver_rate(
     Pi, Gamma = estimate[:, :n, :], estimate[:, n:, :]
     E1 = group.A @ Pi + group.B @ Gamma - Pi @ S_hat
     E2 = group.C @ Pi - R_hat
+    return regulator_rate(group, E1, E2, S_hat, mu3)
+
+
+def regulator_rate(group: FollowerGroup, E1: Float[Array, "g n q"], E2: Float[Array, "g p q"],
+                   S_hat: Float[Array, "g q q"], mu3: Scalar) -> Float[Array, "g n+m q"]:
+    """dŶ_i/dt of EQ48 from its residuals E1, E2 (see :func:`regulator_solver_rate`)."""
     At, Bt, Ct = (jnp.swapaxes(X, -1, -2) for X in (group.A, group.B, group.C))
     dPi = -mu3 * (At @ E1 + Ct @ E2 - E1 @ jnp.swapaxes(S_hat, -1, -2))
     dGamma = -mu3 * (Bt @ E1)
@@ -112,6 +118,14 @@ def adaptive_gain_rate(s_norm: Float[Array, " g"], omega: Scalar, dbar: Scalar):
     return s_norm + 2.0 * omega * jnp.minimum(1.0, ratio)
 
 
+def link_weights(params: ClosedLoopParams, attacked: Scalar):
+    """d_ij(t) and d_ik(t): the links' weights, zero on the links DoS cuts while it is on."""
+    if params.dos_cuts_every_link:
+        return (1.0 - attacked) * params.adjacency, (1.0 - attacked) * params.pinning
+    return (params.adjacency * (1.0 - attacked * params.dos_adjacency_mask),
+            params.pinning * (1.0 - attacked * params.dos_pinning_mask))
+
+
 def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> ClosedLoopState:
     """d(state)/dt of the double-layer closed loop.
 
@@ -138,11 +152,7 @@ def closed_loop_rates(
     q = params.S.shape[0]
     if attacked is None:
         attacked = under_attack(t, params.dos_switch_times)
-    if params.dos_cuts_every_link:
-        adjacency, pinning = (1.0 - attacked) * params.adjacency, (1.0 - attacked) * params.pinning
-    else:
-        adjacency = params.adjacency * (1.0 - attacked * params.dos_adjacency_mask)
-        pinning = params.pinning * (1.0 - attacked * params.dos_pinning_mask)
+    adjacency, pinning = link_weights(params, attacked)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
 
     x_leaders = state.leader_states
@@ -150,7 +160,7 @@ def closed_loop_rates(
 
     U_hat = state.leader_model_estimate
     pin_total = pinning.sum(axis=1)
-    U_coupling = _neighbour_disagreement(
+    U_coupling = neighbour_disagreement(
         adjacency, pinning, U_hat, pin_total[:, None, None] * upsilon[None]
     )
     if observer_injection is not None:
@@ -159,7 +169,7 @@ def closed_loop_rates(
     S_hat, R_hat = U_hat[:, :q, :], U_hat[:, q:, :]
 
     zeta = state.state_estimate
-    zeta_coupling = _neighbour_disagreement(adjacency, pinning, zeta, pinning @ x_leaders)
+    zeta_coupling = neighbour_disagreement(adjacency, pinning, zeta, pinning @ x_leaders)
     if estimator_injection is not None:
         zeta_coupling = zeta_coupling + estimator_injection
     d_zeta = jnp.einsum("iab,ib->ia", S_hat, zeta) + params.mu2 * zeta_coupling @ params.G.T

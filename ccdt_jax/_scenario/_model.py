@@ -454,6 +454,9 @@ class InitialConditions:
         object.__setattr__(self, "seed", int(self.seed))
 
 
+#: The state coordinates a run may be integrated in (see SimulationSettings).
+COORDINATES = ("original", "error")
+
 #: The most output times a run may save (each holds the whole state, in memory).
 MAX_SAVED_TIMES = 200_001
 
@@ -470,7 +473,18 @@ class SimulationSettings:
     - `max_steps`: the solver's step budget; reaching it is reported, never hidden.
     - `tail_fraction`: the tail window for the measured ultimate bound is the last
       `tail_fraction` of the horizon (default one third).
+    - `tail`: the tail window's length in seconds, [t_final − tail, t_final]; when
+      given it replaces `tail_fraction` (an ultimate bound asks for a window of fixed
+      length late in a long horizon, not a fraction of a short one).
     - `settling_tolerance`: the tolerance on ‖Υ̃‖ for the settling-time metric.
+    - `coordinates`: "original" (the paper's states) or "error" (the same ODE in error
+      coordinates, which keeps its precision when the leaders are unstable and every
+      state grows; twin layer only; see ``_dynamics/_error_coordinates.py``).
+    - `verify_rtol_factor`, `verify_tolerance`: the convergence verdict. Every run is
+      solved a second time at `rtol` and `atol` times `verify_rtol_factor` (default
+      0.1); it is "ok" only if the two agree: bound ratios (measured / theoretical bound)
+      to `verify_tolerance` (default 1e-3) in absolute terms, the control effort to it
+      relatively, the settling time to two output steps. Otherwise it is "unconverged".
     """
 
     t_final: float = 30.0
@@ -480,6 +494,10 @@ class SimulationSettings:
     max_steps: int = 200_000
     tail_fraction: float = 1.0 / 3.0
     settling_tolerance: float = 1e-3
+    tail: float | None = None
+    coordinates: str = "original"
+    verify_rtol_factor: float = 0.1
+    verify_tolerance: float = 1e-3
 
     def __post_init__(self):
         for name in ("t_final", "dt_output", "rtol", "atol", "settling_tolerance"):
@@ -493,6 +511,22 @@ class SimulationSettings:
         if not 0 < tail <= 1:
             raise ScenarioError(f"simulation.tail_fraction must be in (0, 1], got {tail}")
         object.__setattr__(self, "tail_fraction", tail)
+        if self.tail is not None:
+            window = _positive(self.tail, "simulation.tail")
+            if window > self.t_final:
+                raise ScenarioError(f"simulation.tail ({window:g} s) exceeds t_final "
+                                    f"({self.t_final:g} s)")
+            object.__setattr__(self, "tail", window)
+        if self.coordinates not in COORDINATES:
+            raise ScenarioError(f"simulation.coordinates must be one of {COORDINATES}, got "
+                                f"{self.coordinates!r}")
+        factor = _positive(self.verify_rtol_factor, "simulation.verify_rtol_factor")
+        if factor == 1.0:
+            raise ScenarioError("simulation.verify_rtol_factor must not be 1: the second "
+                                "solve would repeat the first")
+        object.__setattr__(self, "verify_rtol_factor", factor)
+        object.__setattr__(self, "verify_tolerance",
+                           _positive(self.verify_tolerance, "simulation.verify_tolerance"))
         if self.dt_output > self.t_final:
             raise ScenarioError(
                 f"simulation.dt_output ({self.dt_output}) exceeds t_final ({self.t_final})"
@@ -517,6 +551,8 @@ class SimulationSettings:
 
     @property
     def tail_start(self) -> float:
+        if self.tail is not None:
+            return self.t_final - self.tail
         return self.t_final * (1.0 - self.tail_fraction)
 
 

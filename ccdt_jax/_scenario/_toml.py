@@ -46,7 +46,8 @@ _PERIODIC_KEYS = {"start", "period", "duration"}
 _GAIN_KEYS = {"mu1", "mu2", "mu3", "omega", "dbar", "alpha1_tilde", "G"}
 _INITIAL_KEYS = {"seed", "distribution", "low", "high", "scale"}
 _SIMULATION_KEYS = {"t_final", "dt_output", "rtol", "atol", "max_steps", "tail_fraction",
-                    "settling_tolerance"}
+                    "tail", "settling_tolerance", "coordinates", "verify_rtol_factor",
+                    "verify_tolerance"}
 
 # Bare names accepted by `--set`, resolved to their dotted path.
 _SHORTHANDS = {
@@ -255,7 +256,12 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     out["simulation"] = {"t_final": s.t_final, "dt_output": s.dt_output, "rtol": s.rtol,
                          "atol": s.atol, "max_steps": s.max_steps,
                          "tail_fraction": s.tail_fraction,
-                         "settling_tolerance": s.settling_tolerance}
+                         "settling_tolerance": s.settling_tolerance,
+                         "coordinates": s.coordinates,
+                         "verify_rtol_factor": s.verify_rtol_factor,
+                         "verify_tolerance": s.verify_tolerance}
+    if s.tail is not None:
+        out["simulation"]["tail"] = s.tail
     if scenario.fdi:
         out["fdi"] = [{"sender": a.sender, "receiver": a.receiver,
                        "bias": _number_or_list(a.bias),

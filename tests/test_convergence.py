@@ -1,0 +1,188 @@
+"""Numbers that converge, or say they don't: the verdict, the error coordinates, and the
+long horizon where Theorem 3's claim lives."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import attack_library_scenario, randomize_state
+from reference_numpy import ErrorCoordinatesReference, reference_state_from_jax
+
+import ccdt_jax as cj
+from ccdt_jax._dynamics import (
+    build_error_params,
+    build_initial_state,
+    build_params,
+    error_coordinates_vector_field,
+    to_error_coordinates,
+    vector_field,
+)
+
+
+def _ratios(result):
+    return np.asarray(result.metrics.measured_ultimate_bound) / result.design.error_bounds
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_error_coordinates_are_an_exact_change_of_variables(seed):
+    """d/dt of the transformed state equals the error-coordinate field at it, on random
+    states, every attack kind, DoS on some links only, on and off."""
+    scenario = attack_library_scenario(seed)
+    design = cj.synthesize(scenario)
+    params = build_params(scenario, design)
+    error_params = build_error_params(scenario, params)
+    state = randomize_state(build_initial_state(scenario, params), seed)
+    switches = np.asarray(params.dos_switch_times)
+    for t in (0.1, 0.5 * (switches[0] + switches[1]), 2.05):
+        rate = vector_field(jnp.asarray(t), state, params)
+        _, expected = jax.jvp(lambda s: to_error_coordinates(s, error_params), (state,), (rate,))
+        got = error_coordinates_vector_field(jnp.asarray(t),
+                                             to_error_coordinates(state, error_params),
+                                             error_params)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(expected)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
+
+
+def test_the_error_coordinates_agree_with_the_original_where_both_are_accurate():
+    base = ["t_final=20", "tail=5"]
+    original = cj.run(cj.load_scenario("example1", base))
+    error = cj.run(cj.load_scenario("example1", base + ["coordinates='error'"]))
+    assert original.ok and error.ok
+    e_original = np.sqrt(np.nansum(original.observation.containment_error**2, axis=2))
+    e_error = np.sqrt(np.nansum(error.observation.containment_error**2, axis=2))
+    gap = np.abs(e_original - e_error) / original.design.error_bounds
+    # In the original coordinates each step may err by rtol times the leaders' size
+    # (4e6 at 20 s), and some of it leaks into the differences: they agree less well late.
+    assert np.max(gap[original.ts <= 10.0]) < 1e-4
+    assert np.max(gap) < 1e-3
+    np.testing.assert_allclose(error.observation.adaptive_gain,
+                               original.observation.adaptive_gain, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(_ratios(error), _ratios(original), atol=1e-3)
+
+
+def test_the_error_coordinates_agree_with_scipy_lsoda_on_an_independent_transcription():
+    """The stiff-capable reference (LSODA: BDF where stiff) on the plain-NumPy,
+    Kronecker-form transcription, to 1e-6 in ‖e_i‖."""
+    scenario = cj.load_scenario("example1", ["t_final=4", "dt_output=0.05",
+                                             "coordinates='error'"])
+    result = cj.run(scenario)
+    params = build_params(scenario, result.design)
+    ref = ErrorCoordinatesReference(scenario, result.design)
+    y0 = ref.pack(ref.from_original(reference_state_from_jax(
+        ref.loop, build_initial_state(scenario, params), params)))
+    ts = scenario.simulation.output_times
+    Y = ref.solve(y0, ts, rtol=1e-9, atol=1e-11, method="LSODA")
+    e_ref = np.array([np.linalg.norm(ref.containment_error(ref.unpack(y)), axis=1) for y in Y])
+    e_jax = np.sqrt(np.nansum(result.observation.containment_error**2, axis=2))
+    assert np.max(np.abs(e_ref - e_jax)) < 1e-6
+
+
+def test_the_verdict_passes_the_papers_runs():
+    for name in cj.BUILTIN_SCENARIOS:
+        result = cj.run(cj.load_scenario(name))
+        check = result.solver_stats["verification"]
+        assert result.status == cj.Status.OK and check["converged"]
+        assert check["worst_gap"] < 0.5  # agreement well inside the tolerance
+        assert check["rtol"] == pytest.approx(result.scenario.simulation.rtol * 0.1)
+
+
+def test_the_verdict_flags_example1_at_60_s_in_the_original_coordinates():
+    """Past about 55 s Example 1's states are ~1e13 and float64 cannot resolve its errors:
+    the run is unconverged, shows no numbers, and says what to do."""
+    result = cj.run(cj.load_scenario("example1", ["t_final=60", "rtol=1e-8", "atol=1e-8"]),
+                    check=False)
+    assert result.status == cj.Status.UNCONVERGED
+    assert np.all(np.isnan(result.metrics.measured_ultimate_bound))
+    assert result.summary()["measured_ultimate_bound"] == [None] * 4 or np.all(
+        np.isnan(result.summary()["measured_ultimate_bound"]))
+    assert "coordinates = 'error'" in result.error
+    with pytest.raises(cj.SolveError, match="unconverged"):
+        cj.run(cj.load_scenario("example1", ["t_final=60"]))
+
+
+def test_the_error_coordinates_converge_past_the_float64_horizon():
+    """At 70 s the same run in error coordinates is ok, its bound steady in the tail."""
+    result = cj.run(cj.load_scenario("example1", ["t_final=70", "tail=10",
+                                                  "coordinates='error'"]))
+    assert result.ok and result.solver_stats["verification"]["converged"]
+    summary = result.summary()
+    assert summary["tail_window"] == [60.0, 70.0]
+    assert summary["bound_trend"] == ["steady"] * 4
+    # the ultimate ratio of the long-horizon study (benchmarks/long_horizon.py)
+    np.testing.assert_allclose(_ratios(result), [0.3173, 0.7555, 0.5080, 0.5095], atol=2e-4)
+
+
+def test_a_loose_tolerance_is_unconverged_not_ok():
+    result = cj.run(cj.load_scenario("example1", ["t_final=5", "rtol=1e-2", "atol=1e-2"]),
+                    check=False)
+    assert result.status == cj.Status.UNCONVERGED
+    assert result.solver_stats["verification"]["worst_gap"] > 1
+
+
+def test_the_tail_is_an_absolute_window_when_asked_and_the_trend_is_reported():
+    result = cj.run(cj.load_scenario("example2", ["t_final=12", "tail=2"]))
+    summary = result.summary()
+    assert summary["tail_window"] == [10.0, 12.0]
+    assert len(summary["bound_trend"]) == 5
+    assert set(summary["bound_trend"]) <= {"steady", "decaying", "growing"}
+    e = np.sqrt(np.nansum(result.observation.containment_error**2, axis=2))
+    ts = result.ts
+    before = e[(ts >= 8.0) & (ts < 10.0)].max(axis=0)
+    np.testing.assert_allclose(summary["previous_window_bound"], before)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("tail=20", "exceeds t_final"),
+    ("tail=-1", "simulation.tail"),
+    ("coordinates='polar'", "simulation.coordinates"),
+    ("verify_rtol_factor=1", "verify_rtol_factor"),
+    ("verify_tolerance=0", "verify_tolerance"),
+])
+def test_bad_convergence_settings_are_refused(override, message):
+    with pytest.raises(cj.ScenarioError, match=message):
+        cj.load_scenario("example1", [override])
+
+
+def test_the_single_layer_and_sweeps_refuse_the_error_coordinates():
+    scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
+    with pytest.raises(cj.ScenarioError, match="twin layer"):
+        cj.run(scenario, layer="single")
+    with pytest.raises(cj.ScenarioError, match="sweeps integrate the original"):
+        cj.prepare_sweep(cj.SweepSpec(scenario="example1", name="s", grid={"seed": (0, 1)},
+                                      overrides=("t_final=1", "coordinates='error'")))
+
+
+def _verdict_sweep(tmp_path, name, omegas):
+    spec = cj.SweepSpec(scenario="example1", name=name, block_size=4,
+                        grid={"omega": omegas, "seed": (0, 1)},
+                        overrides=("t_final=5", "rtol=1e-6", "atol=1e-6"))
+    return cj.run_sweep(spec, tmp_path / name, progress=False, devices=1)
+
+
+def test_an_unconverged_run_in_a_block_is_stored_as_nan_and_leaves_the_others_alone(tmp_path):
+    """ω = 0.001 at rtol 1e-6 does not converge (its bound moves when the tolerance is
+    tightened; tested single runs: gaps 3.4 and 3.1); ω = 0.01 does. In one block the
+    former are flagged and stored as NaN, and the latter keep their numbers, to the
+    verdict's accuracy, as in a sweep of their own."""
+    mixed = _verdict_sweep(tmp_path, "mixed", (0.01, 0.001)).dataset
+    alone = _verdict_sweep(tmp_path, "alone", (0.01,)).dataset
+    status = mixed["status"].values.astype(str)
+    omega = mixed["omega"].values
+    # The block's shared steps follow its hardest run, so a flagged run's neighbour at
+    # the same ω may get steps fine enough to pass; at least one is flagged.
+    assert "unconverged" in status[omega == 0.001]
+    assert set(status[omega == 0.001]) <= {"ok", "unconverged"}
+    assert list(status[omega == 0.01]) == ["ok"] * 2
+    flagged = status == "unconverged"
+    assert np.all(np.isnan(mixed["measured_ultimate_bound"].values[flagged]))
+    assert np.all(np.isnan(mixed["bound_ratio"].values[flagged]))
+    assert np.all(np.isfinite(mixed["bound_ratio"].values[~flagged]))
+    kept = mixed["bound_ratio"].values[omega == 0.01]
+    np.testing.assert_allclose(kept, alone["bound_ratio"].values, atol=1e-3)
+    for seed in (0, 1):  # each equals its own ccdt run, to the verdict's accuracy
+        single = cj.run(cj.load_scenario("example1", ["t_final=5", "rtol=1e-6", "atol=1e-6"]),
+                        seed=seed)
+        ratio = float(np.max(_ratios(single)))
+        assert abs(ratio - kept[mixed["seed"].values[omega == 0.01] == seed][0]) < 1e-3
