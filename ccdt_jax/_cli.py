@@ -216,6 +216,11 @@ def _cmd_sweep(args) -> int:
         print("status: " + ", ".join(f"{k} {v}" for k, v in stats["status_counts"].items()))
         print(f"wall {stats['wall_s']:.1f} s, compile {stats['compile_s']:.1f} s, "
               + (f"{rate:.2f} runs/s steady" if rate else "nothing new computed"))
+        check = stats.get("verification")
+        if check and check.get("verify_share") is not None:
+            print(f"convergence verdict: second solves at rtol x {check['rtol_factor']:g} took "
+                  f"{100 * check['verify_share']:.0f} % of the solve time; runs whose metrics "
+                  f"moved by more than {check['tolerance']:g} are 'unconverged'")
         _print_bound_ratios(result.dataset)
         print(f"results: {stats['output']}")
     return 0

@@ -186,3 +186,27 @@ def test_an_unconverged_run_in_a_block_is_stored_as_nan_and_leaves_the_others_al
                         seed=seed)
         ratio = float(np.max(_ratios(single)))
         assert abs(ratio - kept[mixed["seed"].values[omega == 0.01] == seed][0]) < 1e-3
+
+
+def test_ccdt_run_exits_3_on_an_unconverged_run_and_shows_no_number(tmp_path, capsys):
+    import json
+
+    from ccdt_jax._cli import main
+
+    code = main(["run", "example1", "--set", "t_final=5", "--set", "rtol=1e-2", "--set",
+                 "atol=1e-2", "--json", "--no-figures", "--out", str(tmp_path / "r")])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 3 and summary["status"] == "unconverged"
+    assert summary["measured_ultimate_bound"] == [None] * 4
+    assert summary["solver_stats"]["verification"]["converged"] is False
+    assert "unconverged" in summary["error"]
+
+
+def test_no_host_callbacks_in_the_error_coordinate_field():
+    scenario = cj.load_scenario("example1", ["t_final=1.0"])
+    design = cj.synthesize(scenario)
+    params = build_params(scenario, design)
+    error_params = build_error_params(scenario, params)
+    y0 = to_error_coordinates(build_initial_state(scenario, params), error_params)
+    jaxpr = jax.make_jaxpr(error_coordinates_vector_field)(0.3, y0, error_params).jaxpr
+    assert not [e for e in jaxpr.eqns if "callback" in e.primitive.name]

@@ -28,7 +28,14 @@ from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine
 from ._spec import SweepSpec, scenario_axes
-from ._store import SweepResult, layout_of, status_counts, sweep_lock, sweep_stats
+from ._store import (
+    SweepResult,
+    layout_of,
+    status_counts,
+    sweep_lock,
+    sweep_stats,
+    verification_summary,
+)
 from ._zarr_store import (
     consolidate,
     create_or_reopen,
@@ -73,9 +80,12 @@ def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
     (ctx, engine), compile_s = _worker_engine(spec)
     chunk = spec.chunk_size
     indices = np.arange(index * chunk, min((index + 1) * chunk, ctx.n_runs))
+    solve_before, verify_before = engine.solve_s, engine.verify_s
     dataset = compute_chunk(ctx, engine, indices)
     write_region(Path(out), index, int(indices[0]), dataset)
     return {"chunk": index, "runs": len(indices), "compile_s": compile_s,
+            "solve_s": engine.solve_s - solve_before,
+            "verify_s": engine.verify_s - verify_before,
             "seconds": time.perf_counter() - start - compile_s,
             "status_counts": status_counts(dataset)}
 
@@ -164,5 +174,8 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
         busy_s=busy / workers, devices=workers, block_size=spec.block_size, chunk_size=chunk,
         chunks=n_chunks, resumed_chunks=len(done),
         failed_chunks={str(c): r for c, r in sorted(failures.items())},
-        dask={"scheduler": client.scheduler.address, "workers": workers})
+        dask={"scheduler": client.scheduler.address, "workers": workers},
+        verification=verification_summary(ctx.scenario.simulation,
+                                          sum(i.get("solve_s", 0.0) for i in infos),
+                                          sum(i.get("verify_s", 0.0) for i in infos)))
     return SweepResult(dataset=dataset, out=out, stats=stats)

@@ -228,6 +228,15 @@ def left_out(dataset: xr.Dataset) -> tuple[int, str]:
     return sum(counts.values()), ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
 
 
+def verification_summary(sim, solve_s: float, verify_s: float) -> dict:
+    """What the convergence verdict cost: the device seconds of the nominal and the
+    verification solves (the `verification` key of a sweep's statistics)."""
+    total = solve_s + verify_s
+    return {"rtol_factor": sim.verify_rtol_factor, "tolerance": sim.verify_tolerance,
+            "solve_s": solve_s, "verify_s": verify_s,
+            "verify_share": verify_s / total if total > 0 else None}
+
+
 def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: int,
                 wall_s: float, compile_s: float, busy_s: float, devices: int,
                 block_size: int, chunk_size: int, chunks: int, resumed_chunks: int,

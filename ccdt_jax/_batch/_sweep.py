@@ -29,6 +29,7 @@ from ._store import (
     open_store,
     sweep_lock,
     sweep_stats,
+    verification_summary,
     write_chunk,
 )
 
@@ -172,13 +173,9 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
 
 
 def verification_cost(engine) -> dict:
-    """What the convergence verdict cost: the device seconds of the nominal and the
-    verification solves, and the verification's share of them."""
-    total = engine.solve_s + engine.verify_s
-    sim = engine.ctx.scenario.simulation
-    return {"rtol_factor": sim.verify_rtol_factor, "tolerance": sim.verify_tolerance,
-            "solve_s": engine.solve_s, "verify_s": engine.verify_s,
-            "verify_share": engine.verify_s / total if total > 0 else None}
+    """What the convergence verdict cost on this engine (see verification_summary)."""
+    return verification_summary(engine.ctx.scenario.simulation, engine.solve_s,
+                                engine.verify_s)
 
 
 def _collect(recomputed: list, progress: bool):
