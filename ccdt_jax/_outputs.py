@@ -59,52 +59,72 @@ def _padded(N, width, dtype=None):
     return jnp.full((N, width), jnp.nan, dtype=dtype)
 
 
+class _GroupSignals(eqx.Module):
+    """One follower group's rows of an :class:`Observation` (unpadded)."""
+
+    output: Float[Array, "g p"]
+    containment_error: Float[Array, "g p"]
+    tracking_error: Float[Array, "g n"]
+    plant_state: Float[Array, "g n"]
+    regulator_error: Float[Array, "g n+m q"]
+    compensation: Float[Array, "g m"]
+    control_input: Float[Array, "g m"]
+    attack: Float[Array, "g m"]
+    adaptive_gain: Float[Array, " g"]
+    control_energy: Float[Array, " g"]
+
+
+def _assemble(t, loop: ClosedLoopParams, rows: list[_GroupSignals], *, leader_states,
+              leader_model_error, state_estimation_error) -> Observation:
+    """The :class:`Observation` of every follower from its group's rows, padded with NaN
+    to the largest n_i and m_i."""
+    N = loop.n_followers
+    p, q = loop.R.shape
+    n_max = max(g.state_size for g in loop.groups)
+    m_max = max(g.input_size for g in loop.groups)
+    wide = {"output": jnp.zeros((N, p)), "containment_error": jnp.zeros((N, p)),
+            "tracking_error": _padded(N, n_max), "plant_state": _padded(N, n_max),
+            "regulator_error": jnp.full((N, n_max + m_max, q), jnp.nan),
+            "compensation": _padded(N, m_max), "control_input": _padded(N, m_max),
+            "attack": _padded(N, m_max), "adaptive_gain": jnp.zeros(N),
+            "control_energy": jnp.zeros(N)}
+    for group, row in zip(loop.groups, rows):
+        idx = np.asarray(group.index)
+        for name in wide:
+            value = getattr(row, name)
+            width = value.shape[1] if value.ndim > 1 else None
+            wide[name] = (wide[name].at[idx, :width].set(value) if width
+                          else wide[name].at[idx].set(value))
+    return Observation(
+        leader_output=leader_states @ loop.R.T,
+        leader_model_error=leader_model_error,
+        state_estimation_error=state_estimation_error,
+        under_attack=under_attack(t, loop.dos_switch_times),
+        **wide,
+    )
+
+
 def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Observation:
     """The :class:`Observation` at time t."""
-    N = params.n_followers
-    p, q = params.R.shape
-    n_max = max(g.state_size for g in params.groups)
-    m_max = max(g.input_size for g in params.groups)
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    leader_output = state.leader_states @ params.R.T
-    target_state = params.containment_weights @ state.leader_states
-    target_output = params.containment_weights @ leader_output
-
-    output = jnp.zeros((N, p))
-    tracking, plant = _padded(N, n_max), _padded(N, n_max)
-    compensation, control, attack = _padded(N, m_max), _padded(N, m_max), _padded(N, m_max)
-    regulator = jnp.full((N, n_max + m_max, q), jnp.nan)
-    rho, energy = jnp.zeros(N), jnp.zeros(N)
+    target_output = params.containment_weights @ (state.leader_states @ params.R.T)
+    rows = []
     for group, gs in zip(params.groups, state.groups):
-        idx, n, m = np.asarray(group.index), group.state_size, group.input_size
+        idx = np.asarray(group.index)
         sig = control_signals(t, group, gs, state.state_estimate[idx], params.omega)
-        output = output.at[idx].set(jnp.einsum("gpn,gn->gp", group.C, gs.plant_state))
-        tracking = tracking.at[idx, :n].set(sig.tracking_error)
-        plant = plant.at[idx, :n].set(gs.plant_state)
-        compensation = compensation.at[idx, :m].set(sig.compensation)
-        control = control.at[idx, :m].set(sig.control_input)
-        attack = attack.at[idx, :m].set(sig.attack)
-        regulator = regulator.at[idx, : n + m].set(
-            gs.regulator_solution_estimate - group.regulator_solution
-        )
-        rho = rho.at[idx].set(gs.adaptive_gain)
-        energy = energy.at[idx].set(gs.control_energy)
-    return Observation(
-        output=output,
-        leader_output=leader_output,
-        containment_error=output - target_output,
-        tracking_error=tracking,
+        output = jnp.einsum("gpn,gn->gp", group.C, gs.plant_state)
+        rows.append(_GroupSignals(
+            output=output, containment_error=output - target_output[idx],
+            tracking_error=sig.tracking_error, plant_state=gs.plant_state,
+            regulator_error=gs.regulator_solution_estimate - group.regulator_solution,
+            compensation=sig.compensation, control_input=sig.control_input,
+            attack=sig.attack, adaptive_gain=gs.adaptive_gain,
+            control_energy=gs.control_energy))
+    return _assemble(
+        t, params, rows, leader_states=state.leader_states,
         leader_model_error=state.leader_model_estimate - upsilon[None],
-        state_estimation_error=state.state_estimate - target_state,
-        regulator_error=regulator,
-        adaptive_gain=rho,
-        compensation=compensation,
-        control_input=control,
-        attack=attack,
-        plant_state=plant,
-        control_energy=energy,
-        under_attack=under_attack(t, params.dos_switch_times),
-    )
+        state_estimation_error=(state.state_estimate
+                                - params.containment_weights @ state.leader_states))
 
 
 @eqx.filter_jit
@@ -161,22 +181,11 @@ def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
     e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with C_iΠ_i = R), ε_i, Υ̃_i, ζ̃_i and Ỹ_i.
     """
     loop = params.loop
-    N = loop.n_followers
-    p, q = loop.R.shape
-    n_max = max(g.state_size for g in loop.groups)
-    m_max = max(g.input_size for g in loop.groups)
-    leader_output = state.leader_states @ loop.R.T
-    target = loop.containment_weights @ state.leader_states
     z_err = state.state_estimation_error
-    zeta = target + z_err
-    error = jnp.zeros((N, p))
-    output = jnp.zeros((N, p))
-    tracking, plant = _padded(N, n_max), _padded(N, n_max)
-    compensation, control, attack = _padded(N, m_max), _padded(N, m_max), _padded(N, m_max)
-    regulator = jnp.full((N, n_max + m_max, q), jnp.nan)
-    rho, energy = jnp.zeros(N), jnp.zeros(N)
+    zeta = loop.containment_weights @ state.leader_states + z_err
+    rows = []
     for group, gs in zip(loop.groups, state.groups):
-        idx, n, m = np.asarray(group.index), group.state_size, group.input_size
+        idx, n = np.asarray(group.index), group.state_size
         sig = error_signals(t, group, gs, zeta[idx], loop.omega)
         Pi_err = gs.regulator_error[:, :n, :]
         Pi_hat = group.regulator_solution[:, :n, :] + Pi_err
@@ -184,32 +193,15 @@ def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
         e = (jnp.einsum("gpn,gn->gp", group.C, gs.tracking_error)
              + jnp.einsum("gpn,gnq,gq->gp", group.C, Pi_err, zeta[idx])
              + z_err[idx] @ loop.R.T)
-        error = error.at[idx].set(e)
-        output = output.at[idx].set(jnp.einsum("gpn,gn->gp", group.C, x))
-        tracking = tracking.at[idx, :n].set(gs.tracking_error)
-        plant = plant.at[idx, :n].set(x)
-        compensation = compensation.at[idx, :m].set(sig.compensation)
-        control = control.at[idx, :m].set(sig.control_input)
-        attack = attack.at[idx, :m].set(sig.attack)
-        regulator = regulator.at[idx, : n + m].set(gs.regulator_error)
-        rho = rho.at[idx].set(gs.adaptive_gain)
-        energy = energy.at[idx].set(gs.control_energy)
-    return Observation(
-        output=output,
-        leader_output=leader_output,
-        containment_error=error,
-        tracking_error=tracking,
-        leader_model_error=state.leader_model_error,
-        state_estimation_error=z_err,
-        regulator_error=regulator,
-        adaptive_gain=rho,
-        compensation=compensation,
-        control_input=control,
-        attack=attack,
-        plant_state=plant,
-        control_energy=energy,
-        under_attack=under_attack(t, loop.dos_switch_times),
-    )
+        rows.append(_GroupSignals(
+            output=jnp.einsum("gpn,gn->gp", group.C, x), containment_error=e,
+            tracking_error=gs.tracking_error, plant_state=x,
+            regulator_error=gs.regulator_error, compensation=sig.compensation,
+            control_input=sig.control_input, attack=sig.attack,
+            adaptive_gain=gs.adaptive_gain, control_energy=gs.control_energy))
+    return _assemble(t, loop, rows, leader_states=state.leader_states,
+                     leader_model_error=state.leader_model_error,
+                     state_estimation_error=z_err)
 
 
 @eqx.filter_jit

@@ -51,20 +51,22 @@ class ReferenceLoop:
         return bool(np.any((t >= iv[:, 0]) & (t < iv[:, 1])))
 
     # -- flat packing --------------------------------------------------------------
-    def sizes(self):
+    def sizes(self, plant="x"):
+        """(key, agent, size) of the flat state; `plant` names the plant's part ("x", or
+        "eps" in error coordinates)."""
         out = [("xk", k, self.q) for k in range(self.M)]
         for i, f in enumerate(self.fol):
             n, m = f.state_size, f.input_size
-            out += [("U", i, (self.p + self.q) * self.q), ("z", i, self.q), ("x", i, n),
+            out += [("U", i, (self.p + self.q) * self.q), ("z", i, self.q), (plant, i, n),
                     ("D", i, (n + m) * self.q), ("rho", i, 1), ("E", i, 1)]
         return out
 
-    def unpack(self, y):
+    def unpack(self, y, plant="x"):
         st = {"xk": [None] * self.M}
-        for key in ("U", "z", "x", "D", "rho", "E"):
+        for key in ("U", "z", plant, "D", "rho", "E"):
             st[key] = [None] * self.N
         pos = 0
-        for key, i, size in self.sizes():
+        for key, i, size in self.sizes(plant):
             chunk = y[pos:pos + size]
             pos += size
             if key == "U":
@@ -74,9 +76,9 @@ class ReferenceLoop:
             st[key][i] = chunk
         return st
 
-    def pack(self, st):
+    def pack(self, st, plant="x"):
         parts = []
-        for key, i, _ in self.sizes():
+        for key, i, _ in self.sizes(plant):
             value = st[key][i]
             if key == "U":
                 value = vec(value)
@@ -188,8 +190,10 @@ class ReferenceLoop:
         return (y - np.linalg.solve(total, rhs)).reshape(self.N, self.p)
 
     # -- integration -----------------------------------------------------------------
-    def solve(self, y0, ts, rtol=1e-10, atol=1e-12):
-        """DOP853 restarted at every DoS switch, evaluated at `ts`."""
+    def solve(self, y0, ts, rtol=1e-10, atol=1e-12, method="DOP853", rhs=None):
+        """scipy's `method` (DOP853 by default) on `rhs` (default: this loop's), restarted
+        at every DoS switch, evaluated at `ts`."""
+        rhs = self.rhs if rhs is None else rhs
         t_final = ts[-1]
         switches = self.attack_intervals.reshape(-1)
         switches = switches[(switches > ts[0]) & (switches < t_final)]
@@ -201,7 +205,7 @@ class ReferenceLoop:
             mask = (ts >= a) & ((ts < b) if b < t_final else (ts <= b))
             t_eval = np.union1d(ts[mask], [b])
             sol = scipy.integrate.solve_ivp(
-                self.rhs, (a, b), y, method="DOP853", rtol=rtol, atol=atol, t_eval=t_eval
+                rhs, (a, b), y, method=method, rtol=rtol, atol=atol, t_eval=t_eval
             )
             if not sol.success:
                 raise RuntimeError(sol.message)
@@ -261,35 +265,11 @@ class ErrorCoordinatesReference:
             self.Mi.append(Mi)
             self.Ni.append(Ni)
 
-    def sizes(self):
-        lp = self.loop
-        out = [("xk", k, lp.q) for k in range(lp.M)]
-        for i, f in enumerate(lp.fol):
-            n, m = f.state_size, f.input_size
-            out += [("U", i, (lp.p + lp.q) * lp.q), ("z", i, lp.q), ("eps", i, n),
-                    ("D", i, (n + m) * lp.q), ("rho", i, 1), ("E", i, 1)]
-        return out
-
     def unpack(self, y):
-        st = {key: [None] * self.loop.N for key in ("U", "z", "eps", "D", "rho", "E")}
-        st["xk"] = [None] * self.loop.M
-        pos = 0
-        for key, i, size in self.sizes():
-            chunk = y[pos:pos + size]
-            pos += size
-            if key == "U":
-                chunk = unvec(chunk, self.loop.p + self.loop.q)
-            elif key in ("rho", "E"):
-                chunk = float(chunk[0])
-            st[key][i] = chunk
-        return st
+        return self.loop.unpack(y, plant="eps")
 
     def pack(self, st):
-        parts = []
-        for key, i, _ in self.sizes():
-            value = vec(st[key][i]) if key == "U" else st[key][i]
-            parts.append(np.atleast_1d(np.asarray(value, dtype=float)))
-        return np.concatenate(parts)
+        return self.loop.pack(st, plant="eps")
 
     def from_original(self, st):
         """The error coordinates of a ReferenceLoop state dict."""
@@ -376,21 +356,4 @@ class ErrorCoordinatesReference:
 
     def solve(self, y0, ts, rtol=1e-10, atol=1e-12, method="Radau"):
         """scipy's `method` restarted at every DoS switch, evaluated at `ts`."""
-        lp = self.loop
-        t_final = ts[-1]
-        switches = lp.attack_intervals.reshape(-1)
-        switches = switches[(switches > ts[0]) & (switches < t_final)]
-        edges = np.concatenate([[ts[0]], switches, [t_final]])
-        out = np.empty((ts.shape[0], y0.shape[0]))
-        y = y0
-        for a, b in zip(edges[:-1], edges[1:]):
-            mask = (ts >= a) & ((ts < b) if b < t_final else (ts <= b))
-            t_eval = np.union1d(ts[mask], [b])
-            sol = scipy.integrate.solve_ivp(self.rhs, (a, b), y, method=method, rtol=rtol,
-                                            atol=atol, t_eval=t_eval)
-            if not sol.success:
-                raise RuntimeError(sol.message)
-            keep = np.isin(t_eval, ts[mask])
-            out[mask] = sol.y.T[keep]
-            y = sol.y[:, -1]
-        return out
+        return self.loop.solve(y0, ts, rtol, atol, method=method, rhs=self.rhs)

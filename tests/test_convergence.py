@@ -7,8 +7,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import attack_library_scenario, randomize_state
-from reference_numpy import ErrorCoordinatesReference, reference_state_from_jax
 
 import ccdt_jax as cj
 from ccdt_jax._dynamics import (
@@ -19,6 +17,9 @@ from ccdt_jax._dynamics import (
     to_error_coordinates,
     vector_field,
 )
+
+from helpers import attack_library_scenario, randomize_state
+from reference_numpy import ErrorCoordinatesReference, reference_state_from_jax
 
 
 def _ratios(result):
