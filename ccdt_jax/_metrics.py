@@ -31,6 +31,16 @@ def window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"], start: Sca
     return jnp.max(jnp.where(inside, values, -jnp.inf), axis=0)
 
 
+def previous_window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"],
+                        tail_start: Scalar):
+    """:func:`window_max` over the window of the tail's length just before the tail;
+    −inf where that window would begin before ts[0] (a shorter one would hold the
+    transient, and compare like with unlike)."""
+    start = 2 * tail_start - ts[-1]
+    return jnp.where(start >= ts[0] - 1e-9 * (ts[-1] - ts[0]),
+                     window_max(values, ts, start, tail_start), -jnp.inf)
+
+
 def settling_time(norms: Float[Array, " T"], ts: Float[Array, " T"], tolerance: Scalar):
     """The first saved time after which `norms` stays at or below `tolerance`.
 
@@ -74,7 +84,7 @@ def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetr
     return RunMetrics(
         measured_ultimate_bound=tail_max(e_norm, ts, tail_start),
         epsilon_measured_bound=tail_max(eps_norm, ts, tail_start),
-        previous_window_bound=window_max(e_norm, ts, 2 * tail_start - ts[-1], tail_start),
+        previous_window_bound=previous_window_max(e_norm, ts, tail_start),
         max_containment_error=jnp.max(e_norm, axis=0),
         leader_model_settling_time=settling_time(upsilon_norm, ts, settling_tolerance),
         control_effort=obs.control_energy[-1],

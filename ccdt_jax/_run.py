@@ -50,6 +50,8 @@ class RunResult:
     - `metrics`: :class:`RunMetrics` as numpy arrays.
     - `solver_stats`: step counts, wall and compile time.
     - `error`: why the run did not finish (None when `status` is "ok").
+    - `final_state`: the state at t_final, in the coordinates it was integrated in (an
+      `ErrorCoordinatesState` with ``simulation.coordinates = "error"``).
     """
 
     scenario: Scenario
@@ -239,6 +241,9 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         last = float(reached[-1]) if reached.size else float(ts[0])
         hint = (_unconverged_hint(scenario, verification)
                 if status == Status.UNCONVERGED
+                else f"the convergence verdict's second solve, at rtol {verification['rtol']:.3g}"
+                f", used the step budget: raise simulation.max_steps (now {sim.max_steps})"
+                if status == Status.MAX_STEPS_REACHED and verification
                 else f"raise simulation.max_steps (now {sim.max_steps})"
                 if status == Status.MAX_STEPS_REACHED
                 else f"the solver said: {diffrax.RESULTS[sol.result]}"
@@ -269,12 +274,16 @@ def _verify(metrics: RunMetrics, measured, design: Design, sim) -> tuple[str, di
               "tolerance": sim.verify_tolerance, "second_solve": check_status}
     if check_status != Status.OK:
         record.update(converged=False, worst_metric=None, worst_gap=None)
-        return Status.UNCONVERGED.value, record
+        # A second solve that ran out of steps says nothing about convergence: the step
+        # budget is what stopped the run (its message says so).
+        return (Status.MAX_STEPS_REACHED.value if check_status == Status.MAX_STEPS_REACHED
+                else Status.UNCONVERGED.value), record
     as_dict = {k: getattr(m, k) for m in (metrics,) for k in _VERIFIED}
     gaps = convergence_gaps(as_dict, {k: getattr(check, k) for k in _VERIFIED},
                             error_bounds=design.error_bounds,
                             epsilon_bounds=design.epsilon_bounds,
-                            tolerance=sim.verify_tolerance, dt_output=sim.dt_output)
+                            tolerance=sim.verify_tolerance, dt_output=sim.dt_output,
+                            atol=sim.atol)
     name, gap = worst_gap(gaps)
     ok = bool(converged(gaps))
     record.update(converged=ok, worst_metric=name, worst_gap=gap)

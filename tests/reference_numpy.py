@@ -312,7 +312,7 @@ class ErrorCoordinatesReference:
             c -= dk[i].sum() * st["z"][i]
             star = sum(d[i, j] * (self.W[j] - self.W[i]) for j in range(lp.N)) + dk[i] \
                 - dk[i].sum() * self.W[i]
-            if attacked and np.any(d != 0):  # a partial cut; zero on a whole network
+            if attacked:  # zero when every link is cut; exactly zero while none is
                 c += star @ X
             Gc = lp.mu2 * lp.G @ c
             out["z"][i] = S_hat @ st["z"][i] + S_tilde @ target[i] + Gc

@@ -211,3 +211,39 @@ def test_no_host_callbacks_in_the_error_coordinate_field():
     y0 = to_error_coordinates(build_initial_state(scenario, params), error_params)
     jaxpr = jax.make_jaxpr(error_coordinates_vector_field)(0.3, y0, error_params).jaxpr
     assert not [e for e in jaxpr.eqns if "callback" in e.primitive.name]
+
+
+def test_the_verdict_compares_large_ratios_relatively_and_the_noise_floor_absolutely():
+    from ccdt_jax._verdict import convergence_gaps
+
+    def gap(a, b, bound):
+        return convergence_gaps({"measured_ultimate_bound": np.array([a])},
+                                {"measured_ultimate_bound": np.array([b])},
+                                error_bounds=np.array([bound]), epsilon_bounds=np.array([1.0]),
+                                tolerance=1e-3, dt_output=0.01,
+                                atol=1e-8)["measured_ultimate_bound"]
+
+    assert gap(0.5, 0.5004, 1.0) == pytest.approx(0.4)  # on the scale of ē_i
+    assert gap(1000.0, 1000.4, 1.0) == pytest.approx(0.4, rel=1e-3)  # relatively
+    assert gap(1e-9, 3e-9, 0.0) < 1  # d̄ = 0: the noise floor is not a disagreement
+    assert gap(1.0, np.nan, 1.0) == np.inf
+
+
+@pytest.mark.parametrize("override", ["verify_rtol_factor=10", "tail=true"])
+def test_a_looser_second_solve_and_booleans_are_refused(override):
+    with pytest.raises(cj.ScenarioError, match="verify_rtol_factor|simulation.tail"):
+        cj.load_scenario("example1", [override])
+
+
+def test_a_tail_longer_than_half_the_horizon_has_no_trend():
+    result = cj.run(cj.load_scenario("example1", ["t_final=2", "tail_fraction=0.75"]))
+    assert result.summary()["bound_trend"] == ["unknown"] * 4
+
+
+def test_tune_and_compare_refuse_the_error_coordinates():
+    scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
+    with pytest.raises(cj.ScenarioError, match="single-layer baseline"):
+        cj.compare(scenario, "fdi")
+    with pytest.raises(cj.ScenarioError, match="the tuner trains"):
+        cj.tune(cj.TuneSpec(scenario="example1", overrides=("t_final=1",
+                                                            "coordinates='error'")))

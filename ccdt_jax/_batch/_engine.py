@@ -179,9 +179,10 @@ class BlockEngine:
         factor = sim.verify_rtol_factor
         self.verify_tail = (self.tail[0], jnp.asarray(sim.rtol * factor),
                             jnp.asarray(sim.atol * factor)) + self.tail[3:]
-        #: Seconds the device threads spent in verification solves (reported by sweeps).
-        self.verify_s = 0.0
-        self.solve_s = 0.0
+        # Seconds each device's thread spent in first and verification solves (one slot
+        # per device: each thread writes only its own, so no update is lost).
+        self._seconds = {"solve": [0.0] * len(self.devices),
+                         "verify": [0.0] * len(self.devices)}
         first = np.arange(0, min(ctx.block_size, ctx.n_runs))
         sample, _ = block_inputs(ctx, first)
         start = time.perf_counter()
@@ -194,6 +195,16 @@ class BlockEngine:
             self.compiled = list(pool.map(compile_for, self.devices))
         self.compile_s = time.perf_counter() - start
         self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
+
+    @property
+    def solve_s(self) -> float:
+        """Device seconds spent in the first solves of blocks."""
+        return sum(self._seconds["solve"])
+
+    @property
+    def verify_s(self) -> float:
+        """Device seconds spent in the convergence verdict's second solves."""
+        return sum(self._seconds["verify"])
 
     def close(self):
         """Stop the device threads; blocks queued but not started are dropped."""
@@ -220,11 +231,8 @@ class BlockEngine:
             placed = jax.device_put((inputs,) + tail, self.devices[device])
             out = self.compiled[device](*placed, max_steps=self.max_steps)
             out = jax.tree_util.tree_map(np.asarray, out)
-            seconds = time.perf_counter() - start
-            if verify:
-                self.verify_s += seconds
-            else:
-                self.solve_s += seconds
+            self._seconds["verify" if verify else "solve"][device] += (
+                time.perf_counter() - start)
             return out
 
         return self._threads[device].submit(work)
@@ -241,24 +249,51 @@ class BlockEngine:
         return members, inputs, stiff, device, (launched, verifying)
 
     def _verdict(self, members, inputs, device, status, metrics, verifying):
-        """Mark the "ok" runs whose verification solve disagrees as unconverged."""
+        """Resolve the "ok" runs against their verification solve: unconverged where the
+        metrics moved by more than the tolerance (or the second solve failed), and
+        max_steps_reached where the second solve ran out of steps on its own.
+
+        The verification of the whole block may stall on a run whose tighter solve needs
+        more than max_steps; as for the first solve, the probe step finds those runs, and
+        the others are solved again without them.
+        """
         ok = np.flatnonzero(status == OK)
         if len(ok) == 0:
+            verifying.cancel()  # not needed (a no-op if it has started)
             return
-        got, code, *_ = verifying.result()
-        if np.any(code[ok] != OK):
-            # The tighter solve of the whole block may have stalled on a run this block
-            # has since flagged; solve the ok runs again on their own.
-            got, code, *_ = self._launch(inputs.only(ok), device, verify=True).result()
         B = self.ctx.block_size
+        got, code, _, probe = verifying.result()
+        active = np.flatnonzero(np.asarray(inputs.run_active))
+        if np.any(code[ok] != OK) and len(active) > len(ok):
+            # The whole block's second solve may have stalled on a run that the first
+            # solve has since flagged: solve the ok runs again on their own.
+            got, code, _, probe = self._launch(inputs.only(ok), device, verify=True).result()
+        check = {k: np.full_like(v, np.nan) for k, v in got.items()}
+        check_code = np.full(B, SOLVER_FAILED)
+        todo = ok
+        for attempt in range(_MAX_RESOLVES + 1):
+            forcing = np.zeros(len(todo), dtype=bool)
+            if len(todo) > 1 and np.any(code[todo] == MAX_STEPS):
+                forcing = ~(probe[todo] <= _FORCES_STEPS_ABOVE)
+            keep = todo[~forcing]
+            for k, v in got.items():
+                check[k][..., keep] = v[..., keep]
+            check_code[keep] = code[keep]
+            check_code[todo[forcing]] = MAX_STEPS
+            if not forcing.any() or len(keep) == 0 or attempt == _MAX_RESOLVES:
+                break
+            todo = keep
+            got, code, _, probe = self._launch(inputs.only(todo), device, verify=True).result()
         padded = np.concatenate([members, np.full(B - len(members), members[0])])
         theory, eps_theory = theoretical_bounds(self.ctx,
                                                 [run_values(self.ctx, int(i)) for i in padded])
         sim = self.ctx.scenario.simulation
-        gaps = convergence_gaps(metrics, got, error_bounds=theory.T, epsilon_bounds=eps_theory.T,
-                                tolerance=sim.verify_tolerance, dt_output=sim.dt_output)
-        agree = converged(gaps) & (code == OK)
+        gaps = convergence_gaps(metrics, check, error_bounds=theory.T,
+                                epsilon_bounds=eps_theory.T, tolerance=sim.verify_tolerance,
+                                dt_output=sim.dt_output, atol=sim.atol)
+        agree = converged(gaps) & (check_code == OK)
         status[ok[~agree[ok]]] = UNCONVERGED
+        status[ok[check_code[ok] == MAX_STEPS]] = MAX_STEPS
 
     def collect(self, pending) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""

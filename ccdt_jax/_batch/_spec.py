@@ -268,9 +268,10 @@ class SweepSpec:
         return table
 
 
-#: Bumped whenever the run order or the block layout changes, so that ``--resume``
-#: refuses a directory written by an older layout.
-_LAYOUT_VERSION = 3
+#: Bumped whenever the run order, the block layout or what a stored status means changes,
+#: so that ``--resume`` refuses a directory written by an older version (4: the
+#: convergence verdict, so an older "ok" is not a verified one).
+_LAYOUT_VERSION = 4
 
 
 def is_cpl_axis(key: str) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._design import Design, synthesize
+from .._errors import ScenarioError
 from .._run import RunResult, run
 from .._scenario import Scenario, with_attack
 
@@ -73,6 +74,9 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
     scenario's :func:`synthesize` result when the caller has it (CPL attacks do not
     change the design).
     """
+    if scenario.simulation.coordinates != "original":
+        raise ScenarioError("ccdt compare runs the single-layer baseline, which has no "
+                            "error-coordinate form: set simulation.coordinates = 'original'")
     attacked, description = with_attack(scenario, attack)
     design = design if design is not None else synthesize(attacked)
     results = [run(attacked, seed=seed, design=design, layer=layer, check=False)

@@ -511,6 +511,10 @@ class SimulationSettings:
         if not 0 < tail <= 1:
             raise ScenarioError(f"simulation.tail_fraction must be in (0, 1], got {tail}")
         object.__setattr__(self, "tail_fraction", tail)
+        for name in ("tail", "verify_rtol_factor", "verify_tolerance"):
+            if isinstance(getattr(self, name), bool):
+                raise ScenarioError(f"simulation.{name} must be a number, got "
+                                    f"{getattr(self, name)!r}")
         if self.tail is not None:
             window = _positive(self.tail, "simulation.tail")
             if window > self.t_final:
@@ -521,9 +525,9 @@ class SimulationSettings:
             raise ScenarioError(f"simulation.coordinates must be one of {COORDINATES}, got "
                                 f"{self.coordinates!r}")
         factor = _positive(self.verify_rtol_factor, "simulation.verify_rtol_factor")
-        if factor == 1.0:
-            raise ScenarioError("simulation.verify_rtol_factor must not be 1: the second "
-                                "solve would repeat the first")
+        if not factor < 1.0:
+            raise ScenarioError(f"simulation.verify_rtol_factor must be in (0, 1), got "
+                                f"{factor:g}: the second solve is the tighter one")
         object.__setattr__(self, "verify_rtol_factor", factor)
         object.__setattr__(self, "verify_tolerance",
                            _positive(self.verify_tolerance, "simulation.verify_tolerance"))

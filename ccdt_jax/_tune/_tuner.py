@@ -87,6 +87,9 @@ class TrainingProblem:
 def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingProblem:
     """Validate and set up a tuning problem (no gradient is taken yet)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
+    if scenario.simulation.coordinates != "original":
+        raise ScenarioError("the tuner trains in the original coordinates (the engine's lanes):"
+                            " set simulation.coordinates = 'original'")
     design = synthesize(scenario)
     params = build_params(scenario, design)
     notes = []
