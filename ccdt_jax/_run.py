@@ -182,7 +182,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
     field_, solve_params, solve_y0 = vector_field, params, y0
-    observe_fn = observe_trajectory
+    observe_fn, observe_params = observe_trajectory, params
     if sim.coordinates == "error":
         if layer != "twin":
             raise ScenarioError("simulation.coordinates = 'error' integrates the twin "
@@ -191,6 +191,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         solve_params = build_error_params(scenario, params)
         solve_y0 = to_error_coordinates(y0, solve_params)
         field_, observe_fn = error_coordinates_vector_field, observe_error_trajectory
+        observe_params = solve_params
     elif layer == "single":
         attacks, attacker_x0 = build_cpl_attacks(scenario)
         field_ = single_layer_vector_field
@@ -206,7 +207,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         jax.block_until_ready(sol.ys)
         seconds = time.perf_counter() - start
         ys = sol.ys.loop if layer == "single" else sol.ys
-        obs = observe_fn(sol.ts, ys, solve_params if sim.coordinates == "error" else params)
+        obs = observe_fn(sol.ts, ys, observe_params)
         mets = run_metrics(sol.ts, obs, sim.tail_start, sim.settling_tolerance)
         obs, mets = jax.tree_util.tree_map(np.asarray, (obs, mets))
         return sol, ys, obs, mets, _status(sol, obs), seconds
@@ -278,8 +279,8 @@ def _verify(metrics: RunMetrics, measured, design: Design, sim) -> tuple[str, di
         # budget is what stopped the run (its message says so).
         return (Status.MAX_STEPS_REACHED.value if check_status == Status.MAX_STEPS_REACHED
                 else Status.UNCONVERGED.value), record
-    as_dict = {k: getattr(m, k) for m in (metrics,) for k in _VERIFIED}
-    gaps = convergence_gaps(as_dict, {k: getattr(check, k) for k in _VERIFIED},
+    gaps = convergence_gaps({k: getattr(metrics, k) for k in _VERIFIED},
+                            {k: getattr(check, k) for k in _VERIFIED},
                             error_bounds=design.error_bounds,
                             epsilon_bounds=design.epsilon_bounds,
                             tolerance=sim.verify_tolerance, dt_output=sim.dt_output,

@@ -262,28 +262,15 @@ class BlockEngine:
             verifying.cancel()  # not needed (a no-op if it has started)
             return
         B = self.ctx.block_size
-        got, code, _, probe = verifying.result()
+        code = verifying.result()[1]
         active = np.flatnonzero(np.asarray(inputs.run_active))
         if np.any(code[ok] != OK) and len(active) > len(ok):
             # The whole block's second solve may have stalled on a run that the first
             # solve has since flagged: solve the ok runs again on their own.
-            got, code, _, probe = self._launch(inputs.only(ok), device, verify=True).result()
-        check = {k: np.full_like(v, np.nan) for k, v in got.items()}
+            verifying = self._launch(inputs.only(ok), device, verify=True)
+        check = {k: np.full_like(v, np.nan) for k, v in metrics.items()}
         check_code = np.full(B, SOLVER_FAILED)
-        todo = ok
-        for attempt in range(_MAX_RESOLVES + 1):
-            forcing = np.zeros(len(todo), dtype=bool)
-            if len(todo) > 1 and np.any(code[todo] == MAX_STEPS):
-                forcing = ~(probe[todo] <= _FORCES_STEPS_ABOVE)
-            keep = todo[~forcing]
-            for k, v in got.items():
-                check[k][..., keep] = v[..., keep]
-            check_code[keep] = code[keep]
-            check_code[todo[forcing]] = MAX_STEPS
-            if not forcing.any() or len(keep) == 0 or attempt == _MAX_RESOLVES:
-                break
-            todo = keep
-            got, code, _, probe = self._launch(inputs.only(todo), device, verify=True).result()
+        self._resolve(verifying, ok, inputs, device, check, check_code, verify=True)
         padded = np.concatenate([members, np.full(B - len(members), members[0])])
         theory, eps_theory = theoretical_bounds(self.ctx,
                                                 [run_values(self.ctx, int(i)) for i in padded])
@@ -295,6 +282,29 @@ class BlockEngine:
         status[ok[~agree[ok]]] = UNCONVERGED
         status[ok[check_code[ok] == MAX_STEPS]] = MAX_STEPS
 
+    def _resolve(self, launched, todo, inputs, device, metrics, status, *, steps=None,
+                 verify=False):
+        """Collect a block's solve of the runs `todo` into `metrics`, `status` (and
+        `steps`), in place. While the block reached max_steps, the runs whose probe step
+        fails by far are the ones forcing its steps down: they keep max_steps_reached,
+        and the others are solved again without them (at most _MAX_RESOLVES times)."""
+        for attempt in range(_MAX_RESOLVES + 1):
+            got, code, nsteps, probe = launched.result()
+            forcing = np.zeros(len(todo), dtype=bool)
+            if len(todo) > 1 and np.any(code[todo] == MAX_STEPS):
+                forcing = ~(probe[todo] <= _FORCES_STEPS_ABOVE)
+            keep = todo[~forcing]
+            for k, v in got.items():
+                metrics[k][..., keep] = v[..., keep]
+            status[keep] = code[keep]
+            status[todo[forcing]] = MAX_STEPS
+            if steps is not None:
+                steps[todo] = int(nsteps)
+            if not forcing.any() or len(keep) == 0 or attempt == _MAX_RESOLVES:
+                return
+            todo = keep
+            launched = self._launch(inputs.only(todo), device, verify=verify)
+
     def collect(self, pending) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""
         members, inputs, stiff, device, (launched, verifying) = pending
@@ -304,30 +314,9 @@ class BlockEngine:
         metrics = _nan_metrics(N, B)
         status = np.full(B, TOO_STIFF)
         steps = np.zeros(B, dtype=np.int64)
-        todo = np.flatnonzero(~stiff)
-        for _attempt in range(_MAX_RESOLVES + 1):
-            if launched is None:
-                break
-            got, code, nsteps, probe = launched.result()
-            solved = todo
-            forcing = np.zeros(B, dtype=bool)
-            if len(solved) > 1 and np.any(code[solved] == MAX_STEPS):
-                # The block reached max_steps: the runs whose probe step fails by far
-                # are the ones forcing its steps down. They keep max_steps_reached; the
-                # others are solved again without them.
-                forcing[solved] = ~(probe[solved] <= _FORCES_STEPS_ABOVE)
-            keep = solved[~forcing[solved]] if forcing.any() else solved
-            for k, v in got.items():
-                metrics[k][..., keep] = v[..., keep]
-            status[keep] = code[keep]
-            steps[keep] = int(nsteps)
-            culprits = solved[forcing[solved]]
-            status[culprits] = MAX_STEPS
-            steps[culprits] = int(nsteps)
-            if not forcing.any() or len(keep) == 0 or _attempt == _MAX_RESOLVES:
-                break
-            todo = keep
-            launched = self._launch(inputs.only(todo), device)
+        if launched is not None:
+            self._resolve(launched, np.flatnonzero(~stiff), inputs, device, metrics, status,
+                          steps=steps)
         if verifying is not None:
             self._verdict(members, inputs, device, status, metrics, verifying)
         for k in metrics:
