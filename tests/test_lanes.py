@@ -22,7 +22,10 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)
 
 
-def _block_of_runs(scenario, configuration):
+_WAVEFORM = ("attack_amplitude", "attack_frequency", "attack_phase", "attack_knot_values")
+
+
+def _block_of_runs(scenario, configuration, per_run_waveform=False):
     """Single-run params and states for runs on the given configurations: runs on one
     configuration share μ1, μ3, the DoS schedule and the twin-layer state; every other
     per-run leaf (μ2, ω, d̄, G, attack slopes, ζ, x, ρ̂) differs between runs."""
@@ -44,6 +47,11 @@ def _block_of_runs(scenario, configuration):
         )
         p = eqx.tree_at(lambda p: tuple(g.attack_slope for g in p.groups), p,
                         tuple(g.attack_slope * own for g in base.groups))
+        if per_run_waveform:  # each run its own sinusoid and knot values
+            p = eqx.tree_at(
+                lambda p: tuple(getattr(g, k) for g in p.groups for k in _WAVEFORM), p,
+                tuple(getattr(g, k) * rng.uniform(0.5, 2.0, np.shape(getattr(g, k)))
+                      for g in base.groups for k in _WAVEFORM))
         singles.append(p)
         mine = randomize_state(cj.build_initial_state(scenario, base, seed=r), r)
         shared = config_state[c]
@@ -64,6 +72,11 @@ def _block_of_runs(scenario, configuration):
               for k in range(len(base.groups)))
         + tuple(jnp.stack([p.groups[k].attack_offset for p in singles])
                 for k in range(len(base.groups))))
+    if per_run_waveform:
+        batch = eqx.tree_at(
+            lambda p: tuple(getattr(g, k) for g in p.groups for k in _WAVEFORM), batch,
+            tuple(jnp.stack([getattr(p.groups[j], k) for p in singles])
+                  for j in range(len(base.groups)) for k in _WAVEFORM))
     return singles, states, batch
 
 
@@ -84,6 +97,24 @@ def test_lane_vector_field_matches_the_single_run_one(name, configuration, shari
     y = to_block_state(_stack(states), np.array(configuration))
     field = jax.jit(lane_vector_field)
     for t in (0.2, 0.5, 1.3, 2.6):  # some under DoS, some not
+        got = from_block_state(field(t, y, params), params)
+        want = _stack([cj.vector_field(t, states[r], singles[r])
+                       for r in range(len(configuration))])
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("configuration", [(0, 0, 0, 0), (0, 1, 2, 3)])
+def test_lane_field_with_a_waveform_per_run_matches_the_single_run_one(configuration):
+    """Falsification candidates bring their own sinusoids and knot values: the lanes then
+    carry them per run, and each run is still its single-run field."""
+    scenario = attack_library_scenario(5)
+    singles, states, batch = _block_of_runs(scenario, configuration, per_run_waveform=True)
+    params = lane_params(batch, np.array(configuration))
+    assert any(g.attack_knot_values.ndim == 4 for g in params.groups)
+    y = to_block_state(_stack(states), np.array(configuration))
+    field = jax.jit(lane_vector_field)
+    for t in (0.2, 1.3, 2.6, 7.0):  # 7.0 is past the last knot: the value is held
         got = from_block_state(field(t, y, params), params)
         want = _stack([cj.vector_field(t, states[r], singles[r])
                        for r in range(len(configuration))])

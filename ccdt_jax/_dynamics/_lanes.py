@@ -52,7 +52,12 @@ SHARING_MODES = ("broadcast", "gather", "identity")
 
 
 class LaneGroup(eqx.Module):
-    """A follower group's parameters: shared plant matrices, per-run attack (g, m, B)."""
+    """A follower group's parameters: shared plant matrices, per-run attack (g, m, B).
+
+    The attack's waveform (sinusoid and knot values) is shared by the block in a sweep,
+    and per run (a trailing lane axis) when every run brings its own attack, as
+    falsification candidates do (`per_run_waveform`); the knot times are always shared.
+    """
 
     index: tuple[int, ...] = eqx.field(static=True)
     has_sine: bool = eqx.field(static=True)
@@ -64,11 +69,11 @@ class LaneGroup(eqx.Module):
     PB: Float[Array, "g n m"]
     attack_slope: Float[Array, "g m B"]
     attack_offset: Float[Array, "g m B"]
-    attack_amplitude: Float[Array, "g m"]
-    attack_frequency: Float[Array, "g m"]
-    attack_phase: Float[Array, "g m"]
+    attack_amplitude: Float[Array, "g m"] | Float[Array, "g m B"]
+    attack_frequency: Float[Array, "g m"] | Float[Array, "g m B"]
+    attack_phase: Float[Array, "g m"] | Float[Array, "g m B"]
     attack_knot_times: Float[Array, "g K"]
-    attack_knot_values: Float[Array, "g K m"]
+    attack_knot_values: Float[Array, "g K m"] | Float[Array, "g K m B"]
     regulator_solution: Float[Array, "g n+m q"]
 
     @property
@@ -109,6 +114,7 @@ class LaneParams(eqx.Module):
       slopes and offsets (g, m, B), and `configuration`, the shared lane each run reads.
     - Shared by the block: the leader model, the graph, the plant matrices, the DoS
       link masks and the containment weights.
+    - The groups' attack waveforms: shared, or per run (see :class:`LaneGroup`).
     - `sharing` (static): "broadcast" (S = 1), "identity" (S = B, run r reads lane r)
       or "gather".
     - `cpl_attacks`: the CPL attacks on single-layer runs, or None (every run twin layer).
@@ -209,6 +215,12 @@ def _lanes(x):
     return jnp.moveaxis(jnp.asarray(x), 0, -1)
 
 
+def _waveform_lanes(x, shared_ndim: int):
+    """A waveform leaf as the lanes read it: shared as it is, or per run (a leading batch
+    axis, one more than `shared_ndim`) moved to the lane axis."""
+    return _lanes(x) if jnp.ndim(x) > shared_ndim else x
+
+
 def _regulator_matrix(g):
     """M_i = [[A_i, B_i], [C_i, 0]] of EQ48, stacked over a group."""
     zeros = jnp.zeros(g.C.shape[:2] + (g.B.shape[2],))
@@ -256,9 +268,11 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
         LaneGroup(index=g.index, has_sine=g.has_sine, A=g.A, B=g.B, C=g.C,
                   M=_regulator_matrix(g), K=g.K, PB=g.PB,
                   attack_slope=_lanes(g.attack_slope), attack_offset=_lanes(g.attack_offset),
-                  attack_amplitude=g.attack_amplitude, attack_frequency=g.attack_frequency,
-                  attack_phase=g.attack_phase, attack_knot_times=g.attack_knot_times,
-                  attack_knot_values=g.attack_knot_values,
+                  attack_amplitude=_waveform_lanes(g.attack_amplitude, 2),
+                  attack_frequency=_waveform_lanes(g.attack_frequency, 2),
+                  attack_phase=_waveform_lanes(g.attack_phase, 2),
+                  attack_knot_times=g.attack_knot_times,
+                  attack_knot_values=_waveform_lanes(g.attack_knot_values, 3),
                   regulator_solution=g.regulator_solution)
         for g in batch.groups
     )
@@ -378,10 +392,13 @@ def per_lane_matvec(X, v):
 
 
 def lane_attack(t, group: LaneGroup) -> Float[Array, "g m B"]:
-    """χ_i(t) of EQ9 for every run: a per-run ramp plus the block's shared waveform."""
+    """χ_i(t) of EQ9 for every run: a per-run ramp plus the waveform (the block's, or
+    each run's own)."""
     value = group.attack_slope * t + group.attack_offset
     waveform = attack_waveform(t, group)
-    return value if waveform is None else value + waveform[..., None]
+    if waveform is None:
+        return value
+    return value + (waveform if waveform.ndim == value.ndim else waveform[..., None])
 
 
 def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):

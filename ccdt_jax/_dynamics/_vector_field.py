@@ -58,21 +58,41 @@ def regulator_rate(group: FollowerGroup, E1: Float[Array, "g n q"], E2: Float[Ar
     return jnp.concatenate([dPi, dGamma], axis=1)
 
 
-def attack_waveform(t, group) -> Float[Array, "g m"] | None:
-    """The part of χ_i(t) (EQ9) that a batch shares: the sinusoid and the piecewise-linear
-    knots, where any member has them (None when no member does)."""
+def attack_waveform(t, group) -> Float[Array, "g m"] | Float[Array, "g m B"] | None:
+    """The waveform part of χ_i(t) (EQ9): the sinusoid and the piecewise-linear knots,
+    where any member has them (None when no member does).
+
+    A batch shares it, (g, m); in lane layout each run may bring its own, with a
+    trailing lane axis (g, m, B) (:class:`ccdt_jax._dynamics._lanes.LaneGroup`).
+    """
     value = None
     if group.has_sine:
         value = group.attack_amplitude * jnp.sin(
             2 * jnp.pi * group.attack_frequency * t + group.attack_phase)
     if group.attack_knot_times.shape[1]:
-        def member(times, values):  # (K,), (K, m) -> (m,)
-            return jnp.stack([jnp.interp(t, times, values[:, j])
-                              for j in range(values.shape[1])])
+        if group.attack_knot_values.ndim == 4:  # per lane: (g, K, m, B)
+            knots = jax.vmap(_knots_per_lane, in_axes=(None, 0, 0))(
+                t, group.attack_knot_times, group.attack_knot_values)
+        else:
+            def member(times, values):  # (K,), (K, m) -> (m,)
+                return jnp.stack([jnp.interp(t, times, values[:, j])
+                                  for j in range(values.shape[1])])
 
-        knots = jax.vmap(member)(group.attack_knot_times, group.attack_knot_values)
+            knots = jax.vmap(member)(group.attack_knot_times, group.attack_knot_values)
+        if value is not None and value.ndim != knots.ndim:  # one shared, one per lane
+            value, knots = ((value[..., None], knots) if value.ndim < knots.ndim
+                            else (value, knots[..., None]))
         value = knots if value is None else value + knots
     return value
+
+
+def _knots_per_lane(t, times, values):
+    """w(t) through knots (K,) with values (K, m, B) per lane: linear between knots and
+    held outside them, as ``jnp.interp`` does (the knot times are increasing)."""
+    k = jnp.clip(jnp.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+    t0, t1 = times[k], times[k + 1]
+    w = jnp.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    return values[k] * (1.0 - w) + values[k + 1] * w
 
 
 def attack_signal(t: Scalar, group: FollowerGroup) -> Float[Array, "g m"]:
