@@ -1,6 +1,7 @@
 """Sweeps: specs and run tables, the block engine, chunked stores, in-process and Dask
 drivers. The names here are what the rest of the package and the public map use."""
 
+from ._blocks import block_inputs as block_inputs
 from ._context import (
     RunValues as RunValues,
     SweepContext as SweepContext,
@@ -9,6 +10,7 @@ from ._context import (
     run_values as run_values,
 )
 from ._distributed import run_sweep_dask as run_sweep_dask
+from ._engine import BlockEngine as BlockEngine
 from ._spec import (
     AXES as AXES,
     CPL_AXIS_FIELDS as CPL_AXIS_FIELDS,

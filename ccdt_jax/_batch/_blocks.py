@@ -18,6 +18,7 @@ from .._dynamics import (
     CPLAttackParams,
     LaneParams,
     build_initial_state,
+    group_attack_arrays,
     lane_params,
     representatives,
     to_block_state,
@@ -100,27 +101,17 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     def per_run(name):
         return jnp.asarray(np.array([getattr(r, name) for r in rows]))
 
-    scales = np.array([r.attack_scale for r in rows])
-    run_switches = switches[configuration]
     batch = eqx.tree_at(
         lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
         base,
         (per_run("mu1"), per_run("mu2"), per_run("mu3"), per_run("omega"), per_run("dbar"),
-         jnp.asarray(np.stack(Gs)), jnp.asarray(run_switches)),
+         jnp.asarray(np.stack(Gs)), jnp.asarray(switches[configuration])),
     )
-    batch = eqx.tree_at(
-        lambda p: tuple(g.attack_slope for g in p.groups), batch,
-        tuple(jnp.asarray(scales[:, None, None] * np.asarray(g.attack_slope)[None])
-              for g in base.groups),
-    )
-    batch = eqx.tree_at(
-        lambda p: tuple(g.attack_offset for g in p.groups), batch,
-        tuple(jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)
-              for g in base.groups),
-    )
+    batch = eqx.tree_at(lambda p: p.groups, batch, _block_attacks(ctx, rows))
     cpl, attackers = _block_cpl_attacks(ctx, rows)
     params = lane_params(batch, configuration, shared, cpl)
-    states = [build_initial_state(ctx.scenario, base, r.seed) for r in rows]
+    states = [build_initial_state(ctx.scenario if r.scenario is None else r.scenario, base,
+                                  r.seed) for r in rows]
     y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
                         configuration, shared, attackers)
     stiff = np.array([too_stiff(ctx, r) for r in rows])
@@ -128,6 +119,36 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     inputs = BlockInputs(params, y0, jnp.asarray(run_active),
                          jnp.asarray(shared_readers(params, run_active)), jnp.asarray(jump_ts))
     return inputs, stiff[: len(indices)]
+
+
+def _block_attacks(ctx: SweepContext, rows) -> tuple:
+    """The groups of a block's params with per-run actuation attacks (EQ9): each slope
+    and offset with a leading batch axis (the scenario's slope times the run's
+    `attack_scale`); when runs bring scenarios of their own, their whole attacks, the
+    waveform included, per run."""
+    base = ctx.params
+    if all(r.scenario is None for r in rows):
+        scales = np.array([r.attack_scale for r in rows])
+        size = len(rows)
+        return tuple(eqx.tree_at(
+            lambda g: (g.attack_slope, g.attack_offset), g,
+            (jnp.asarray(scales[:, None, None] * np.asarray(g.attack_slope)[None]),
+             jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)))
+            for g in base.groups)
+    per_run = ("attack_slope", "attack_offset", "attack_amplitude", "attack_frequency",
+               "attack_phase", "attack_knot_values")
+    groups = []
+    for g in base.groups:
+        arrays = [group_attack_arrays(ctx.scenario if r.scenario is None else r.scenario,
+                                      g.index) for r in rows]
+        if any(a["attack_knot_times"].shape != g.attack_knot_times.shape
+               or not np.array_equal(a["attack_knot_times"], g.attack_knot_times)
+               for a in arrays):
+            raise ValueError("runs of one block must share their attacks' knot times")
+        groups.append(eqx.tree_at(
+            lambda g: tuple(getattr(g, k) for k in per_run), g,
+            tuple(jnp.asarray(np.stack([a[k] for a in arrays])) for k in per_run)))
+    return tuple(groups)
 
 
 def _block_cpl_attacks(ctx: SweepContext, rows) -> tuple[CPLAttackParams | None,

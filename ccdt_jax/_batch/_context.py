@@ -41,6 +41,9 @@ class SweepContext:
     - `cpl_attacks`: when the single layer runs, the CPL attacks (numpy
       :class:`CPLAttackParams`) and the attackers' initial states of each combination
       of the CPL axes' values (keyed by :func:`cpl_key`), all built in :func:`prepare`.
+    - `runs`: the runs' :class:`RunValues` given one by one instead of derived from
+      `table` (falsification candidates, each with a scenario of its own); None in a
+      sweep.
     """
 
     spec: SweepSpec
@@ -54,9 +57,12 @@ class SweepContext:
     shared_lanes: int
     rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
     cpl_attacks: dict | None = None
+    runs: tuple[RunValues, ...] | None = None
 
     @property
     def n_runs(self) -> int:
+        if self.runs is not None:
+            return len(self.runs)
         return int(self.table["seed"].shape[0])
 
     @property
@@ -239,6 +245,10 @@ class RunValues:
     - `layer`: "twin" or "single".
     - `swept`: the swept axes' values of this run, by axis name (CPL axes included;
       not `layer`).
+    - `scenario`: the run's own scenario, when it differs from the sweep's in more than
+      the swept axes (a falsification candidate); its actuation attacks, initial
+      states and CPL attacks are then read from it (`dos` is its schedule), and
+      `attack_scale` is 1.
     """
 
     mu1: float
@@ -252,10 +262,13 @@ class RunValues:
     configuration: int
     swept: dict
     layer: str = "twin"
+    scenario: Scenario | None = None
 
 
 def run_values(ctx: SweepContext, index: int) -> RunValues:
     """The :class:`RunValues` of run `index`."""
+    if ctx.runs is not None:
+        return ctx.runs[index]
     g = ctx.scenario.gains
     swept = {k: float(v[index]) for k, v in ctx.table.items() if k not in ("seed", "layer")}
     layer = LAYERS[int(ctx.table["layer"][index])] if "layer" in ctx.table else "twin"

@@ -210,6 +210,12 @@ class BlockEngine:
         """Stop the device threads; blocks queued but not started are dropped."""
         for pool in self._threads:
             pool.shutdown(wait=False, cancel_futures=True)
+        self._threads = []
+
+    def reopen(self):
+        """Start the device threads again after :meth:`close` (the programs are kept)."""
+        if not self._threads:
+            self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
 
     def device_of(self, members: np.ndarray) -> int:
         return int(members[0] // self.ctx.block_size) % len(self.devices)

@@ -29,6 +29,8 @@ from ._params import (
     FollowerGroupState as FollowerGroupState,
     build_initial_state as build_initial_state,
     build_params as build_params,
+    group_attack_arrays as group_attack_arrays,
+    group_followers as group_followers,
 )
 from ._single_layer import (
     CPLAttackParams as CPLAttackParams,

@@ -152,18 +152,23 @@ def group_followers(scenario: Scenario) -> list[np.ndarray]:
     return [np.array(members) for members in groups.values()]
 
 
-def _sine_and_knots(fs, t_final: float) -> dict:
+def group_attack_arrays(scenario: Scenario, members) -> dict[str, np.ndarray]:
+    """The actuation-attack leaves of the follower group `members` (EQ9), in numpy:
+    `attack_slope`, `attack_offset`, `attack_amplitude`, `attack_frequency`,
+    `attack_phase` (g, m), `attack_knot_times` (g, K) and `attack_knot_values` (g, K, m)."""
+    fs = [scenario.followers[i] for i in members]
     m = fs[0].input_size
 
     def sine(part):  # 0: amplitude, 1: frequency, 2: phase
-        return jnp.asarray(np.stack([
-            f.attack.sinusoid[part] if f.attack.sinusoid is not None else np.zeros(m)
-            for f in fs]))
+        return np.stack([f.attack.sinusoid[part] if f.attack.sinusoid is not None
+                         else np.zeros(m) for f in fs])
 
-    times, values = _stacked_knots([f.attack for f in fs], t_final, m)
-    return {"attack_amplitude": sine(0), "attack_frequency": sine(1),
-            "attack_phase": sine(2), "attack_knot_times": jnp.asarray(times),
-            "attack_knot_values": jnp.asarray(values)}
+    times, values = _stacked_knots([f.attack for f in fs], scenario.simulation.t_final, m)
+    return {"attack_slope": np.stack([f.attack.slope for f in fs]),
+            "attack_offset": np.stack([f.attack.offset for f in fs]),
+            "attack_amplitude": sine(0), "attack_frequency": sine(1),
+            "attack_phase": sine(2), "attack_knot_times": times,
+            "attack_knot_values": values}
 
 
 def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
@@ -181,9 +186,8 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
                 K=jnp.asarray(np.stack([d.K for d in ds])),
                 PB=jnp.asarray(np.stack([d.P @ f.B for f, d in zip(fs, ds)])),
                 has_sine=any(f.attack.sinusoid is not None for f in fs),
-                attack_slope=jnp.asarray(np.stack([f.attack.slope for f in fs])),
-                attack_offset=jnp.asarray(np.stack([f.attack.offset for f in fs])),
-                **_sine_and_knots(fs, scenario.simulation.t_final),
+                **{k: jnp.asarray(v) for k, v in group_attack_arrays(scenario,
+                                                                     members).items()},
                 regulator_solution=jnp.asarray(
                     np.stack([np.vstack([d.Pi, d.Gamma]) for d in ds])
                 ),
