@@ -33,6 +33,37 @@ def _condition(name, value, bound, holds, note=""):
     return {"name": name, "value": value, "bound": bound, "holds": bool(holds), "note": note}
 
 
+def _theorem2_pairs(S, mu2, alphas=None):
+    """(α̃1, least α̃2, P̄2) on a log grid of α̃1, for Theorem 2 (see theorem2_search)."""
+    alphas = np.geomspace(1e-3, 1e3, 121) if alphas is None else alphas
+    for a1 in alphas:
+        try:
+            P2 = estimator_riccati(S, mu2, float(a1))
+        except ScenarioError:
+            continue
+        L = np.linalg.cholesky(P2)
+        Linv = np.linalg.inv(L)
+        sym = Linv @ (P2 @ S + S.T @ P2) @ Linv.T
+        a2 = max(float(np.linalg.eigvalsh(0.5 * (sym + sym.T)).max()), 1e-9)
+        yield float(a1), a2, P2
+
+
+def theorem_tau_a(scenario: Scenario) -> dict:
+    """The least τ_a at which Theorem 1's μ1 bound and Theorem 2's EQ36 hold at the
+    scenario's gains: μ1 > σ_max(S)/(λ_min(ΩΘ⁻¹)(1 − 1/τ_a)) needs τ_a > 1/(1 − c/μ1)
+    with c the bound as τ_a → ∞, and 1/τ_a < α̃1/(α̃1 + α̃2) for some α̃1 on the grid
+    needs τ_a > min (α̃1 + α̃2)/α̃1. Both are strict, and inf when they cannot hold.
+
+    **Returns:** ``{"tau_a", "theorem1_tau_a", "theorem2_tau_a"}``.
+    """
+    S, g = scenario.leaders.S, scenario.gains
+    theta, omega = theta_omega(psi_bar(scenario.graph.adjacency, scenario.graph.pinning))
+    c = theorem1_mu1_bound(S, theta, omega, math.inf)
+    tau1 = 1.0 / (1.0 - c / g.mu1) if g.mu1 > c else math.inf
+    tau2 = min(((a1 + a2) / a1 for a1, a2, _ in _theorem2_pairs(S, g.mu2)), default=math.inf)
+    return {"tau_a": max(tau1, tau2), "theorem1_tau_a": tau1, "theorem2_tau_a": tau2}
+
+
 def theorem2_search(S, mu2, theta, tau_a, alphas=None) -> dict:
     """Search α̃1 (hence P̄2), α̃2 and k1 for Theorem 2's three conditions.
 
@@ -43,18 +74,9 @@ def theorem2_search(S, mu2, theta, tau_a, alphas=None) -> dict:
     α̃1/(α̃1 + α̃2) > 1/τ_a; k1 is then chosen to use half of that slack. Returns the
     choice with the largest margin α1/(α1 + α2) − 1/τ_a.
     """
-    alphas = np.geomspace(1e-3, 1e3, 121) if alphas is None else alphas
     inv_tau = 0.0 if not math.isfinite(tau_a) else 1.0 / tau_a
     best = None
-    for a1 in alphas:
-        try:
-            P2 = estimator_riccati(S, mu2, float(a1))
-        except ScenarioError:
-            continue
-        L = np.linalg.cholesky(P2)
-        Linv = np.linalg.inv(L)
-        sym = Linv @ (P2 @ S + S.T @ P2) @ Linv.T
-        a2 = max(float(np.linalg.eigvalsh(0.5 * (sym + sym.T)).max()), 1e-9)
+    for a1, a2, P2 in _theorem2_pairs(S, mu2, alphas):
         c = float(np.linalg.norm(np.kron(theta, P2), 2))
         slack = a1 - (a1 + a2) * inv_tau  # = (α̃1 + α̃2)(α̃1/(α̃1+α̃2) − 1/τ_a)
         k1 = 0.5 * slack / c if slack > 0 else 0.0

@@ -10,5 +10,6 @@
 """
 
 from ._figures import plot_tune as plot_tune
+from ._loss import TuningSetup as TuningSetup, run_terms as run_terms
 from ._result import TuneResult as TuneResult, tune as tune
 from ._spec import TuneSpec as TuneSpec, load_tune_spec as load_tune_spec

@@ -144,9 +144,11 @@ def _squared_errors(t, y, params):
     return observe_lanes(y, params).containment_error_squared
 
 
-def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup) -> RunTerms:
+def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup,
+              error_scale: Float[Array, " N"] | None = None) -> RunTerms:
     """Solve a block of training runs over [0, t_final] and reduce each run's tail to the
-    objective's terms (one entry per run lane)."""
+    objective's terms (one entry per run lane). With `error_scale`, the soft bound is
+    that of ‖e_i‖/error_scale_i (the falsifier's ratio to ē_i)."""
     jumps = params.dos_switch_times.reshape(-1)
     saveat = diffrax.SaveAt(subs=[
         diffrax.SubSaveAt(ts=setup.tail_times, fn=_squared_errors),
@@ -156,6 +158,8 @@ def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup) -> RunTerm
                       jump_ts=jumps if jumps.shape[0] else None, max_steps=setup.max_steps,
                       checkpoints=setup.checkpoints)
     squared, energy = sol.ys  # (T, N, B), (1, N, B)
+    if error_scale is not None:
+        squared = squared / jnp.asarray(error_scale)[None, :, None] ** 2
     # ‖e‖ via a guarded square root: its gradient stays finite where e = 0 exactly.
     log_norm = 0.5 * jnp.log(jnp.where(squared > 0, squared, 1.0))
     log_norm = jnp.where(squared > 0, log_norm, -jnp.inf)
