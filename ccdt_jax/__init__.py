@@ -114,9 +114,18 @@ from ._tune import (
     tune as tune,
 )
 
+# Falsification: the worst admissible attack, searched (CMA-ES against random sampling)
+from ._falsify import (
+    FalsifyResult as FalsifyResult,
+    FalsifySpec as FalsifySpec,
+    falsify as falsify,
+    load_falsify_spec as load_falsify_spec,
+)
+
 # The paper's conditions: DoS measures (Definitions 2, 3), Assumptions 1–5, Theorems 1–3
 from ._check import (
     check_scenario as check_scenario,
     least_T0 as least_T0,
     schedule_measures as schedule_measures,
+    theorem_tau_a as theorem_tau_a,
 )

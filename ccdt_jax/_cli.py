@@ -300,6 +300,100 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_falsify(args) -> int:
+    quiet = args.json
+    import dataclasses
+
+    from ._errors import ScenarioError, SolveError, SweepInterrupted
+    from ._falsify import dos_bounds, falsify, load_falsify_spec
+    from ._scenario import load_scenario
+
+    try:
+        if args.devices is not None and args.devices < 1:
+            raise ScenarioError(f"--devices must be >= 1, got {args.devices}")
+        if args.dask_local is not None and args.dask_local < 1:
+            raise ScenarioError(f"--dask-local must be >= 1, got {args.dask_local}")
+        if args.dask_local and args.scheduler:
+            raise ScenarioError("give --dask-local or --scheduler, not both")
+        spec = load_falsify_spec(args.spec)
+        changes = {k: v for k, v in (("budget", args.budget), ("seed", args.seed),
+                                     ("polish", args.polish)) if v is not None}
+        if args.no_random:
+            changes["random"] = False
+        if args.set:
+            changes["overrides"] = spec.overrides + tuple(args.set)
+        if args.budget is not None and args.budget < 1:
+            raise ScenarioError(f"--budget must be >= 1, got {args.budget}")
+        spec = dataclasses.replace(spec, **changes) if changes else spec
+        out = _output_dir(args, Path("falsify_out") / spec.name)
+    except ScenarioError as exc:
+        return _fail(args, f"bad falsification spec: {exc}", 2)
+    _enable_compilation_cache()
+    _log(not quiet, f"{spec.name}: searching {spec.scenario} ({', '.join(spec.layers)} "
+                    f"layer) for the worst {spec.objective}, {spec.budget} runs per method "
+                    f"({spec.schedules} DoS schedules x {spec.variants} variants a "
+                    f"generation), admissible: {spec.admissible}")
+    try:
+        dos_bounds(spec, load_scenario(spec.scenario, spec.overrides))  # an empty set: now
+        kwargs = dict(out=out, resume=args.resume, progress=not quiet,
+                      figures=not args.no_figures)
+        if args.dask_local or args.scheduler:
+            result = _falsify_on_dask(args, spec, kwargs, quiet)
+        else:
+            result = falsify(spec, **kwargs)
+    except ScenarioError as exc:
+        return _fail(args, f"bad falsification spec: {exc}", 2)
+    except SolveError as exc:
+        return _fail(args, str(exc), 3)
+    except SweepInterrupted as exc:
+        print(f"ccdt: {exc}", file=sys.stderr)
+        return 130
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for layer, s in summary["layers"].items():
+        random = s["random_worst_objective"]
+        print(f"{layer} layer: {s['verdict']}: {s['verdict_detail']}")
+        print(f"  worst {spec.objective} {_num(s['worst_objective'], 8).strip()} "
+              f"({s['worst_follower']}) in {s['runs']} runs; random sampling "
+              f"{_num(random, 8).strip() if random is not None else 'not run'}"
+              + (f" in {s['random_runs']} runs" if random is not None else ""))
+        adm = s.get("admissible") or {}
+        measures = ", ".join(f"{k} {v['value']:.4g} (bound {v['bound']:.4g})"
+                             for k, v in adm.items() if isinstance(v, dict)
+                             and "value" in v and v.get("bound") is not None)
+        if measures:
+            print(f"  worst schedule: {measures}")
+    t = summary["timings"]
+    print(f"{summary['runs_per_s']:.1f} runs/s; search {t['search_s']:.1f} s (compile "
+          f"{t['compile_s']:.1f} s, optimizer and admissibility {100 * t['host_fraction']:.1f}"
+          f" %), confirmation {t['confirm_s']:.1f} s")
+    print(f"reproduce: {summary['reproduce']}")
+    print(f"report: {out / 'falsify.json'}")
+    return 0
+
+
+def _falsify_on_dask(args, spec, kwargs, quiet):
+    """The search with each generation's blocks on Dask workers."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    from ._falsify import falsify
+
+    if quiet:
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    if args.scheduler:
+        _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
+        with Client(args.scheduler) as client:
+            return falsify(spec, client=client, **kwargs)
+    _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
+    with LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster, Client(cluster) as client:
+        return falsify(spec, client=client, **kwargs)
+
+
 def _cmd_compare(args) -> int:
     quiet = args.json
     from ._compare import compare
@@ -514,6 +608,33 @@ def build_parser() -> argparse.ArgumentParser:
                            "per core)")
     tune.set_defaults(func=_cmd_tune)
 
+    falsify = command("falsify", "search the attacks the paper's assumptions allow for the "
+                                 "worst case, against random sampling",
+                      "CMA-ES over admissible DoS schedules, actuation attacks within d-bar "
+                      "and initial states; --out defaults to falsify_out/NAME.",
+                      "out", "set", "json", "no_figures")
+    falsify.add_argument("spec", metavar="NAME|SPEC.toml",
+                         help="a falsification spec, or a scenario to search with the "
+                              "default settings")
+    falsify.add_argument("--budget", type=int, metavar="N",
+                         help="runs per layer and per method")
+    falsify.add_argument("--seed", type=int, metavar="S", help="seed of the search")
+    falsify.add_argument("--no-random", action="store_true",
+                         help="skip the random-sampling competitor")
+    falsify.add_argument("--polish", type=int, metavar="STEPS",
+                         help="gradient steps from the best candidate, on the initial "
+                              "states and attack slopes (default: the spec's, 0)")
+    falsify.add_argument("--resume", action="store_true",
+                         help="continue an interrupted search in --out")
+    falsify.add_argument("--devices", type=int, metavar="D",
+                         help="CPU devices to spread blocks over (default: one per core)")
+    falsify.add_argument("--dask-local", type=int, metavar="N",
+                         help="run each generation's blocks on a Dask LocalCluster of N "
+                              "worker processes")
+    falsify.add_argument("--scheduler", metavar="ADDRESS",
+                         help="run each generation's blocks on an existing Dask cluster")
+    falsify.set_defaults(func=_cmd_falsify)
+
     from ._scenario import ATTACKS
 
     compare = command("compare", "the twin-layer scheme against a single-layer baseline "
@@ -558,7 +679,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(exc.usage)
         print(f"ccdt: error: {exc}", file=sys.stderr)
         return 2
-    if args.command in ("sweep", "tune"):
+    if args.command in ("sweep", "tune", "falsify"):
         _set_cpu_devices(args.devices)
     return args.func(args)
 

@@ -1,0 +1,293 @@
+"""What a falsification found: the worst admissible case, confirmed, and its report.
+
+**Counterexamples must be real.** The search scores candidates at the accuracy of
+``ccdt sweep`` with the convergence verdict (a candidate that is not ``ok`` is a finding,
+never a score). Then the best candidates whose ratio exceeds 1 are re-run one by one
+with :func:`ccdt_jax.run`: at the search's horizon (the worst must reproduce its
+objective) and over `horizon_factor` × t_final with the DoS pattern repeated and the
+actuation attacks continued (in error coordinates when the leaders are unstable, which
+keep their precision as every state grows). A ratio that persists there is
+``ultimate``; one that falls below 1 is ``transient``. The verdict is
+
+- ``falsified``: a converged candidate whose ratio exceeds 1 at the search's horizon and
+  over the long one (which follower, by how much, under which schedule);
+- ``transient``: the worst ratio exceeds 1 in the window, but not over the long horizon;
+- ``held``: no admissible case exceeded ē_i in the runs made.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .._run import run
+from .._scenario import Scenario, scenario_from_dict, scenario_to_dict, scenario_to_toml
+from ._admissible import continued, report
+from ._search import Candidate, LayerSearch, MethodState
+from ._spec import FalsifySpec
+
+
+def long_scenario(scenario: Scenario, factor: float, layer: str) -> Scenario:
+    """The candidate over `factor` × t_final: the DoS intervals repeated every t_final,
+    the attacks continued, the tail window as long as before (at the new end), the step
+    budget scaled; error coordinates for the twin layer when the leaders are unstable."""
+    data = scenario_to_dict(scenario)
+    sim = scenario.simulation
+    T = sim.t_final
+    T_long = T * factor
+    dos = data.setdefault("dos", {})
+    if scenario.dos.intervals and scenario.dos.periodic is None and scenario.dos.random is None:
+        pattern = continued(np.array(scenario.dos.intervals), T, math.ceil(factor))
+        dos["intervals"] = [list(map(float, iv)) for iv in pattern if iv[0] < T_long]
+    unstable = float(np.max(np.linalg.eigvals(scenario.leaders.S).real)) > 0
+    data["simulation"].update(
+        t_final=T_long, tail=T - sim.tail_start, max_steps=int(sim.max_steps * math.ceil(factor)),
+        coordinates="error" if (layer == "twin" and unstable) else "original")
+    data["simulation"].pop("tail_fraction", None)
+    data["name"] = f"{scenario.name}-long"
+    return scenario_from_dict(data)
+
+
+def _ratio(result) -> tuple[float, int]:
+    ratios = np.asarray(result.metrics.measured_ultimate_bound) / np.asarray(
+        result.design.error_bounds)
+    return float(np.max(ratios)), int(np.argmax(ratios))
+
+
+@dataclasses.dataclass
+class Confirmation:
+    """A candidate re-run with :func:`ccdt_jax.run`: at the search's horizon and over the
+    long one."""
+
+    candidate: Candidate
+    scenario: Scenario
+    status: str
+    ratio: float
+    follower: int
+    long_status: str
+    long_ratio: float
+    long_follower: int
+    long_horizon: float
+    persistence: str  # "ultimate", "transient" or "unresolved"
+    result: object = None  # the RunResult at the search's horizon (for the figure)
+
+    def to_dict(self, names) -> dict:
+        def num(x):
+            return None if not math.isfinite(x) else x
+        return {"method": self.candidate.method, "run": self.candidate.run,
+                "search_ratio": self.candidate.ratio, "status": self.status,
+                "ratio": num(self.ratio), "follower": names[self.follower]
+                if self.follower >= 0 else None,
+                "long_horizon": self.long_horizon, "long_status": self.long_status,
+                "long_ratio": num(self.long_ratio),
+                "long_follower": names[self.long_follower] if self.long_follower >= 0
+                else None, "persistence": self.persistence}
+
+
+def confirm(search: LayerSearch, candidate: Candidate) -> Confirmation:
+    """Re-run one candidate at the search's horizon and over the long one."""
+    space, spec = search.space, search.spec
+    scenario = space.checked_scenario_of(*candidate.decode(space))
+    short = run(scenario, check=False, layer=search.layer)
+    ratio, follower = _ratio(short) if short.ok else (math.nan, -1)
+    long = long_scenario(scenario, spec.horizon_factor, search.layer)
+    if short.ok:
+        result = run(long, check=False, layer=search.layer)
+        long_ratio, long_follower = _ratio(result) if result.ok else (math.nan, -1)
+        long_status = result.status
+    else:
+        long_ratio, long_follower, long_status = math.nan, -1, "not run"
+    if not (short.ok and math.isfinite(long_ratio)):
+        persistence = "unresolved"
+    else:
+        persistence = "ultimate" if long_ratio > 1.0 else "transient"
+    return Confirmation(candidate, scenario, short.status, ratio, follower, long_status,
+                        long_ratio, long_follower, long.simulation.t_final, persistence,
+                        short)
+
+
+@dataclasses.dataclass
+class LayerFindings:
+    """One layer's outcome: both methods' states, the confirmations and the verdict."""
+
+    layer: str
+    search: LayerSearch
+    states: dict[str, MethodState]
+    confirmations: list[Confirmation]
+    worst_scenario: Scenario | None
+    verdict: str
+    detail: str
+    worst_result: object = None  # its RunResult at the search's horizon
+    polish: dict | None = None  # the gradient stage, when it ran
+
+    @property
+    def names(self) -> list[str]:
+        return [f.name for f in self.search.space.scenario.followers]
+
+    def _reproduced(self) -> dict | None:
+        """The worst case run again by :func:`ccdt_jax.run` from its scenario."""
+        result = self.worst_result
+        if result is None:
+            return None
+        ratio = _ratio(result)[0] if result.ok else None
+        return {"status": result.status, "ratio": ratio,
+                "bounds": np.asarray(result.metrics.measured_ultimate_bound).tolist()}
+
+    def summary(self) -> dict:
+        s = self.states["search"]
+        r = self.states.get("random")
+        names = self.names
+
+        def best(state):
+            return None if state is None or state.best is None else state.best.objective
+
+        worst = s.best
+        out = {
+            "layer": self.layer,
+            "worst_objective": best(s),
+            "worst_ratio": None if worst is None else worst.ratio,
+            "worst_follower": None if worst is None or worst.follower < 0
+            else names[worst.follower],
+            "random_worst_objective": best(r),
+            "random_worst_ratio": None if r is None or r.best is None else r.best.ratio,
+            "runs": s.runs,
+            "random_runs": 0 if r is None else r.runs,
+            "statuses": {k: dict(v.statuses) for k, v in self.states.items()},
+            "repaired": {k: dict(v.repaired) for k, v in self.states.items()},
+            "findings": {k: {status: {"run": c.run} for status, c in v.findings.items()}
+                         for k, v in self.states.items()},
+            "verdict": self.verdict,
+            "verdict_detail": self.detail,
+            "confirmations": [c.to_dict(names) for c in self.confirmations],
+            "reproduced": self._reproduced(),
+            "polish": self.polish,
+            "history": {k: v.history for k, v in self.states.items()},
+            "dimensions": self.search.space.dimensions(),
+            "admissible": None,
+        }
+        if self.worst_scenario is not None and self.worst_scenario.dos.intervals:
+            out["admissible"] = report(np.array(self.worst_scenario.dos.intervals),
+                                       self.search.space.t_final, self.search.bounds)
+        else:
+            out["admissible"] = {"source": self.search.bounds.source,
+                                 "bounds": self.search.bounds.to_dict()}
+        return out
+
+
+def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings:
+    """Confirm the best candidates above 1 (both methods' runs), and give the verdict."""
+    spec = search.spec
+    pool = sorted([c for s in states.values() for c in s.top], key=lambda c: -c.ratio)
+    confirmations: list[Confirmation] = []
+    above = [c for c in pool if c.ratio > 1.0][: spec.confirm]
+    for c in above:
+        confirmations.append(confirm(search, c))
+        if confirmations[-1].persistence == "ultimate":
+            break
+    names = [f.name for f in search.space.scenario.followers]
+    persistent = [c for c in confirmations if c.persistence == "ultimate" and c.ratio > 1]
+    best = states["search"].best
+    if persistent:
+        c = persistent[0]
+        verdict = "falsified"
+        detail = (f"{names[c.follower]} ends at {c.ratio:.4g} x its bound e_bar at "
+                  f"t_final and at {c.long_ratio:.4g} x over {c.long_horizon:g} s "
+                  f"({c.candidate.method}, run {c.candidate.run})")
+        worst, worst_result = c.scenario, c.result
+    else:
+        worst = worst_result = None
+        top = pool[0] if pool else None
+        if confirmations:
+            worst, worst_result = confirmations[0].scenario, confirmations[0].result
+        elif top is not None:
+            space = search.space
+            worst = space.checked_scenario_of(*top.decode(space))
+            worst_result = run(worst, check=False, layer=search.layer)
+        if confirmations:
+            verdict = "transient"
+            detail = ("the worst ratio exceeds 1 at t_final but not over the long horizon: "
+                      + "; ".join(f"{c.ratio:.4g} -> {c.long_ratio:.4g} ({c.persistence})"
+                                  for c in confirmations))
+        else:
+            verdict = "held"
+            runs = sum(s.runs for s in states.values())
+            ratio = max((c.ratio for c in pool), default=math.nan)
+            detail = (f"no admissible case exceeded e_bar in {runs} runs; the worst ratio "
+                      f"is {ratio:.4g}")
+    if best is None:
+        detail += "; no candidate of the search was ok"
+    return LayerFindings(search.layer, search, states, confirmations, worst, verdict, detail,
+                         worst_result)
+
+
+@dataclasses.dataclass
+class FalsifyResult:
+    """What :func:`ccdt_jax.falsify` found, per layer, and how long it took."""
+
+    spec: FalsifySpec
+    layers: dict[str, LayerFindings]
+    timings: dict
+    out: Path | None = None
+
+    @property
+    def first(self) -> LayerFindings:
+        return self.layers[self.spec.layers[0]]
+
+    def reproduce(self, out: Path | None = None) -> str:
+        where = out or self.out or Path(".")
+        return f"ccdt run {Path(where) / 'worst_scenario.toml'}"
+
+    def summary(self) -> dict:
+        """The JSON object of ``falsify.json`` and ``--json``: the first layer's keys at
+        the top, every layer under `layers`."""
+        layers = {k: v.summary() for k, v in self.layers.items()}
+        top = dict(layers[self.spec.layers[0]])
+        searched = sum(v["runs"] + v["random_runs"] for v in layers.values())
+        top.update({
+            "name": self.spec.name,
+            "scenario": self.spec.scenario,
+            "runs_per_s": searched / self.timings["search_s"] if self.timings.get(
+                "search_s") else None,
+            "timings": self.timings,
+            "reproduce": self.reproduce(),
+            "settings": self.spec.settings(),
+            "layers": layers,
+        })
+        return _json_ready(top)
+
+    def save(self, out: str | Path, *, figures: bool = True) -> dict:
+        """Write ``falsify.json``, ``worst_scenario.toml`` (the first layer's worst case;
+        ``worst_scenario_<layer>.toml`` for every layer) and, with `figures`,
+        ``figures/search_history.png`` and ``figures/worst_case.png``."""
+        out = Path(out)
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        for k, findings in self.layers.items():
+            if findings.worst_scenario is not None:
+                text = scenario_to_toml(findings.worst_scenario)
+                (out / f"worst_scenario_{k}.toml").write_text(text)
+                if k == self.spec.layers[0]:
+                    (out / "worst_scenario.toml").write_text(text)
+        summary = self.summary()
+        (out / "falsify.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if figures:
+            from ._figures import plot_falsify
+
+            plot_falsify(self, out / "figures")
+        return summary
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -1,0 +1,260 @@
+"""Falsification specs: which scenario, which attacks the adversary may choose, what budget.
+
+From Python, build a :class:`FalsifySpec` directly; from the command line, ``ccdt falsify``
+reads a TOML spec (top-level keys as a sweep spec's, plus a ``[search]`` table) or takes
+a scenario name and searches with the defaults below. Every field is checked here,
+before anything is computed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+from .._errors import ScenarioError
+from .._scenario import ATTACKS, BUILTIN_SCENARIOS, read_toml_file, spec_header
+
+#: What the search maximizes (see :func:`ccdt_jax._falsify._space.objective_of`).
+OBJECTIVES = ("bound_ratio", "bound", "settling_time", "effort")
+#: The admissible DoS schedules (see :mod:`ccdt_jax._falsify._admissible`).
+ADMISSIBLE = ("theorems", "nominal", "explicit")
+#: The layers a search may attack.
+FALSIFY_LAYERS = ("twin", "single")
+
+_TOP_KEYS = {"name", "scenario", "set", "layer", "attack", "objective", "budget", "seed",
+             "search"}
+
+
+@dataclass(frozen=True)
+class FalsifySpec:
+    """What ``ccdt falsify`` searches.
+
+    **The problem**
+
+    - `scenario`: a built-in name or a scenario TOML path; `overrides`: ``key=value``.
+    - `layers`: "twin" (the paper's scheme), "single" (the baseline under CPL attacks),
+      or both; each layer gets the whole `budget`.
+    - `attack`: for the single layer, a named CPL attack (:data:`ccdt_jax.ATTACKS`)
+      applied first; None keeps the scenario's ``[[fdi]]`` and ``[[camouflage]]``.
+    - `objective`: "bound_ratio" (max_i measured tail bound_i / ē_i, default),
+      "bound" (max_i bound_i), "settling_time" (of the leader-model observers) or
+      "effort" (max_i ∫‖u_i‖² dt). The search maximizes it.
+
+    **The search space** (``[search]``)
+
+    - `intervals`: K, the number of DoS attack intervals in [0, t_final] of every
+      candidate schedule (fixed, so every candidate runs the same compiled program).
+    - `admissible`: "theorems" (τ_a at least the least τ_a at which Theorems 1 and 2
+      hold at the scenario's gains, T0 at most `max_T0` or the scenario's own schedule's
+      T0 at that τ_a), "nominal" (frequency, duty and T0 no worse than the scenario's
+      own schedule, at its τ_a) or "explicit" (only the bounds given).
+    - `max_frequency`, `min_tau_a`, `max_T0`, `max_duty`: explicit bounds; with
+      "theorems" or "nominal" they replace the derived ones.
+    - `dos`, `attacks`, `initial`, `cpl`: which dimensions are searched (a dimension
+      not searched keeps the scenario's value).
+    - `offset`: the half-width of each actuation-attack offset's box; `amplitude`,
+      `frequency`: the largest sinusoid amplitude and frequency (Hz) of a ``ramp_sine``
+      attack. The slopes and the waveform are always scaled into Assumption 5's budget
+      d̄ (the scenario's), so ē_i stays what it is.
+    - `initial_box`: [low, high] of every follower's x_i(0) and ζ_i(0) (default: the
+      range the scenario draws from).
+    - `fdi_bias`, `fdi_slope`: half-widths of each FDI entry's bias and slope boxes;
+      `camouflage_weight`: [low, high] of each camouflage weight (defaults: the
+      scenario's own magnitudes).
+
+    **The algorithm**
+
+    - `budget`: runs per layer and per method (the search, and random sampling).
+    - `schedules`, `variants`: a generation is `schedules` DoS schedules, each run with
+      the same `variants` attack and initial-state candidates (one engine block per
+      schedule, its twin layer shared), so a generation is `schedules` × `variants`
+      runs.
+    - `seed`: of CMA-ES and of random sampling.
+    - `random`: run uniform random sampling of the same space at the same budget.
+    - `polish`: gradient steps from the best candidate (0: none).
+    - `horizon_factor`: the long re-run's horizon, in multiples of t_final (the DoS
+      pattern repeated, the actuation attacks continued); `confirm`: how many of the
+      best candidates above 1 are re-run over it.
+    """
+
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    name: str = ""
+    layers: tuple[str, ...] = ("twin",)
+    attack: str | None = None
+    objective: str = "bound_ratio"
+    budget: int = 1024
+    seed: int = 0
+    intervals: int = 5
+    admissible: str = "theorems"
+    max_frequency: float | None = None
+    min_tau_a: float | None = None
+    max_T0: float | None = None
+    max_duty: float | None = None
+    dos: bool = True
+    attacks: bool = True
+    initial: bool = True
+    cpl: bool = True
+    offset: float = 1.0
+    amplitude: float = 1.0
+    frequency: float = 1.0
+    initial_box: tuple[float, float] | None = None
+    fdi_bias: float | None = None
+    fdi_slope: float | None = None
+    camouflage_weight: tuple[float, float] | None = None
+    schedules: int = 4
+    variants: int = 64
+    random: bool = True
+    polish: int = 0
+    horizon_factor: float = 3.0
+    confirm: int = 3
+
+    def __post_init__(self):
+        if not self.name:
+            object.__setattr__(self, "name", f"{Path(self.scenario).stem}-falsify")
+        layers = (self.layers,) if isinstance(self.layers, str) else tuple(self.layers)
+        if not layers or any(x not in FALSIFY_LAYERS for x in layers) \
+                or len(set(layers)) != len(layers):
+            raise ScenarioError(f"layer must be \"twin\", \"single\" or a list of both, got "
+                                f"{self.layers!r}")
+        object.__setattr__(self, "layers", layers)
+        if self.attack is not None and self.attack not in ATTACKS:
+            raise ScenarioError(f"attack must be one of {', '.join(ATTACKS)}, "
+                                f"got {self.attack!r}")
+        _choice(self.objective, OBJECTIVES, "objective")
+        _choice(self.admissible, ADMISSIBLE, "search.admissible")
+        for key in ("budget", "intervals", "schedules", "variants", "confirm"):
+            _count(getattr(self, key), key if key == "budget" else f"search.{key}",
+                   minimum=0 if key == "confirm" else 1)
+        _count(self.seed, "seed", minimum=0)
+        _count(self.polish, "search.polish", minimum=0)
+        for key in ("dos", "attacks", "initial", "cpl", "random"):
+            if not isinstance(getattr(self, key), bool):
+                raise ScenarioError(f"search.{key} must be true or false, "
+                                    f"got {getattr(self, key)!r}")
+        for key in ("max_frequency", "min_tau_a", "max_T0", "max_duty", "fdi_bias",
+                    "fdi_slope"):
+            if getattr(self, key) is not None:
+                _number(getattr(self, key), f"search.{key}", minimum=0.0)
+        for key in ("offset", "amplitude", "frequency"):
+            _number(getattr(self, key), f"search.{key}", minimum=0.0)
+        _number(self.horizon_factor, "search.horizon_factor", minimum=1.0)
+        if self.min_tau_a is not None and not self.min_tau_a > 1:
+            raise ScenarioError(f"search.min_tau_a must be > 1 (Definition 3), "
+                                f"got {self.min_tau_a!r}")
+        if self.max_duty is not None and not self.max_duty <= 1:
+            raise ScenarioError(f"search.max_duty must be in [0, 1], got {self.max_duty!r}")
+        if self.admissible == "explicit" and self.dos and all(
+                getattr(self, k) is None for k in ("max_frequency", "min_tau_a", "max_T0",
+                                                   "max_duty")):
+            raise ScenarioError("search.admissible = \"explicit\" needs at least one of "
+                                "max_frequency, min_tau_a, max_T0, max_duty")
+        if (self.min_tau_a is None) != (self.max_T0 is None) and self.admissible == "explicit":
+            raise ScenarioError("search.min_tau_a and search.max_T0 go together: Definition "
+                                "3 bounds the attacked time by T0 + (t2 - t1)/tau_a")
+        for key in ("initial_box", "camouflage_weight"):
+            value = getattr(self, key)
+            if value is None:
+                continue
+            box = _box(value, f"search.{key}")
+            if key == "camouflage_weight" and not box[0] > 0:
+                raise ScenarioError(f"search.camouflage_weight must be positive, got {value!r}")
+            object.__setattr__(self, key, box)
+        if self.polish and not (self.attacks or self.initial):
+            raise ScenarioError("search.polish climbs the initial states and attack slopes; "
+                                "it needs search.attacks or search.initial")
+        if not (self.dos or self.attacks or self.initial or
+                (self.cpl and "single" in self.layers)):
+            raise ScenarioError("the search space is empty: search.dos, attacks, initial "
+                                "(and cpl, for the single layer) are all false")
+
+    @property
+    def runs_per_generation(self) -> int:
+        return self.schedules * self.variants
+
+    @property
+    def generations(self) -> int:
+        """Generations per method and layer: the budget rounded up to whole generations."""
+        return -(-self.budget // self.runs_per_generation)
+
+    def fingerprint(self) -> str:
+        """A hash of everything that changes the search's result (for ``--resume``)."""
+        data = asdict(self)
+        return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()
+                              ).hexdigest()[:16]
+
+    def settings(self) -> dict:
+        """The spec as JSON-ready settings."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+
+def _choice(value, options, where):
+    if value not in options:
+        hint = difflib.get_close_matches(str(value), options, n=1)
+        raise ScenarioError(f"{where} must be one of {', '.join(options)}, got {value!r}"
+                            + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+
+
+def _count(value, where, *, minimum):
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ScenarioError(f"{where} must be an integer >= {minimum}, got {value!r}")
+
+
+def _number(value, where, *, minimum):
+    if isinstance(value, bool) or not isinstance(value, int | float) \
+            or not math.isfinite(value) or value < minimum:
+        raise ScenarioError(f"{where} must be a finite number >= {minimum:g}, got {value!r}")
+
+
+def _box(value, where) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where} must be [low, high], got {value!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and low < high):
+        raise ScenarioError(f"{where} must be [low, high] with low < high, got {value!r}")
+    return low, high
+
+
+_SEARCH_KEYS = {f.name for f in fields(FalsifySpec)} - {
+    "scenario", "overrides", "name", "layers", "attack", "objective", "budget", "seed"}
+
+
+def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> FalsifySpec:
+    """A :class:`FalsifySpec` from the tables of a falsification TOML file."""
+    if not isinstance(data, dict):
+        raise ScenarioError("a falsification spec must be a table")
+    scenario, overrides = spec_header(data, _TOP_KEYS, "falsification", base_dir)
+    search = data.get("search", {})
+    if not isinstance(search, dict):
+        raise ScenarioError(f"[search] must be a table, got {search!r}")
+    for key in search:
+        if key not in _SEARCH_KEYS:
+            hint = difflib.get_close_matches(key, sorted(_SEARCH_KEYS), n=1)
+            raise ScenarioError(f"unknown key '{key}' in [search]"
+                                + (f" (did you mean '{hint[0]}'?)" if hint else "")
+                                + "; known keys: " + ", ".join(sorted(_SEARCH_KEYS)))
+    top = {k: data[k] for k in ("objective", "budget", "seed") if k in data}
+    return FalsifySpec(scenario=scenario, overrides=overrides,
+                       name=str(data.get("name", "")), layers=data.get("layer", "twin"),
+                       attack=None if data.get("attack") is None else str(data["attack"]),
+                       **top, **search)
+
+
+def load_falsify_spec(source: str | Path) -> FalsifySpec:
+    """A falsification spec from a TOML file, or the defaults for a scenario (a built-in
+    name or a scenario file)."""
+    text = str(source)
+    path = Path(text)
+    if text in BUILTIN_SCENARIOS:
+        return FalsifySpec(scenario=text)
+    if not path.exists():
+        raise ScenarioError(f"no falsification spec or scenario named {text!r}")
+    data = read_toml_file(path, "falsification spec")
+    if "scenario" not in data:
+        return FalsifySpec(scenario=text)  # a scenario file: the defaults
+    return spec_from_dict(data, base_dir=path.parent)

@@ -1,0 +1,294 @@
+"""ccdt falsify: the admissible set, the search space, and searches end to end.
+
+Each end-to-end search compiles the engine once (about 15 s here), so they are few and
+short: Example 1 over a few seconds, a couple of generations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import ccdt_jax as cj
+from ccdt_jax._cli import main
+from ccdt_jax._falsify._admissible import admissible, continued, dos_bounds, measures, repair
+from ccdt_jax._falsify._space import SearchSpace
+
+from helpers import attack_library_scenario
+
+SMALL = dict(scenario="example1", budget=32, schedules=2, variants=8, confirm=1)
+
+
+def _space(spec, scenario=None, layer="twin"):
+    scenario = scenario or cj.load_scenario(spec.scenario, spec.overrides)
+    return SearchSpace(spec, scenario, cj.synthesize(scenario), dos_bounds(spec, scenario),
+                       layer)
+
+
+# -- the admissible set (no solve) ------------------------------------------------------
+
+def test_theorem_tau_a_is_where_check_flips():
+    """Below the least tau_a, Theorem 1's condition as `ccdt check` computes it fails;
+    just above it holds (Example 1: 1/(1 - c/mu1) with c the bound at tau_a = inf)."""
+    from ccdt_jax._design import psi_bar, theorem1_mu1_bound, theta_omega
+
+    s = cj.load_scenario("example1")
+    tau = cj.theorem_tau_a(s)["tau_a"]
+    theta, omega = theta_omega(psi_bar(s.graph.adjacency, s.graph.pinning))
+    assert theorem1_mu1_bound(s.leaders.S, theta, omega, tau * 1.001) < s.gains.mu1
+    assert theorem1_mu1_bound(s.leaders.S, theta, omega, tau * 0.999) > s.gains.mu1
+
+
+def test_repair_shrinks_into_the_set_and_keeps_the_starts():
+    spec = cj.FalsifySpec(scenario="example1", admissible="explicit", min_tau_a=2.0,
+                          max_T0=0.5)
+    bounds = dos_bounds(spec, cj.load_scenario("example1"))
+    wide = np.array([[1.0, 3.0], [4.0, 6.5]])
+    fixed, repaired = repair(wide, 10.0, bounds)
+    assert repaired
+    np.testing.assert_array_equal(fixed[:, 0], wide[:, 0])
+    m = measures(fixed, 10.0, bounds)
+    assert admissible(m, bounds)
+    assert m["T0"] > 0.5 * 0.999  # the largest admissible factor, not any
+    # A hand-worked case: one interval of length d has least T0 = d (1 - 1/tau_a).
+    one = np.array([[2.0, 2.8]])
+    assert math.isclose(cj.least_T0(one, 2.0), 0.4)
+    assert repair(one, 10.0, bounds)[1] is False
+    # Measures are those of ccdt check (Definitions 2, 3), over the repeated pattern.
+    schedule = cj.DoSSchedule(intervals=tuple(map(tuple, fixed)))
+    checked = cj.schedule_measures(schedule, 10.0)
+    assert m["duty"] == checked["duty"] and m["frequency"] == checked["frequency"]
+    assert m["T0"] == cj.least_T0(continued(fixed, 10.0, bounds.periods), 2.0)
+
+
+def test_decoded_candidates_are_admissible_and_within_dbar():
+    """Every decoded candidate meets the DoS bounds and Assumption 5 with the scenario's
+    d-bar, for every attack kind (ramp, ramp + sine, random and sampled PWL)."""
+    scenario = dataclasses.replace(attack_library_scenario(3),
+                                   simulation=cj.SimulationSettings(t_final=4.0))
+    spec = cj.FalsifySpec(scenario="x", admissible="explicit", min_tau_a=1.5, max_T0=0.4,
+                          intervals=3)
+    space = _space(spec, scenario)
+    names = set(space.dimensions()["variant"])
+    assert any("knot_rates" in n for n in names) and any("amplitude" in n for n in names)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        sched = space.decode_schedule(rng.uniform(size=space.schedule_size))
+        var = space.decode_variant(rng.uniform(size=space.variant_size))
+        candidate = space.checked_scenario_of(sched, var)  # validated as a loaded one
+        assert max(f.attack.derivative_bound for f in candidate.followers) \
+            <= space.dbar * (1 + 1e-9)
+        assert math.isclose(candidate.dbar, space.dbar)
+        m = measures(np.array(candidate.dos.intervals), 4.0, space.bounds)
+        assert admissible(m, space.bounds) and m["attacks"] == 3
+        lo, hi = space.initial_box
+        for f in candidate.followers:
+            assert np.all((lo <= f.initial_state) & (f.initial_state <= hi))
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"budget": 0}, "budget must be an integer >= 1"),
+    ({"intervals": 6, "admissible": "nominal"}, "at most 5 intervals fit"),
+    ({"overrides": ("gains.mu1=0.3",)}, "Theorem 1's mu1 bound holds at no tau_a"),
+    ({"admissible": "explicit"}, "needs at least one of"),
+    ({"admissible": "explicit", "min_tau_a": 1.5}, "go together"),
+    ({"objective": "bound_ration"}, "did you mean 'bound_ratio'"),
+    ({"initial_box": [1, 0]}, "low < high"),
+    ({"admissible": "explicit", "min_tau_a": 1.5, "max_T0": 0.0}, "allows no attack time"),
+])
+def test_bad_specs_fail_before_any_compute(change, message):
+    with pytest.raises(cj.ScenarioError, match=message):
+        spec = cj.FalsifySpec(**{**SMALL, **change})
+        dos_bounds(spec, cj.load_scenario("example1", spec.overrides))
+
+
+def test_cli_refuses_a_bad_spec_with_one_json_line(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text('scenario = "example1"\n[search]\nintervalz = 3\n')
+    assert main(["falsify", str(path), "--json", "--out", str(tmp_path / "o")]) == 2
+    out = json.loads(capsys.readouterr().out)
+    assert "did you mean 'intervals'" in out["error"]
+    assert main(["falsify", "example1", "--budget", "0", "--json"]) == 2
+    assert not (tmp_path / "o").exists()
+
+
+# -- searches, end to end --------------------------------------------------------------
+
+SPEC_TOML = """
+scenario = "example1"
+set = ["simulation.t_final=3"]
+budget = 64
+
+[search]
+schedules = 2
+variants = 8
+confirm = 1
+horizon_factor = 10
+"""
+
+
+@pytest.fixture(scope="module")
+def example1_search(tmp_path_factory):
+    """Example 1 over 3 s, 4 generations of 2 schedules x 8 variants per method, its
+    long re-run 10x longer: `ccdt falsify --devices 1` SIGKILLed once its first
+    generation is saved, then resumed in this process, on two devices."""
+    out = tmp_path_factory.mktemp("falsify")
+    path = out / "spec.toml"
+    path.write_text(SPEC_TOML)
+    command = [sys.executable, "-m", "ccdt_jax._cli", "falsify", str(path), "--devices", "1",
+               "--out", str(out / "report"), "--no-figures"]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    state = out / "report" / "state.pkl"
+    deadline = time.time() + 600
+    while not state.exists() and proc.poll() is None:
+        assert time.time() < deadline, "the search made no progress"
+        time.sleep(0.02)
+    assert proc.poll() is None, "the search finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "report" / "falsify.json").exists()
+    spec = cj.load_falsify_spec(path)
+    resumed = cj.falsify(spec, out=out / "report", resume=True)
+    return spec, out / "report", resumed
+
+
+def test_the_worst_case_is_reproduced_by_its_scenario_file(example1_search):
+    spec, out, result = example1_search
+    summary = json.loads((out / "falsify.json").read_text())
+    for key in ("worst_objective", "worst_follower", "random_worst_objective", "runs",
+                "runs_per_s", "admissible", "verdict", "history", "reproduce", "settings"):
+        assert key in summary
+    assert summary["runs"] == 64 and summary["random_runs"] == 64
+    worst = cj.load_scenario(out / "worst_scenario.toml")
+    rerun = cj.run(worst)
+    ratio = np.max(np.asarray(rerun.metrics.measured_ultimate_bound)
+                   / np.asarray(rerun.design.error_bounds))
+    best = max(s["worst_ratio"] for s in [summary]) if summary["verdict"] != "held" else None
+    top = max(c["search_ratio"] for c in summary["confirmations"]) if \
+        summary["confirmations"] else summary["worst_ratio"]
+    assert math.isclose(ratio, top, rel_tol=1e-5), (ratio, top, best)
+    # ccdt check shows it admissible: Theorems 1 and 2 hold and d-bar is the scenario's.
+    checked = {c["name"]: c for c in cj.check_scenario(worst)["conditions"]}
+    assert checked["assumption5"]["holds"] and checked["theorem1_mu1"]["holds"]
+    assert summary["admissible"]["admissible"] is True
+    assert (out / "figures" / "search_history.png").exists()
+    assert (out / "figures" / "worst_case.png").exists()
+
+
+def test_each_candidate_equals_ccdt_run_of_its_scenario(example1_search):
+    """Two candidates of one generation, evaluated as an engine block, against
+    ccdt_jax.run of their scenarios (the sweep's accuracy: rtol 1e-7 solves)."""
+    spec, _, result = example1_search
+    search = result.first.search
+    space = search.space
+    rng = np.random.default_rng(5)
+    sched = space.decode_schedule(rng.uniform(size=space.schedule_size))
+    variants = [space.decode_variant(rng.uniform(size=space.variant_size)) for _ in range(8)]
+    runs = [search.run_values(sched, v, 0) for v in variants]
+    metrics, status = search.evaluate(runs)
+    assert np.all(status == 0)
+    for k in (0, 5):
+        single = cj.run(space.checked_scenario_of(sched, variants[k]))
+        np.testing.assert_allclose(metrics["measured_ultimate_bound"][k],
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+
+
+def test_a_resumed_search_equals_an_uninterrupted_one_on_dask(example1_search, tmp_path):
+    """The interrupted and resumed search against one run straight through, its blocks
+    on a Dask worker: the same search, run for run."""
+    from distributed import Client
+
+    spec, _, resumed = example1_search
+    with Client(processes=False, n_workers=1, threads_per_worker=1,
+                dashboard_address=":0") as client:
+        whole = cj.falsify(spec, out=tmp_path, client=client, figures=False)
+    for name in ("search", "random"):
+        a, b = resumed.first.states[name], whole.first.states[name]
+        assert a.history == b.history
+        assert a.best.objective == b.best.objective
+
+
+def test_a_transient_is_never_reported_falsified(example1_search):
+    """Over 3 s Example 1's errors are still transients above e_bar; over 30 s, under
+    the same admissible attack continued, they are not: the report says so."""
+    _, _, result = example1_search
+    s = result.first.summary()
+    assert s["worst_ratio"] > 1
+    for c in s["confirmations"]:
+        assert c["long_horizon"] == 30.0
+        if c["persistence"] == "transient":
+            assert c["long_ratio"] < 1
+    if all(c["persistence"] != "ultimate" for c in s["confirmations"]):
+        assert s["verdict"] == "transient"
+    assert all(c["status"] == "ok" for c in s["confirmations"])
+
+
+def test_gains_that_break_theorem1_are_falsified(tmp_path, capsys):
+    """mu1 far below Theorem 1's bound: under schedules no worse than the paper's own,
+    the leader-model observers do not converge and the bound is exceeded for good. Run
+    through the command line, from a TOML spec, with the gradient stage."""
+    path = tmp_path / "broken.toml"
+    path.write_text("""
+scenario = "example1"
+set = ["simulation.t_final=4", "gains.mu1=0.2"]
+budget = 16
+
+[search]
+admissible = "nominal"
+intervals = 2
+schedules = 2
+variants = 8
+random = false
+confirm = 1
+""")
+    assert main(["falsify", str(path), "--json", "--polish", "2", "--no-figures",
+                 "--out", str(tmp_path / "out")]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s == json.loads((tmp_path / "out" / "falsify.json").read_text())
+    assert s["verdict"] == "falsified", s["verdict_detail"]
+    assert s["random_worst_objective"] is None and s["random_runs"] == 0
+    confirmed = [c for c in s["confirmations"] if c["persistence"] == "ultimate"]
+    assert confirmed and confirmed[0]["long_ratio"] > 1 and confirmed[0]["ratio"] > 1
+    # The gradient stage ran from the best candidate, and only a better score is kept.
+    polish = s["polish"]
+    assert len(polish["history"]) == 2
+    assert polish["end"] is None or polish["end"] > polish["start"]
+    assert s["reproduce"].endswith("worst_scenario.toml")
+
+
+def test_a_planted_worst_case_is_found_where_random_sampling_stays_below(tmp_path):
+    """One follower, only its initial states searched (4 coordinates) in a wide box, the
+    objective its control effort, which grows with ‖x_i(0)‖ and ‖ζ_i(0)‖: the worst of
+    the 16 corners of the box, enumerated, is the planted answer. CMA-ES gets within
+    5 % of it; uniform random sampling, at the same budget, stays clearly below."""
+    from helpers import random_scenario
+
+    scenario = random_scenario(2, n_followers=1, n_leaders=1, q=2, sizes=(2,), dos=False)
+    scenario = dataclasses.replace(scenario, simulation=cj.SimulationSettings(t_final=2.0))
+    path = tmp_path / "one.toml"
+    path.write_text(cj.scenario_to_toml(scenario))
+    spec = cj.FalsifySpec(scenario=str(path), objective="effort", dos=False, attacks=False,
+                          initial_box=(-5.0, 5.0), budget=192, schedules=2, variants=8,
+                          confirm=0)
+    result = cj.falsify(spec, figures=False)
+    search = result.first.search
+    space = search.space
+    assert space.variant_size == 4 and space.schedule_size == 0
+    corners = np.array(np.meshgrid(*[[0.0, 1.0]] * 4)).reshape(4, -1).T
+    sched = space.decode_schedule(np.zeros(0))
+    runs = [search.run_values(sched, space.decode_variant(z), 0) for z in corners]
+    metrics, status = search.evaluate(runs)
+    planted = float(np.max(search.scores(metrics, status)[0]))
+    s = result.first.summary()
+    assert s["worst_objective"] >= 0.95 * planted, (s["worst_objective"], planted)
+    assert s["random_worst_objective"] < 0.95 * planted, (s["random_worst_objective"], planted)
