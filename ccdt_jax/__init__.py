@@ -118,6 +118,7 @@ from ._tune import (
 from ._falsify import (
     FalsifyResult as FalsifyResult,
     FalsifySpec as FalsifySpec,
+    dos_bounds as dos_bounds,
     falsify as falsify,
     load_falsify_spec as load_falsify_spec,
 )

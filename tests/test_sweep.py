@@ -158,6 +158,11 @@ def test_quick_form_and_shipped_specs_parse():
         if "tune" in tomllib.loads(path.read_text()):  # a tuning spec (ccdt tune)
             assert load_tune_spec(path) == cj.TuneSpec(scenario="example2")  # the defaults
             continue
+        if "search" in tomllib.loads(path.read_text()):  # a falsification spec
+            spec = cj.load_falsify_spec(path)
+            assert spec.budget >= 1024 and spec.admissible == "theorems", path
+            cj.dos_bounds(spec, cj.load_scenario(spec.scenario, spec.overrides))
+            continue
         spec = load_sweep_spec(path)
         assert spec.n_runs >= 100, path
         prepare(dataclasses.replace(spec, overrides=spec.overrides + SHORT))

@@ -44,6 +44,8 @@ from ._space import Decoded, SearchSpace
 from ._spec import FalsifySpec
 
 METHODS = ("search", "random")
+#: The least population into which the incumbent is injected.
+_INJECT_FROM = 4
 #: CMA-ES's initial step size on the unit cube.
 _SIGMA0 = 0.2
 _STATUS_NAMES = {s.code: s.value for s in RUN_STATUSES}
@@ -173,9 +175,10 @@ class LayerSearch:
                 # Each part meets the best collaborator found so far: the incumbent's
                 # schedule and variant join the population (CMA-ES's injection), so a
                 # part's fitness is measured against a partner that only improves.
+                # A population under 4 would be all injected points: not injected.
                 for es, z in ((state.schedule_es, state.best.schedule),
                               (state.variant_es, state.best.variant)):
-                    if es is not None:
+                    if es is not None and es.popsize >= _INJECT_FROM:
                         es.inject([_padded(z, es.N)], force=True)
             raw_s = state.schedule_es.ask() if state.schedule_es else None
             raw_v = state.variant_es.ask() if state.variant_es else None
@@ -308,8 +311,12 @@ class LayerSearch:
         best = max(ok, key=lambda c: c.objective, default=None)
         if best is not None and (state.best is None or best.objective > state.best.objective):
             state.best = best
-        pool = state.top + ok
-        pool.sort(key=lambda c: -c.ratio)
+        pool, seen = [], set()
+        for c in sorted(state.top + ok, key=lambda c: -c.ratio):
+            key = (c.schedule.tobytes(), c.variant.tobytes())  # the injected incumbent
+            if key not in seen:                                 # comes back: keep it once
+                seen.add(key)
+                pool.append(c)
         state.top = pool[:max(self.spec.confirm, 1) * 4]
         state.runs += len(cands)
         state.generations += 1
