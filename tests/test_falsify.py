@@ -292,3 +292,25 @@ def test_a_planted_worst_case_is_found_where_random_sampling_stays_below(tmp_pat
     s = result.first.summary()
     assert s["worst_objective"] >= 0.95 * planted, (s["worst_objective"], planted)
     assert s["random_worst_objective"] < 0.95 * planted, (s["random_worst_objective"], planted)
+
+
+def test_both_layers_are_searched_with_the_same_budget(tmp_path):
+    """layer = ["twin", "single"]: the single layer's search adds the camouflage weights
+    to the schedule part and every FDI entry's bias and slope to the variant part; each
+    layer gets the whole budget, and each worst case is reproduced by ccdt_jax.run."""
+    spec = cj.FalsifySpec(scenario="example2", overrides=("simulation.t_final=2",),
+                          layers=("twin", "single"), attack="composite", budget=16,
+                          schedules=2, variants=8, intervals=1, confirm=0)
+    s = cj.falsify(spec, out=tmp_path, figures=False).summary()
+    twin, single = s["layers"]["twin"], s["layers"]["single"]
+    assert twin["runs"] == single["runs"] == 16
+    assert "camouflage.0.weights" in single["dimensions"]["schedule"]
+    assert any(k.startswith("fdi.") for k in single["dimensions"]["variant"])
+    assert not any(k.startswith(("fdi.", "camouflage.")) for k in
+                   list(twin["dimensions"]["schedule"]) + list(twin["dimensions"]["variant"]))
+    for layer in (twin, single):
+        assert layer["statuses"]["search"] == {"ok": 16}
+        worst = max(layer["worst_ratio"], layer["random_worst_ratio"])
+        assert math.isclose(layer["reproduced"]["ratio"], worst, rel_tol=1e-4)
+        assert layer["verdict"] == ("unconfirmed" if worst > 1 else "held")
+    assert (tmp_path / "worst_scenario_single.toml").exists()

@@ -221,7 +221,11 @@ _TWIN = ("layer", "twin")
 
 def run_cpl_attacks(ctx: SweepContext, run: RunValues) -> tuple[CPLAttackParams, np.ndarray]:
     """A run's CPL attacks and its attackers' initial states (zero attacks for a
-    twin-layer run, which they cannot reach)."""
+    twin-layer run, which they cannot reach; a single-layer run with a scenario of its
+    own brings its own)."""
+    if run.scenario is not None and run.layer == "single":
+        params, x0 = build_cpl_attacks(run.scenario)
+        return jax.tree_util.tree_map(np.asarray, params), x0
     return ctx.cpl_attacks[cpl_key(run.swept) if run.layer == "single" else _TWIN]
 
 

@@ -12,7 +12,8 @@ keep their precision as every state grows). A ratio that persists there is
 - ``falsified``: a converged candidate whose ratio exceeds 1 at the search's horizon and
   over the long one (which follower, by how much, under which schedule);
 - ``transient``: the worst ratio exceeds 1 in the window, but not over the long horizon;
-- ``held``: no admissible case exceeded ē_i in the runs made.
+- ``held``: no admissible case exceeded ē_i in the runs made;
+- ``unconfirmed``: the worst ratio exceeds 1, but `confirm` = 0 re-ran nothing.
 """
 
 from __future__ import annotations
@@ -207,7 +208,11 @@ def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings
             space = search.space
             worst = space.checked_scenario_of(*top.decode(space))
             worst_result = run(worst, check=False, layer=search.layer)
-        if confirmations:
+        if not confirmations and top is not None and top.ratio > 1.0:
+            verdict = "unconfirmed"
+            detail = (f"the worst ratio {top.ratio:.4g} exceeds 1 at t_final, but no "
+                      "candidate was re-run over the long horizon (search.confirm = 0)")
+        elif confirmations:
             verdict = "transient"
             detail = ("the worst ratio exceeds 1 at t_final but not over the long horizon: "
                       + "; ".join(f"{c.ratio:.4g} -> {c.long_ratio:.4g} ({c.persistence})"
