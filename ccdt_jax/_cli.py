@@ -305,8 +305,7 @@ def _cmd_falsify(args) -> int:
     import dataclasses
 
     from ._errors import ScenarioError, SolveError, SweepInterrupted
-    from ._falsify import dos_bounds, falsify, load_falsify_spec
-    from ._scenario import load_scenario
+    from ._falsify import falsify, load_falsify_spec
 
     try:
         if args.devices is not None and args.devices < 1:
@@ -322,9 +321,7 @@ def _cmd_falsify(args) -> int:
             changes["random"] = False
         if args.set:
             changes["overrides"] = spec.overrides + tuple(args.set)
-        if args.budget is not None and args.budget < 1:
-            raise ScenarioError(f"--budget must be >= 1, got {args.budget}")
-        spec = dataclasses.replace(spec, **changes) if changes else spec
+        spec = dataclasses.replace(spec, **changes) if changes else spec  # validated
         out = _output_dir(args, Path("falsify_out") / spec.name)
     except ScenarioError as exc:
         return _fail(args, f"bad falsification spec: {exc}", 2)
@@ -334,7 +331,6 @@ def _cmd_falsify(args) -> int:
                     f"({spec.schedules} DoS schedules x {spec.variants} variants a "
                     f"generation), admissible: {spec.admissible}")
     try:
-        dos_bounds(spec, load_scenario(spec.scenario, spec.overrides))  # an empty set: now
         kwargs = dict(out=out, resume=args.resume, progress=not quiet,
                       figures=not args.no_figures)
         if args.dask_local or args.scheduler:
@@ -380,8 +376,10 @@ def _falsify_on_dask(args, spec, kwargs, quiet):
 
     from distributed import Client, LocalCluster
 
-    from ._falsify import falsify
+    from ._falsify import dos_bounds, falsify
+    from ._scenario import load_scenario
 
+    dos_bounds(spec, load_scenario(spec.scenario, spec.overrides))  # before a cluster starts
     if quiet:
         logging.getLogger("distributed").setLevel(logging.ERROR)
     if args.scheduler:

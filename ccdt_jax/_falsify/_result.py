@@ -168,15 +168,18 @@ class LayerFindings:
             "polish": self.polish,
             "history": {k: v.history for k, v in self.states.items()},
             "dimensions": self.search.space.dimensions(),
-            "admissible": None,
+            "admissible": self._admissible(),
         }
-        if self.worst_scenario is not None and self.worst_scenario.dos.intervals:
-            out["admissible"] = report(np.array(self.worst_scenario.dos.intervals),
-                                       self.search.space.t_final, self.search.bounds)
-        else:
-            out["admissible"] = {"source": self.search.bounds.source,
-                                 "bounds": self.search.bounds.to_dict()}
         return out
+
+    def _admissible(self) -> dict:
+        """The worst schedule's measures against the bounds (the bounds alone when the
+        schedule was not searched)."""
+        bounds = self.search.bounds
+        if self.worst_scenario is not None and self.worst_scenario.dos.intervals:
+            return report(np.array(self.worst_scenario.dos.intervals),
+                          self.search.space.t_final, bounds)
+        return {"source": bounds.source, "bounds": bounds.to_dict()}
 
 
 def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings:

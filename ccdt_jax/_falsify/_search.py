@@ -41,7 +41,7 @@ from .._errors import ScenarioError, SweepInterrupted
 from .._status import RUN_STATUSES
 from ._admissible import dos_bounds
 from ._space import Decoded, SearchSpace
-from ._spec import FalsifySpec
+from ._spec import FALSIFY_LAYERS, FalsifySpec
 
 METHODS = ("search", "random")
 #: The least population into which the incumbent is injected.
@@ -109,7 +109,6 @@ class MethodState:
     statuses: Counter = dataclasses.field(default_factory=Counter)
     repaired: Counter = dataclasses.field(default_factory=Counter)
     findings: dict = dataclasses.field(default_factory=dict)  # status -> first Candidate
-    solve_s: float = 0.0
 
 
 class LayerSearch:
@@ -148,7 +147,7 @@ class LayerSearch:
     def new_states(self) -> dict[str, MethodState]:
         spec = self.spec
         seeds = np.random.SeedSequence([spec.seed, METHODS.index("search"),
-                                        FALSIFY_LAYER_INDEX[self.layer]]).generate_state(2)
+                                        FALSIFY_LAYERS.index(self.layer)]).generate_state(2)
         search = MethodState("search")
         if self.space.schedule_size:
             search.schedule_es = _strategy(self.space.schedule_size, max(self.n_schedules, 2),
@@ -160,7 +159,7 @@ class LayerSearch:
         if spec.random:
             states["random"] = MethodState(
                 "random", rng=np.random.default_rng([spec.seed, METHODS.index("random"),
-                                                     FALSIFY_LAYER_INDEX[self.layer]]))
+                                                     FALSIFY_LAYERS.index(self.layer)]))
         return states
 
     def _ask(self, state: MethodState):
@@ -282,9 +281,7 @@ class LayerSearch:
             for r in self._runs(zs, zv, state):
                 runs.append(dataclasses.replace(r, configuration=r.configuration + offset))
         self.host_s += time.perf_counter() - start
-        solve_start = time.perf_counter()
         metrics, status = self.evaluate(runs)
-        solve_s = time.perf_counter() - solve_start
         start = time.perf_counter()
         n = len(self.pairs)
         for k, (name, state) in enumerate(states.items()):
@@ -292,7 +289,6 @@ class LayerSearch:
             objective, ratio, follower = self.scores({m: v[part] for m, v in metrics.items()},
                                                      status[part])
             self._record(state, asked[name], objective, ratio, follower, status[part])
-            state.solve_s += solve_s / len(states)
         self.host_s += time.perf_counter() - start
 
     def _record(self, state: MethodState, asked, objective, ratio, follower, status):
@@ -354,8 +350,6 @@ def _pad(values: np.ndarray, size: int) -> np.ndarray:
         return values[:size]
     return np.concatenate([values, np.full(size - values.shape[0], values.min())])
 
-
-FALSIFY_LAYER_INDEX = {"twin": 0, "single": 1}
 
 # Per Dask worker process: the layer's search (its context and compiled engine).
 _WORKER_SEARCHES: dict = {}
