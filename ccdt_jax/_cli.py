@@ -8,8 +8,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ._status import Status
 
 _DESCRIPTION = """\
@@ -175,20 +173,39 @@ def _cmd_sweep(args) -> int:
                             ("--devices", args.devices), ("--runs", args.runs)):
             if value is not None and value < 1:
                 raise ScenarioError(f"{flag} must be >= 1, got {value}")
-        spec = load_sweep_spec(args.spec, runs=args.runs)
-        if args.block_size is not None or args.chunk_size is not None:
-            import dataclasses
+        import dataclasses
 
+        from ._batch import parse_until
+        from ._statistics import check_confidence
+
+        confidence = (None if args.confidence is None
+                      else check_confidence(args.confidence, "--confidence"))
+        stop = parse_until(args.until) if args.until else None
+        if stop is not None and args.runs is not None:
+            raise ScenarioError("--runs and --until both say how many runs: a sequential "
+                                "sweep takes runs until its target (give --until "
+                                "max_runs=N for the most)")
+        spec = load_sweep_spec(args.spec, runs=args.runs, stop=stop, confidence=confidence)
+        if args.block_size is not None or args.chunk_size is not None:
             block = args.block_size if args.block_size is not None else spec.block_size
             chunk = (args.chunk_size if args.chunk_size is not None
                      else max(spec.chunk_size // block, 1) * block)
+            if spec.stop is not None and args.chunk_size is None:
+                if chunk > spec.stop.max_runs:  # the default chunk fits max_runs
+                    chunk = max(spec.stop.max_runs // block, 1) * block
             spec = dataclasses.replace(spec, block_size=block, chunk_size=chunk)
         out = _output_dir(args, Path("sweeps_out") / spec.name)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
     _enable_compilation_cache()
-    _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
-                    f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
+    if spec.stop is not None:
+        _log(not quiet, f"{spec.name}: runs of {spec.scenario} until "
+                        f"{spec.stop.describe()}, at {100 * spec.confidence:g} % confidence, "
+                        f"in blocks of {spec.block_size}, chunks of {spec.chunk_size}, "
+                        f"writing to {out}")
+    else:
+        _log(not quiet, f"{spec.name}: {spec.n_runs} runs of {spec.scenario} in blocks of "
+                        f"{spec.block_size}, chunks of {spec.chunk_size}, writing to {out}")
     if args.dask_local is not None and args.scheduler:
         return _fail(args, "bad sweep: give --dask-local or --scheduler, not both", 2)
     if args.dask_local is not None and args.dask_local < 1:
@@ -211,8 +228,13 @@ def _cmd_sweep(args) -> int:
         print(json.dumps(stats))
     else:
         rate = stats["trajectories_per_s"]
-        print(f"{stats['runs']} runs ({stats['computed_runs']} computed now, "
-              f"{stats['resumed_chunks']} chunks resumed) on {stats['devices']} device(s)")
+        if stats.get("stop"):
+            print(f"{stats['runs']} runs in the result ({stats['computed_runs']} computed now, "
+                  f"{stats['resumed_chunks']} chunks resumed; a chunk can reach past the check "
+                  f"where its grid point stops) on {stats['devices']} device(s)")
+        else:
+            print(f"{stats['runs']} runs ({stats['computed_runs']} computed now, "
+                  f"{stats['resumed_chunks']} chunks resumed) on {stats['devices']} device(s)")
         print("status: " + ", ".join(f"{k} {v}" for k, v in stats["status_counts"].items()))
         print(f"wall {stats['wall_s']:.1f} s, compile {stats['compile_s']:.1f} s, "
               + (f"{rate:.2f} runs/s steady" if rate else "nothing new computed"))
@@ -221,31 +243,55 @@ def _cmd_sweep(args) -> int:
             print(f"convergence verdict: second solves at rtol x {check['rtol_factor']:g} took "
                   f"{100 * check['verify_share']:.0f} % of the solve time; runs whose metrics "
                   f"moved by more than {check['tolerance']:g} are 'unconverged'")
-        _print_bound_ratios(result.dataset)
+        _print_bound_ratios(result.dataset, stats["statistics"])
+        if stats.get("stop"):
+            _print_stop(stats["stop"])
         print(f"results: {stats['output']}")
     return 0
 
 
-def _print_bound_ratios(dataset) -> None:
-    """The sweep's bound-ratio line, over the `ok` runs only, saying what it left out; one
-    line per layer in a two-layer sweep."""
+#: A sweep with more grid points than this prints its worst few and the pooled lines.
+_POINT_LINES = 8
+
+
+def _print_bound_ratios(dataset, statistics: dict) -> None:
+    """The sweep's closing lines: per grid point and layer, P(bound > ē_i) with its exact
+    interval and the median and p99 ratio with theirs, over the `ok` runs, saying what
+    it left out (see :func:`ccdt_jax._statistics.group_line`)."""
     from ._batch import left_out
+    from ._statistics import group_line
 
     count, why = left_out(dataset)
-    note = f" ({count} {_plural(count, 'run')} left out: {why})" if count else ""
-    ok = dataset["status"].values.astype(str) == Status.OK
-    layers = (dataset["layer"].values.astype(str) if "layer" in dataset.coords
-              else np.full(ok.shape, ""))
-    for name in np.unique(layers):
-        ratio = dataset["bound_ratio"].values[ok & (layers == name)]
-        what = f" ({name} layer)" if name else ""
-        if ratio.size == 0:
-            print(f"measured/theoretical bound{what}: no run finished ok{note}")
-            continue
-        inside = np.mean(ratio <= 1.0) * 100
-        print(f"measured/theoretical bound{what} over {ratio.size} ok "
-              f"{_plural(ratio.size, 'run')}: median {np.median(ratio):.3f}, max "
-              f"{np.max(ratio):.3f}; {inside:.1f} % inside every bound{note}")
+    groups = statistics["groups"]
+    level = f"{100 * statistics['confidence']:g} %"
+    print(f"measured/theoretical bound of the worst follower, {level} intervals "
+          "(exact for probabilities, distribution-free for quantiles):")
+    shown = groups
+    if len(groups) > _POINT_LINES:  # the points most likely to exceed first
+        shown = sorted(groups, key=lambda g: -(g["worst"]["p_exceed"]["high"] or 0.0))
+        shown = shown[:_POINT_LINES]
+    for g in shown:
+        where = ", ".join(f"{k}={v:.4g}" for k, v in g["point"].items())
+        label = " ".join(x for x in (f"{g['layer']} layer" if "layer" in dataset.coords
+                                     else "", where) if x)
+        print(f"  {label + ': ' if label else ''}{group_line(g)}")
+    if len(groups) > len(shown):
+        print(f"  ... {len(groups) - len(shown)} more grid points (the {len(shown)} with the "
+              "highest upper P(bound > ē_i) are shown); every one is in summary.json")
+    if count:
+        print(f"  ({count} {_plural(count, 'run')} left out: {why})")
+
+
+def _print_stop(stop: dict) -> None:
+    """Where a sequential sweep stopped, and why."""
+    print(f"stopped: {stop['message']}")
+    for p in stop["points"][:_POINT_LINES]:
+        where = ", ".join(f"{k}={v:.4g}" for k, v in p["point"].items())
+        widths = ", ".join(
+            f"{name} ± {_fmt(e['half_width'])} (target {stop['targets'][name]:g})"
+            for name, e in p["statistics"].items())
+        print(f"  {p['layer']}{' ' + where if where else ''}: {p['runs']} runs, "
+              f"{p['reason']}: {widths}")
 
 
 def _plural(n: int, word: str) -> str:
@@ -263,8 +309,8 @@ def _cmd_tune(args) -> int:
         if args.devices is not None and args.devices < 1:
             raise ScenarioError(f"--devices must be >= 1, got {args.devices}")
         spec = load_tune_spec(args.spec)
-        changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size))
-                   if v is not None}
+        changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),
+                                     ("confidence", args.confidence)) if v is not None}
         if args.set:
             changes["overrides"] = spec.overrides + tuple(args.set)
         spec = dataclasses.replace(spec, **changes) if changes else spec
@@ -399,6 +445,11 @@ def _cmd_compare(args) -> int:
     from ._scenario import load_scenario, with_attack
 
     try:
+        from ._statistics import check_confidence
+
+        check_confidence(args.confidence, "--confidence")
+        if args.seeds < 1:
+            raise ScenarioError(f"--seeds must be >= 1, got {args.seeds}")
         scenario = load_scenario(args.scenario, args.set, seed=args.seed)
         with_attack(scenario, args.attack)  # a bad attack name fails before any compute
         from ._design import synthesize
@@ -410,7 +461,8 @@ def _cmd_compare(args) -> int:
     _enable_compilation_cache()
     _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
                     f"'{args.attack}'")
-    result = compare(scenario, args.attack, design=design)
+    result = compare(scenario, args.attack, design=design, seeds=args.seeds,
+                     confidence=args.confidence)
     summary = result.save(out, figures=not args.no_figures)
     if args.json:
         print(json.dumps(summary))
@@ -426,6 +478,16 @@ def _cmd_compare(args) -> int:
     print(f"largest tail bound: twin {_fmt(twin['largest_measured_bound'])} "
           f"({twin['status']}), single {_fmt(single['largest_measured_bound'])} "
           f"({single['status']}): {_fmt(summary['bound_ratio_single_to_twin'])}x")
+    mc = summary.get("monte_carlo")
+    if mc:
+        from ._statistics import format_estimate, group_line
+
+        print(f"over seeds {mc['seeds'][0]}..{mc['seeds'][-1]}, "
+              f"{100 * mc['confidence']:g} % intervals:")
+        for layer in ("twin", "single"):
+            print(f"  {layer} layer: {group_line(mc[layer + '_layer'])}")
+        print(f"  per-seed largest-bound ratio single/twin ({mc['paired_seeds']} seeds): "
+              f"median {format_estimate(mc['bound_ratio_single_to_twin']['median'])}")
     print(f"report: {out / 'compare.json'}")
     return 0
 
@@ -591,6 +653,15 @@ def build_parser() -> argparse.ArgumentParser:
                             "tcp://host:8786); its workers must see --out")
     sweep.add_argument("--retries", type=int, default=2, metavar="R",
                        help="with Dask: extra tries of a chunk that raises (default 2)")
+    sweep.add_argument("--confidence", type=float, metavar="LEVEL",
+                       help="level of every interval in the summary (default: the spec's "
+                            "confidence, 0.95)")
+    sweep.add_argument("--until", action="append", default=[], metavar="STAT=HALF_WIDTH",
+                       help="a sequential sweep: take runs until the interval of STAT is this "
+                            "tight at every grid point (p_exceed, p_not_ok, "
+                            "{mean,median,p95,p99}_{ratio,bound}); also max_runs=N (per grid "
+                            "point, default 100000) and every=N (runs between checks); "
+                            "repeatable or comma-separated, as the spec's [stop] table")
     sweep.set_defaults(func=_cmd_sweep)
 
     tune = command("tune", "tune mu1, mu2, mu3 by gradient against the measured ultimate "
@@ -601,6 +672,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a tuning spec, or a scenario to tune with the default settings")
     tune.add_argument("--steps", type=int, metavar="N", help="the most gradient steps")
     tune.add_argument("--batch-size", type=int, metavar="B", help="training runs per step")
+    tune.add_argument("--confidence", type=float, metavar="LEVEL",
+                      help="level of the held-out intervals (default: the spec's, 0.95)")
     tune.add_argument("--devices", type=int, metavar="D",
                       help="CPU devices to spread the training blocks over (default: one "
                            "per core)")
@@ -640,6 +713,11 @@ def build_parser() -> argparse.ArgumentParser:
                       "Both layers under one attack; --out defaults to "
                       "compare_out/NAME-ATTACK.", "out", "seed", "set", "json", "no_figures")
     compare.add_argument("scenario", metavar="NAME|FILE.toml")
+    compare.add_argument("--seeds", type=int, default=1, metavar="N",
+                         help="also run both layers on the next N-1 seeds and report "
+                              "intervals (default 1: the one seed, no intervals)")
+    compare.add_argument("--confidence", type=float, default=0.95, metavar="LEVEL",
+                         help="level of the --seeds intervals (default 0.95)")
     compare.add_argument("--attack", default="composite", metavar="NAME",
                          help="; ".join(f"{k}: {v}" for k, v in ATTACKS.items())
                          + " (default composite)")

@@ -224,22 +224,32 @@ def plot_run(result, out_dir: str | Path) -> list[Path]:
     return paths
 
 
-def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
-    """Summary figures of a sweep: the bound-ratio histogram and gain heatmaps.
+def plot_sweep(dataset, out_dir: str | Path, statistics: dict | None = None) -> list[Path]:
+    """Summary figures of a sweep: the bound-ratio histogram, the intervals of each grid
+    point, and gain heatmaps.
 
-    The heatmaps show, for every pair of swept axes other than the seed, the worst
-    measured/theoretical ratio over the other axes and the followers.
+    The histogram is of the worst follower's ratio per run, max_i measured/ē_i, over
+    the ok runs; with `statistics` (:func:`ccdt_jax._statistics.sweep_statistics`;
+    computed here when not given) it marks the median and p99 with their intervals.
+    A sweep with several grid points also gets ``intervals.png``: per point and layer,
+    P(bound > ē_i) and the median and p99 ratio with their error bars. The heatmaps
+    show, for every pair of swept axes other than the seed, the worst ratio over the
+    other axes and the followers.
     """
+    from ._statistics import format_percent_interval, sweep_statistics
+
+    if statistics is None:
+        statistics = sweep_statistics(dataset)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
-    ratio = np.asarray(dataset["measured_ultimate_bound"] / dataset["theoretical_bound"])
     ok = np.asarray(dataset["status"]).astype(str) == Status.OK
     layers = (np.asarray(dataset["layer"]).astype(str) if "layer" in dataset.coords
               else np.full(ok.shape, ""))
-    values = ratio[ok].ravel()
-    values = values[np.isfinite(values)]
-    fig, ax = new_figure(figsize=(7, 4))
+    ratio = np.asarray(dataset["bound_ratio"], dtype=float)
+    values = ratio[ok & np.isfinite(ratio)]
+    fig, ax = new_figure(figsize=(7.5, 4.4))
+    single_point = len(statistics["groups"]) == len(set(np.unique(layers)))
     if values.size:
         bins = min(60, max(10, values.size // 20))
         wide = values.min() > 0 and values.max() / values.min() > 50
@@ -248,24 +258,37 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
         if wide:  # the single layer's ratios can be 1,000 times the twin layer's
             ax.set_xscale("log")
         for name in np.unique(layers):  # one histogram per layer in a two-layer sweep
-            mine = ratio[ok & (layers == name)].ravel()
-            mine = mine[np.isfinite(mine)]
+            mine = ratio[ok & (layers == name) & np.isfinite(ratio)]
             color = {"single": "tab:red"}.get(name, "tab:blue")
             ax.hist(mine, bins=edges, color=color, alpha=0.6 if name else 0.8,
                     label=f"{name} layer" if name else None)
+        if single_point:  # one group per layer: mark its median and p99
+            for group in statistics["groups"]:
+                _mark_quantiles(ax, group, prefix=f"{group['layer']}: " if layers[0] else "")
     ax.axvline(1.0, color="k", ls="--", label="theoretical bound")
-    inside = np.mean(values <= 1.0) * 100 if values.size else float("nan")
-    ax.set_xlabel(r"measured / theoretical ultimate bound, $\max_{tail}\|e_i\| / \bar e_i$")
-    ax.set_ylabel("followers × runs")
+    ax.set_xlabel(r"worst follower's measured / theoretical ultimate bound, "
+                  r"$\max_i \max_{tail}\|e_i\| / \bar e_i$")
+    ax.set_ylabel("runs")
     statuses, counts = np.unique(np.asarray(dataset["status"]).astype(str), return_counts=True)
     dropped = ", ".join(f"{c} {k}" for k, c in zip(statuses, counts) if k != Status.OK)
-    ax.set_title(f"{dataset.attrs.get('sweep', 'sweep')}: {ok.sum()} ok runs, "
-                 f"{inside:.1f} % of followers inside their bound"
-                 + (f"\nleft out: {dropped}" if dropped else ""), fontsize=10)
-    ax.legend()
+    level = f"{100 * statistics['confidence']:g} %"
+    if single_point:
+        exceed = "; ".join(
+            (f"{g['layer']}: " if layers[0] else "")
+            + "P(bound > $\\bar e_i$) = " + format_percent_interval(g["worst"]["p_exceed"])
+            for g in statistics["groups"])
+    else:
+        exceed = f"{len(statistics['groups'])} grid points (see intervals.png)"
+    ax.set_title(f"{dataset.attrs.get('sweep', 'sweep')}: {ok.sum()} ok runs; {exceed}"
+                 f"\n(intervals: {level}, exact / distribution-free)"
+                 + (f"; left out: {dropped}" if dropped else ""), fontsize=9)
+    ax.legend(fontsize=8)
     path = out_dir / "ratio_histogram.png"
     fig.savefig(path, dpi=110)
     paths.append(path)
+    if not single_point:
+        paths.append(plot_intervals(statistics, out_dir / "intervals.png",
+                                    str(dataset.attrs.get("sweep", "sweep"))))
 
     grid = [a for a in str(dataset.attrs.get("grid_axes", "")).split(",") if a and a != "seed"]
     worst = np.where(ok, np.asarray(dataset["bound_ratio"]), np.nan)
@@ -299,3 +322,69 @@ def plot_sweep(dataset, out_dir: str | Path) -> list[Path]:
             fig.savefig(path, dpi=110)
             paths.append(path)
     return paths
+
+
+def _mark_quantiles(ax, group: dict, prefix: str = "") -> None:
+    """The median and p99 of a group's worst ratio, each a line in its interval's band
+    (a band open to the right where the upper end is unknown)."""
+    for name, color in (("median", "tab:green"), ("p99", "tab:purple")):
+        e = group["worst"]["ratio"][name]
+        if e["estimate"] is None:
+            continue
+        low = e["low"] if e["low"] is not None else e["estimate"]
+        high = e["high"] if e["high"] is not None else ax.get_xlim()[1]
+        ends = "[" + ", ".join("?" if v is None else f"{v:.3g}"
+                               for v in (e["low"], e["high"])) + "]"
+        ax.axvspan(low, high, color=color, alpha=0.18, lw=0)
+        ax.axvline(e["estimate"], color=color, lw=1.4,
+                   label=f"{prefix}{name} {e['estimate']:.3g} {ends}")
+
+
+def plot_intervals(statistics: dict, path: Path, title: str = "") -> Path:
+    """Per grid point and layer, P(bound > ē_i) and the median and p99 of the worst
+    ratio, each with its error bar (an unknown end drawn as an arrow)."""
+    groups = statistics["groups"]
+    labels = [", ".join(f"{k}={v:.3g}" for k, v in g["point"].items()) or "all runs"
+              for g in groups]
+    fig, axes = new_figure(1, 2, figsize=(11, 0.3 * len(groups) + 2.6))
+    y = np.arange(len(groups))
+    colors = {"twin": "tab:blue", "single": "tab:red"}
+
+    def bars(ax, pick, offset, color, label, where=None):
+        def column(key):
+            return np.array([np.nan if pick(g)[key] is None else pick(g)[key]
+                             for g in groups], dtype=float)
+
+        est, low, high = column("estimate"), column("low"), column("high")
+        keep = np.isfinite(est) & (True if where is None else where)
+        err = np.vstack([est - np.where(np.isnan(low), est, low),
+                         np.where(np.isnan(high), est, high) - est])
+        ax.errorbar(est[keep], y[keep] + offset, xerr=np.abs(err[:, keep]), fmt="o", ms=3.5,
+                    color=color, capsize=2, label=label)
+        open_top = keep & np.isnan(high)
+        if open_top.any():  # an upper end the runs cannot give
+            ax.plot(est[open_top], y[open_top] + offset, ">", color=color, ms=6)
+
+    for layer, color in colors.items():
+        mine = np.array([g["layer"] == layer for g in groups])
+        if mine.any():
+            def percent(g, mine=mine):
+                p = g["worst"]["p_exceed"]
+                return {k: None if p[k] is None else 100 * p[k]
+                        for k in ("estimate", "low", "high")}
+            bars(axes[0], percent, 0.0, color, f"{layer} layer", where=mine)
+    axes[0].set_xlabel(r"P(bound > $\bar e_i$) (%)")
+    axes[0].legend(fontsize=8)
+    bars(axes[1], lambda g: g["worst"]["ratio"]["median"], -0.15, "tab:green", "median")
+    bars(axes[1], lambda g: g["worst"]["ratio"]["p99"], 0.15, "tab:purple", "p99")
+    axes[1].axvline(1.0, color="k", ls="--", lw=1)
+    axes[1].set_xlabel("worst follower's measured / theoretical bound")
+    axes[1].legend(fontsize=8)
+    for ax in axes:
+        ax.set_yticks(y, [f"{g['layer']}: {lab}" for g, lab in zip(groups, labels)],
+                      fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{title}: {100 * statistics['confidence']:g} % intervals per grid point",
+                 fontsize=10)
+    fig.savefig(path, dpi=110)
+    return path

@@ -154,7 +154,12 @@ def test_a_sweep_summary_leaves_out_runs_that_are_not_ok(tmp_path, capsys):
                     'mu3 = [6.0, 1e9]\nseed = { count = 2 }\n')
     assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 0
     printed = capsys.readouterr().out
-    assert "over 2 ok runs" in printed and "(2 runs left out: 2 too_stiff)" in printed
+    assert "(2 runs left out: 2 too_stiff)" in printed
+    # One line per grid point: mu3 = 6 has its two ok runs, mu3 = 1e9 none.
+    line = next(x for x in printed.splitlines() if "mu3=6:" in x)
+    assert " of 2 [" in line and "ratio median" in line
+    line = next(x for x in printed.splitlines() if "mu3=1e+09:" in x)
+    assert "no run finished ok · P(not ok) = 2 of 2 [15.8, 100 %]" in line
 
 
 def test_one_follower_is_not_followers(tmp_path, capsys):

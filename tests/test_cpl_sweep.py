@@ -97,6 +97,13 @@ def test_the_summary_and_figure_of_an_attack_strength_sweep(tmp_path):
             mine = worst[(layer == name) & (ds["fdi.*.slope"].values == s)]
             assert rows["median"][k] == pytest.approx(np.median(mine))
             assert rows["high"][k] == pytest.approx(mine.max())
+            # Two seeds cannot give a 95 % interval for the median (scipy agrees: NaN).
+            assert rows["median_low"][k] is None and rows["median_high"][k] is None
+    # The statistics: one group per strength and layer, each over its two seeds.
+    groups = summary["statistics"]["groups"]
+    assert [(g["layer"], g["point"]["fdi.*.slope"]) for g in groups] == [
+        (name, s) for name in ("twin", "single") for s in (1e-4, 1e-2, 1.0)]
+    assert all(g["runs"] == 2 for g in groups)
     outside = np.any(ds["measured_ultimate_bound"].values > ebar, axis=1) & (layer == "single")
     first = min(ds["fdi.*.slope"].values[outside]) if outside.any() else None
     assert strength["single_layer_leaves_bound_at"] == first

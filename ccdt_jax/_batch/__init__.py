@@ -18,6 +18,7 @@ from ._spec import (
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
 )
+from ._stop import StopRule as StopRule, parse_until as parse_until
 from ._store import SweepResult as SweepResult, left_out as left_out, to_grid as to_grid
 from ._strength import attack_strength_summary as attack_strength_summary
 from ._sweep import run_sweep as run_sweep, scenario_for_run as scenario_for_run

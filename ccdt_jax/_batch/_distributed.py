@@ -114,6 +114,10 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
         raise ScenarioError("scenario-field sweep axes (dotted paths) run in-process only for "
                             "now; drop --dask-local/--scheduler or the axis "
                             f"{sorted(scenario_axes(spec))[0]!r}")
+    if spec.stop is not None:
+        raise ScenarioError("a sequential sweep ([stop] or --until) runs in one process for "
+                            "now (it decides after each check where to go on); drop "
+                            "--dask-local/--scheduler, or the stop rule")
     if retries < 0:
         raise ScenarioError(f"--retries must be >= 0, got {retries}")
     # Every bad input fails here, before any task.
@@ -164,7 +168,7 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     dataset.attrs.update(spec_fingerprint=spec.fingerprint(), scenario=ctx.scenario.name,
                          sweep=spec.name, block_size=spec.block_size, chunk_size=chunk,
                          grid_axes=",".join(spec.grid) if not spec.random_runs else "",
-                         created_by="ccdt_jax")
+                         point_axes=",".join(spec.point_axes), created_by="ccdt_jax")
     busy = sum(i["seconds"] for i in infos)
     workers = len(client.scheduler_info().get("workers", {})) or 1
     stats = sweep_stats(
@@ -172,7 +176,7 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
         wall_s=time.perf_counter() - start,
         compile_s=max((i["compile_s"] for i in infos), default=0.0),
         busy_s=busy / workers, devices=workers, block_size=spec.block_size, chunk_size=chunk,
-        chunks=n_chunks, resumed_chunks=len(done),
+        chunks=n_chunks, resumed_chunks=len(done), confidence=spec.confidence,
         failed_chunks={str(c): r for c, r in sorted(failures.items())},
         dask={"scheduler": client.scheduler.address, "workers": workers},
         verification=verification_summary(ctx.scenario.simulation,

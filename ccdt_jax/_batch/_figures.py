@@ -1,4 +1,5 @@
-"""The figure of a two-layer sweep along a CPL attack's strength (see ``_strength``)."""
+"""Figures of sweeps: the attack-strength figure of a two-layer sweep along a CPL attack (see
+``_strength``), and the convergence of a sequential sweep (see ``_sequential``)."""
 
 from __future__ import annotations
 
@@ -27,6 +28,13 @@ def plot_attack_strength(summary: dict, path: Path, title: str = "") -> Path:
         ax.fill_between(x, series("low"), series("high"), color=color, alpha=0.2, lw=0)
         ax.plot(x, series("median"), "o-", color=color, ms=3.5,
                 label=f"{label}: median over seeds, band min–max")
+        if "median_low" in rows:  # the median's 95 % interval, where the seeds give one
+            mid, lo, hi = series("median"), series("median_low"), series("median_high")
+            known = np.isfinite(lo) & np.isfinite(hi)
+            if known.any():
+                ax.errorbar(x[known], mid[known], yerr=[mid[known] - lo[known],
+                                                        hi[known] - mid[known]],
+                            fmt="none", ecolor=color, capsize=2.5, lw=1)
     bound = summary["largest_theoretical_bound"]
     ax.axhline(bound, color="k", ls="--", lw=1, label=rf"largest $\bar e_i$ = {bound:.3g}")
     leaves = summary["single_layer_leaves_bound_at"]
@@ -44,5 +52,44 @@ def plot_attack_strength(summary: dict, path: Path, title: str = "") -> Path:
     ax.set_title((title + "\n" if title else "") + "worst follower bound vs attack strength"
                  + (f" ({left_out} runs not ok left out)" if left_out else ""), fontsize=10)
     ax.legend(fontsize=8, loc="upper left")
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_convergence(stop: dict, path: Path, title: str = "") -> Path:
+    """A sequential sweep's checks: for each target statistic, the running estimate and
+    its interval against runs (left), and the interval's half-width against the target
+    (right), one line per grid point (the first eight are drawn)."""
+    targets = list(stop["targets"].items())
+    fig, axes = new_figure(len(targets), 2, figsize=(11, 3.4 * len(targets)), squeeze=False)
+    points = stop["points"][:8]
+    colors = [f"C{k}" for k in range(len(points))]
+    for row, (name, width) in enumerate(targets):
+        left, right = axes[row]
+        for point, color in zip(points, colors):
+            history = point["history"]
+            runs = np.asarray(history["runs"], dtype=float)
+
+            def series(key, name=name, history=history):
+                return np.array([np.nan if v is None else v for v in history[name][key]],
+                                dtype=float)
+
+            label = ", ".join(f"{k}={v:.3g}" for k, v in point["point"].items())
+            label = f"{point['layer']}{': ' + label if label else ''} ({point['reason']} " \
+                    f"at {point['runs']})"
+            left.fill_between(runs, series("low"), series("high"), color=color, alpha=0.2,
+                              lw=0, step="post")
+            left.plot(runs, series("estimate"), color=color, lw=1.2, label=label)
+            right.plot(runs, series("half_width"), color=color, lw=1.2)
+        left.set_ylabel(name)
+        left.set_xlabel("runs of the grid point")
+        left.legend(fontsize=7)
+        right.axhline(width, color="k", ls="--", lw=1, label=f"target ± {width:g}")
+        right.set_yscale("log")
+        right.set_xscale("log")
+        right.set_xlabel("runs of the grid point")
+        right.set_ylabel(f"half-width of the {100 * stop['confidence']:g} % interval")
+        right.legend(fontsize=8)
+    fig.suptitle((title + ": " if title else "") + stop["message"], fontsize=10)
     fig.savefig(path, dpi=110)
     return path

@@ -27,6 +27,8 @@ from .._scenario import (
     read_toml_file,
     spec_header,
 )
+from .._statistics import DEFAULT_CONFIDENCE, check_confidence
+from ._stop import StopRule, stop_rule
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,8 @@ LAYERS = ("twin", "single")
 DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
 #: The axes that change the twin layer and the regulator solvers (their configuration).
 TWIN_LAYER_AXES = tuple(k for k, a in AXES.items() if a.twin_layer)
-_SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine", "layer", "attack"}
+_SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine", "layer", "attack",
+              "confidence", "stop"}
 _ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs",
                 "share_twin_layer"}
 #: Runs integrated together when the spec does not say (a smaller sweep is one block).
@@ -113,6 +116,12 @@ class SweepSpec:
     - `attack`: a named CPL attack (:data:`ccdt_jax.ATTACKS`) applied to the scenario
       before its ``fdi.*`` and ``camouflage.*`` overrides and axes; None keeps the
       scenario's own ``[[fdi]]`` and ``[[camouflage]]`` tables.
+    - `confidence`: the level of every interval in the summary (default 0.95).
+    - `stop`: a :class:`StopRule` makes the sweep sequential: each grid point (and
+      layer) takes runs from its seed stream (the `seed` axis's first value, then the
+      next ones; 0 without a seed axis) until its targets are met or it has
+      ``stop.max_runs`` runs. The run table then holds every run a point may take;
+      see :mod:`ccdt_jax._batch._sequential`.
     """
 
     scenario: str
@@ -129,9 +138,14 @@ class SweepSpec:
     share_twin_layer: bool = True
     layers: tuple[str, ...] = ("twin",)
     attack: str | None = None
+    confidence: float = DEFAULT_CONFIDENCE
+    stop: StopRule | None = None
 
     def __post_init__(self):
         _check_layers(self)
+        object.__setattr__(self, "confidence", check_confidence(self.confidence))
+        if self.stop is not None:
+            self._sequential_grid()
         for key in self.random:
             if is_scenario_axis(key) or is_cpl_axis(key):
                 raise ScenarioError(f"random axis '{key}': a scenario-field axis must be a grid "
@@ -185,8 +199,9 @@ class SweepSpec:
         if self.block_size is None:
             object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
         if self.chunk_size is None:
-            blocks = max(1, min(round(DEFAULT_CHUNK_RUNS / self.block_size),
-                                -(-self.n_runs // self.block_size)))
+            fit = (self.stop.max_runs // self.block_size if self.stop is not None
+                   else -(-self.n_runs // self.block_size))  # a sequential chunk fits max_runs
+            blocks = max(1, min(round(DEFAULT_CHUNK_RUNS / self.block_size), fit))
             object.__setattr__(self, "chunk_size", self.block_size * blocks)
         if self.block_size < 1 or self.chunk_size < 1:
             raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
@@ -195,6 +210,38 @@ class SweepSpec:
                 f"engine.chunk_size ({self.chunk_size}) must be a multiple of "
                 f"engine.block_size ({self.block_size})"
             )
+        if self.stop is not None and self.chunk_size > self.stop.max_runs:
+            raise ScenarioError(
+                f"stop.max_runs ({self.stop.max_runs}) is below one chunk "
+                f"({self.chunk_size} runs): raise max_runs or lower the chunk size")
+
+    def _sequential_grid(self) -> None:
+        """Replace the `seed` axis by the seed stream of a sequential sweep."""
+        if self.random or self.random_runs:
+            raise ScenarioError("a sequential sweep ([stop] or --until) draws its runs from "
+                                "the seed stream; [random] axes cannot be combined with it")
+        if scenario_axes(self):
+            raise ScenarioError(
+                f"a sequential sweep ([stop] or --until) cannot vary scenario fields "
+                f"({', '.join(scenario_axes(self))}): run one sequential sweep per value")
+        block = self.block_size or min(DEFAULT_BLOCK_SIZE, self.stop.max_runs)
+        object.__setattr__(self, "block_size", block)
+        seeds = self.grid.get("seed", (0,))
+        start = int(seeds[0])
+        grid = {k: v for k, v in self.grid.items() if k != "seed"}
+        grid["seed"] = tuple(range(start, start + self.cell_stride))  # the fastest axis
+        object.__setattr__(self, "grid", grid)
+
+    @property
+    def cell_stride(self) -> int:
+        """A sequential sweep's runs per grid point in the run table: `stop.max_runs`
+        rounded up to whole blocks, so that every block holds runs of one point."""
+        return -(-self.stop.max_runs // self.block_size) * self.block_size
+
+    @property
+    def point_axes(self) -> tuple[str, ...]:
+        """The swept axes that tell grid points apart (all but the Monte Carlo seed)."""
+        return tuple(k for k in self.grid if k != "seed")
 
     @property
     def n_runs(self) -> int:
@@ -220,6 +267,9 @@ class SweepSpec:
             # Only when set, so that twin-layer sweeps keep the fingerprints they had.
             **({"layers": list(self.layers)} if self.layers != ("twin",) else {}),
             **({"attack": self.attack} if self.attack is not None else {}),
+            # A sequential sweep's chunks depend on its rule (where each point stops).
+            **({"stop": self.stop.to_dict(), "confidence": self.confidence}
+               if self.stop is not None else {}),
         }, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -434,6 +484,8 @@ def _spec_from_dict(data: dict, base_dir: Path | None) -> SweepSpec:
         name=str(data.get("name", Path(scenario).stem)),
         layers=_layers(data.get("layer", "twin")),
         attack=None if data.get("attack") is None else str(data["attack"]),
+        confidence=data.get("confidence", DEFAULT_CONFIDENCE),
+        stop=None if "stop" not in data else stop_rule(data["stop"]),
     )
 
 
@@ -445,24 +497,37 @@ def _layers(value) -> tuple[str, ...]:
     raise ScenarioError(f"layer must be \"twin\", \"single\" or a list of both, got {value!r}")
 
 
-def load_sweep_spec(source: str | Path, *, runs: int | None = None) -> SweepSpec:
+def load_sweep_spec(source: str | Path, *, runs: int | None = None,
+                    stop: StopRule | None = None,
+                    confidence: float | None = None) -> SweepSpec:
     """A sweep spec from a TOML file, or the quick form for a scenario name.
 
     ``load_sweep_spec("example2", runs=1000)`` is 1,000 Monte Carlo initial states of
-    the built-in scenario (what ``ccdt sweep example2 --runs 1000`` runs).
+    the built-in scenario (what ``ccdt sweep example2 --runs 1000`` runs). `stop`
+    replaces the spec's ``[stop]`` table (``--until``) and `confidence` its confidence
+    (``--confidence``).
     """
     text = str(source)
     path = Path(text)
+    level = {} if confidence is None else {"confidence": confidence}
     if text in BUILTIN_SCENARIOS or (path.suffix == ".toml" and path.exists()
                                      and "scenario" not in _peek(path)):
+        name = text if text in BUILTIN_SCENARIOS else path.stem
+        if stop is not None:
+            return SweepSpec(scenario=text, stop=stop, name=f"{name}-sequential", **level)
         n = 100 if runs is None else runs
         if n < 1:
             raise ScenarioError(f"--runs must be >= 1, got {n}")
-        name = text if text in BUILTIN_SCENARIOS else path.stem
-        return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}")
+        return SweepSpec(scenario=text, grid={"seed": tuple(range(n))}, name=f"{name}-mc{n}",
+                         **level)
     if not path.exists():
         raise ScenarioError(f"no sweep spec or scenario named {text!r}")
     data = read_toml_file(path, "sweep spec")
+    if stop is not None:
+        data = dict(data, stop=stop.to_dict()["targets"] | {"max_runs": stop.max_runs}
+                    | ({"every": stop.every} if stop.every else {}))
+    if confidence is not None:
+        data = dict(data, confidence=confidence)
     spec = spec_from_dict(data, base_dir=path.parent)
     if runs is not None:
         raise ScenarioError("--runs applies to a scenario, not to a sweep spec "

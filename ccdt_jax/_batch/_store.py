@@ -62,15 +62,36 @@ def sweep_lock(out: Path):
         handle.close()  # closing releases the lock
 
 
-def layout_of(n_runs: int, chunk_size: int, block_size: int) -> dict:
-    return {"runs": int(n_runs), "chunk_size": int(chunk_size), "block_size": int(block_size),
-            "chunks": -(-int(n_runs) // int(chunk_size))}
+def layout_of(n_runs: int, chunk_size: int, block_size: int, *,
+              cell_runs: int | None = None, cell_stride: int | None = None) -> dict:
+    """How a sweep's runs are cut into chunks. A plain sweep: chunk c holds runs
+    ``[c·chunk_size, (c+1)·chunk_size)``. A sequential sweep (`cell_runs` = its
+    ``stop.max_runs``): each grid point's runs, ``cell_stride`` apart in the run table,
+    are cut from the point's first run, so a chunk never holds two points."""
+    layout = {"runs": int(n_runs), "chunk_size": int(chunk_size),
+              "block_size": int(block_size), "chunks": -(-int(n_runs) // int(chunk_size))}
+    if cell_runs is not None:
+        cells = int(n_runs) // int(cell_stride)
+        per_cell = -(-int(cell_runs) // int(chunk_size))
+        layout.update(cell_runs=int(cell_runs), cell_stride=int(cell_stride),
+                      chunks=cells * per_cell, chunks_per_cell=per_cell)
+    return layout
+
+
+def chunk_runs(layout: dict, index: int) -> np.ndarray:
+    """The run indices chunk `index` holds (see :func:`layout_of`)."""
+    size = layout["chunk_size"]
+    if "cell_runs" in layout:
+        cell, j = divmod(index, layout["chunks_per_cell"])
+        start = cell * layout["cell_stride"]
+        return start + np.arange(j * size, min((j + 1) * size, layout["cell_runs"]))
+    return np.arange(index * size, min((index + 1) * size, layout["runs"]))
 
 
 def check_layout(out: Path, old: dict, layout: dict) -> None:
     """A resume must use the layout the sweep was started with."""
     for key, flag in (("chunk_size", "--chunk-size"), ("block_size", "--block-size"),
-                      ("runs", "the spec's runs")):
+                      ("runs", "the spec's runs"), ("cell_runs", "stop.max_runs")):
         if key in old and old[key] != layout[key]:
             raise ScenarioError(
                 f"{out} was started with {key.replace('_', ' ')} {old[key]} "
@@ -133,8 +154,7 @@ CHUNK_VARIABLES = ("measured_ultimate_bound", "theoretical_bound", "epsilon_meas
 
 def chunk_problem(out: Path, index: int, layout: dict) -> str | None:
     """Why chunk `index` cannot be trusted, or None when it opens and holds its runs."""
-    start = index * layout["chunk_size"]
-    expected = np.arange(start, min(start + layout["chunk_size"], layout["runs"]))
+    expected = chunk_runs(layout, index)
     try:
         ds = xr.load_dataset(chunk_path(out, index), engine="netcdf4")
     except Exception as exc:  # noqa: BLE001 - any failure to read it means recompute
@@ -184,6 +204,12 @@ class SweepResult:
     stats: dict = field(default_factory=dict)
     figures: list[Path] = field(default_factory=list)
 
+    @property
+    def statistics(self) -> dict:
+        """The Monte Carlo intervals, per grid point and layer (``summary.json``'s
+        `statistics`; see :func:`ccdt_jax._statistics.sweep_statistics`)."""
+        return self.stats["statistics"]
+
     def save(self, *, figures: bool = True) -> dict:
         """Write the summary figures and ``summary.json`` beside the results (what
         ``ccdt sweep`` writes at the end), and return the summary."""
@@ -196,7 +222,14 @@ class SweepResult:
             from .._plots import plot_sweep
             from ._figures import plot_attack_strength
 
-            self.figures = plot_sweep(self.dataset, self.out / "figures")
+            self.figures = plot_sweep(self.dataset, self.out / "figures",
+                                      statistics=self.stats.get("statistics"))
+            if self.stats.get("stop"):
+                from ._figures import plot_convergence
+
+                self.figures.append(plot_convergence(
+                    self.stats["stop"], self.out / "figures" / "convergence.png",
+                    str(self.dataset.attrs.get("sweep", ""))))
             if strength is not None:
                 self.figures.append(plot_attack_strength(
                     strength, self.out / "figures" / "attack_strength.png",
@@ -241,9 +274,14 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
                 wall_s: float, compile_s: float, busy_s: float, devices: int,
                 block_size: int, chunk_size: int, chunks: int, resumed_chunks: int,
                 recomputed_chunks: list | None = None, trajectories: list | None = None,
-                **extra) -> dict:
+                confidence: float | None = None, **extra) -> dict:
     """The statistics of a finished sweep (the JSON of ``ccdt sweep --json``), for every
-    driver: `busy_s` is the steady compute time behind `computed_runs`, compile excluded."""
+    driver: `busy_s` is the steady compute time behind `computed_runs`, compile excluded.
+    `statistics` holds the Monte Carlo intervals at `confidence`
+    (:func:`ccdt_jax._statistics.sweep_statistics`)."""
+    from .._statistics import DEFAULT_CONFIDENCE, sweep_statistics
+
+    statistics = sweep_statistics(dataset, confidence or DEFAULT_CONFIDENCE)
     return {
         "runs": runs,
         "computed_runs": computed_runs,
@@ -259,5 +297,6 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
         "resumed_chunks": resumed_chunks,
         "recomputed_chunks": list(recomputed_chunks or []),
         "trajectories": list(trajectories or []),
+        "statistics": statistics,
         **extra,
     }

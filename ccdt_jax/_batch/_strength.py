@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .._statistics import quantile
 from .._status import Status
 from ._spec import is_cpl_axis
 
@@ -33,7 +34,8 @@ def attack_strength_summary(dataset: xr.Dataset, axis: str) -> dict:
 
     **Returns:** a JSON-ready dict: `axis`, `strengths`, `largest_theoretical_bound`,
     per layer `median`, `low`, `high` and `runs` (ok runs per strength, None where none
-    is ok), `single_layer_leaves_bound_at` (None if it never does within the sweep) and
+    is ok), `median_low` and `median_high` (the median's 95 % distribution-free interval,
+    see :func:`ccdt_jax._statistics.quantile`; None where the seeds cannot give it), `single_layer_leaves_bound_at` (None if it never does within the sweep) and
     `left_out` (runs not ok).
     """
     strength = np.asarray(dataset[axis].values, dtype=float)
@@ -48,12 +50,16 @@ def attack_strength_summary(dataset: xr.Dataset, axis: str) -> dict:
                "largest_theoretical_bound": float(np.max(theory)),
                "left_out": int(np.sum(~ok)), "layers": {}}
     for name in np.unique(layer):
-        rows = {"median": [], "low": [], "high": [], "runs": []}
+        rows = {"median": [], "low": [], "high": [], "runs": [], "median_low": [],
+                "median_high": []}
         for s in strengths:
             values = worst[(layer == name) & (strength == s) & ok]
             rows["runs"].append(int(values.size))
             for key, f in (("median", np.median), ("low", np.min), ("high", np.max)):
                 rows[key].append(float(f(values)) if values.size else None)
+            interval = quantile(values, 0.5)
+            rows["median_low"].append(interval.low)
+            rows["median_high"].append(interval.high)
         summary["layers"][str(name)] = rows
     leaves = [s for s in strengths if np.any(outside & (layer == "single") & (strength == s))]
     summary["single_layer_leaves_bound_at"] = float(leaves[0]) if leaves else None

@@ -92,6 +92,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
                              devices=devices, on_chunk=on_chunk)
     ctx = prepare(spec, force=force)  # every bad input fails here, before anything is written
     out = Path(out)
+    if spec.stop is not None:
+        from ._sequential import run_sequential
+
+        with sweep_lock(out):
+            return run_sequential(ctx, spec, out, resume=resume, progress=progress,
+                                  devices=devices, on_chunk=on_chunk)
     with sweep_lock(out):
         return _run_prepared(ctx, spec, out, resume=resume, progress=progress,
                              devices=devices, on_chunk=on_chunk)
@@ -152,7 +158,8 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     grid_axes = [k for k in spec.grid] if not spec.random_runs else []
     attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
              "sweep": spec.name, "block_size": block, "chunk_size": chunk,
-             "grid_axes": ",".join(grid_axes), "created_by": "ccdt_jax"}
+             "grid_axes": ",".join(grid_axes), "point_axes": ",".join(spec.point_axes),
+             "created_by": "ccdt_jax"}
     dataset = combine(out, attrs, layout)
     write_netcdf(dataset, out / "results.nc")
     trajectories = []
@@ -168,7 +175,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                         devices=len(devices), block_size=block, chunk_size=chunk,
                         chunks=n_chunks, resumed_chunks=len(done),
                         recomputed_chunks=recomputed, trajectories=trajectories,
-                        verification=verification)
+                        verification=verification, confidence=spec.confidence)
     return SweepResult(dataset=dataset, out=out, stats=stats)
 
 
@@ -233,7 +240,7 @@ def _combine_variants(spec: SweepSpec, out: Path, variants, start, **kwargs) -> 
                         compat="equals", join="outer")
     dataset.attrs.update(datasets[0].attrs, sweep=spec.name, spec_fingerprint=spec.fingerprint(),
                          grid_axes=",".join(spec.grid) if not spec.random_runs else "",
-                         variants=len(variants))
+                         point_axes=",".join(spec.point_axes), variants=len(variants))
     write_netcdf(dataset, out / "results.nc")
     computed = sum(s["computed_runs"] for s in stats)
     steady = sum(s["computed_runs"] / s["trajectories_per_s"] for s in stats
@@ -245,4 +252,5 @@ def _combine_variants(spec: SweepSpec, out: Path, variants, start, **kwargs) -> 
         chunk_size=spec.chunk_size, chunks=sum(s["chunks"] for s in stats),
         resumed_chunks=sum(s["resumed_chunks"] for s in stats),
         recomputed_chunks=[c for s in stats for c in s["recomputed_chunks"]],
-        trajectories=[t for s in stats for t in s["trajectories"]], variants=len(variants)))
+        trajectories=[t for s in stats for t in s["trajectories"]], variants=len(variants),
+        confidence=spec.confidence))

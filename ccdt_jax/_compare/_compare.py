@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +16,46 @@ from .._scenario import Scenario, with_attack
 
 @dataclass
 class CompareResult:
-    """Both layers' runs under one attack (same scenario, seed and design)."""
+    """Both layers' runs under one attack (same scenario, seed and design).
+
+    `per_seed`: with ``seeds > 1``, one row per seed (the first is `twin_layer`'s and
+    `single_layer`'s): each layer's status and measured bounds, for the intervals of
+    :meth:`monte_carlo`.
+    """
 
     attack: dict
     twin_layer: RunResult
     single_layer: RunResult
+    per_seed: list = field(default_factory=list)
+    confidence: float = 0.95
+
+    def monte_carlo(self) -> dict | None:
+        """With several seeds: per layer P(bound > ē_i) (exact interval) and the worst
+        ratio's and bound's distributions (distribution-free intervals), and the per-seed
+        ratio single/twin of the largest bound (median and mean with their intervals);
+        None for one seed. See :mod:`ccdt_jax._statistics`."""
+        if len(self.per_seed) < 2:
+            return None
+        from .._statistics import mean, outcome_statistics, quantile, to_json
+
+        c = self.confidence
+        theory = np.asarray(self.twin_layer.design.error_bounds, dtype=float)
+        out = {"seeds": [r["seed"] for r in self.per_seed], "confidence": c}
+        for layer in ("twin", "single"):
+            measured = np.array([r[layer]["measured_ultimate_bound"] for r in self.per_seed],
+                                dtype=float)
+            ok = np.array([r[layer]["status"] == "ok" for r in self.per_seed])
+            out[f"{layer}_layer"] = outcome_statistics(
+                measured, np.tile(theory, (len(ok), 1)), ok, c)
+        both = [r for r in self.per_seed
+                if r["twin"]["status"] == "ok" and r["single"]["status"] == "ok"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.array([max(r["single"]["measured_ultimate_bound"])
+                              / max(r["twin"]["measured_ultimate_bound"]) for r in both])
+        out["paired_seeds"] = len(both)
+        out["bound_ratio_single_to_twin"] = {"median": quantile(ratio, 0.5, c),
+                                             "mean": mean(ratio, c)}
+        return to_json(out)
 
     def summary(self) -> dict:
         """The JSON object of ``ccdt compare --json``."""
@@ -49,6 +84,7 @@ class CompareResult:
             "theoretical_bound": [float(v) for v in self.twin_layer.design.error_bounds],
             "bound_ratio_single_to_twin": float(ratio),
             "followers": [f.name for f in self.twin_layer.scenario.followers],
+            "monte_carlo": self.monte_carlo(),
         }
 
     def save(self, out: str | Path, *, figures: bool = True) -> dict:
@@ -66,14 +102,21 @@ class CompareResult:
 
 
 def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None = None,
-            design: Design | None = None) -> CompareResult:
+            design: Design | None = None, seeds: int = 1,
+            confidence: float = 0.95) -> CompareResult:
     """Run the twin-layer scheme and the single-layer baseline under `attack`.
 
     A solve that fails (the baseline may diverge under a strong attack) is kept, with
     its status, rather than raised: the comparison is the point. `design` is the
     scenario's :func:`synthesize` result when the caller has it (CPL attacks do not
-    change the design).
+    change the design). `seeds` > 1 also runs both layers on the next ``seeds - 1``
+    seeds, for the intervals of :meth:`CompareResult.monte_carlo` at `confidence`.
     """
+    from .._statistics import check_confidence
+
+    confidence = check_confidence(confidence)
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ScenarioError(f"seeds must be an integer >= 1, got {seeds!r}")
     if scenario.simulation.coordinates != "original":
         raise ScenarioError("ccdt compare runs the single-layer baseline, which has no "
                             "error-coordinate form: set simulation.coordinates = 'original'")
@@ -81,4 +124,15 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
     design = design if design is not None else synthesize(attacked)
     results = [run(attacked, seed=seed, design=design, layer=layer, check=False)
                for layer in ("twin", "single")]
-    return CompareResult(description, *results)
+    first = results[0].seed
+    per_seed = []
+    for k in range(seeds if seeds > 1 else 0):
+        pair = results if k == 0 else [
+            run(attacked, seed=first + k, design=design, layer=layer, check=False)
+            for layer in ("twin", "single")]
+        per_seed.append({"seed": first + k, **{
+            name: {"status": str(r.status),
+                   "measured_ultimate_bound": [float(v) for v in
+                                               r.metrics.measured_ultimate_bound]}
+            for name, r in zip(("twin", "single"), pair)}})
+    return CompareResult(description, *results, per_seed=per_seed, confidence=confidence)

@@ -69,9 +69,53 @@ class TuneResult:
         return [f"ccdt run {shlex.quote(source)} {flags} --seed {seed}".replace("  ", " ")
                 for seed in self.spec.heldout_seeds]
 
+    def heldout_statistics(self) -> dict:
+        """The held-out comparison with intervals (at `spec.confidence`), on the seeds
+        where both gains' runs are `ok`: the per-seed ratio tuned/paper of the largest
+        bound over the followers (median with its distribution-free interval, mean with
+        its t interval), and for each gain set P(bound > ē_i) with its exact interval
+        (see :mod:`ccdt_jax._statistics`)."""
+        from .._statistics import mean, outcome_statistics, quantile, to_json
+
+        c = self.spec.confidence
+        rows = {label: {r["seed"]: r for r in held["per_seed"]}
+                for label, held in (("paper", self.heldout_paper),
+                                    ("tuned", self.heldout_tuned))}
+        both = [s for s in rows["paper"] if s in rows["tuned"]
+                and rows["paper"][s]["status"] == "ok" and rows["tuned"][s]["status"] == "ok"]
+        ratio = np.array([max(rows["tuned"][s]["measured_ultimate_bound"])
+                          / max(rows["paper"][s]["measured_ultimate_bound"]) for s in both])
+        out = {"confidence": c, "paired_seeds": len(both),
+               "paired_ratio": {"median": quantile(ratio, 0.5, c), "mean": mean(ratio, c)}}
+        for label, held in (("paper", self.heldout_paper), ("tuned", self.heldout_tuned)):
+            per = held["per_seed"]
+            measured = np.array([r["measured_ultimate_bound"] for r in per], dtype=float)
+            theory = np.tile(np.asarray(held["theoretical_bound"], dtype=float),
+                             (len(per), 1))
+            ok = np.array([r["status"] == "ok" for r in per])
+            out[label] = outcome_statistics(measured, theory, ok, c)["worst"]
+        return to_json(out)
+
     def verdict(self) -> dict:
-        """Did the tuned gains meet the targets on the held-out seeds? And if not, why."""
+        """Did the tuned gains meet the targets on the held-out seeds? And if not, why.
+        `improvement_significant` says whether the held-out improvement is larger than
+        its interval: the upper end of the per-seed ratio's median interval is below 1."""
         paper, tuned = self.heldout_paper, self.heldout_tuned
+        stats = self.heldout_statistics()
+        median = stats["paired_ratio"]["median"]
+        significant = bool(median["high"] is not None and median["high"] < 1.0)
+        level = f"{100 * self.spec.confidence:g} %"
+        if median["estimate"] is None:
+            significance = "no held-out seed finished ok at both gains"
+        else:
+            ends = ", ".join("?" if v is None else f"{v:.3g}"
+                             for v in (median["low"], median["high"]))
+            significance = (
+                f"per-seed bound ratio tuned/paper: median {median['estimate']:.3g} "
+                f"[{ends}] ({level}, {stats['paired_seeds']} seeds): the improvement is "
+                + ("larger than its interval" if significant else
+                   "not larger than its interval (the interval reaches 1; more held-out "
+                   "seeds would tighten it)"))
         reduction = 1.0 - tuned["largest_measured_bound"] / paper["largest_measured_bound"]
         increase = tuned["mean_control_effort"] / paper["mean_control_effort"] - 1.0
         met = bool(reduction >= TARGET_BOUND_REDUCTION and increase <= TARGET_EFFORT_INCREASE
@@ -98,7 +142,10 @@ class TuneResult:
         return {"bound_reduction": reduction, "effort_increase": increase, "met": met,
                 "bound_reduction_at_least": TARGET_BOUND_REDUCTION,
                 "effort_increase_at_most": TARGET_EFFORT_INCREASE,
-                "explanation": "both targets met" if met else "; ".join(reasons)}
+                "improvement_significant": significant, "significance": significance,
+                "heldout_statistics": stats,
+                "explanation": ("both targets met" if met else "; ".join(reasons))
+                + f"; {significance}"}
 
     def save(self, out: str | Path, *, figures: bool = True) -> dict:
         """Write what ``ccdt tune --out`` writes: ``tuned_scenario.toml``, ``tune.json``

@@ -60,6 +60,7 @@ class TuneSpec:
       sensitivity does not: the gradient overflows (measured on Example 2: 1e21 at
       10 s, 1e169 at 30 s). At 1e-8 the steps stay inside Tsit5's stability region
       and the gradient matches finite differences.
+    - `confidence`: the level of the held-out intervals (default 0.95).
     - `checkpoints`: checkpoints of diffrax's RecursiveCheckpointAdjoint; the backward
       pass keeps this many states per run, so memory is bounded whatever the steps.
     """
@@ -91,8 +92,13 @@ class TuneSpec:
     atol: float = 1e-8
     max_steps: int = 50_000
     checkpoints: int | None = 4096
+    confidence: float = 0.95
 
     def __post_init__(self):
+        from .._statistics import check_confidence
+
+        object.__setattr__(self, "confidence", check_confidence(self.confidence,
+                                                                "tune.confidence"))
         if not self.name:
             object.__setattr__(self, "name", f"{Path(self.scenario).stem}-tune")
         for key in ("batch_size", "block_size", "steps", "patience", "max_steps"):

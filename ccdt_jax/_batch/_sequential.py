@@ -1,0 +1,255 @@
+"""Sequential sweeps: each grid point takes runs until its intervals are tight enough.
+
+The run table of a sequential spec holds every run a grid point (and layer) may take:
+``stop.max_runs`` seeds of its stream, rounded up to whole blocks (the point's
+*stride*). A point's runs are cut into chunks from its own first run, and its blocks
+from there too, so what any run computes does not depend on the chunk size, the
+devices or which other points are still running.
+
+The driver works in rounds. Each round computes, for every point still running, the
+chunks that reach its next check (``stop.every`` runs apart, counted from its first
+run), then checks each point in order: stop when every target half-width is met, or
+at ``stop.max_runs``. A chunk computed past the check where its point stops is kept
+on disk but left out of the result. The decisions are a function of the stored runs
+alone, so ``--resume`` replays them from the chunks and goes on exactly where a killed
+sweep stood, and another chunk size stops at the same run with the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import xarray as xr
+
+from .._errors import SweepInterrupted
+from .._results import write_netcdf
+from .._run import run
+from .._statistics import QUANTILES, mean, proportion, quantile
+from ._chunks import dispatch_chunk, finish_chunk
+from ._context import SweepContext, run_values
+from ._engine import BlockEngine
+from ._spec import SweepSpec
+from ._store import (
+    SweepResult,
+    chunk_path,
+    chunk_runs,
+    layout_of,
+    open_store,
+    sweep_stats,
+    verification_summary,
+    write_chunk,
+)
+
+
+def checkpoints(spec: SweepSpec) -> list[int]:
+    """The run counts at which a grid point is checked: every `stop.every` runs (one
+    block by default), and `stop.max_runs`."""
+    every = spec.stop.every or spec.block_size
+    points = list(range(every, spec.stop.max_runs, every))
+    return points + [spec.stop.max_runs]
+
+
+def target_estimates(spec: SweepSpec, measured, theory, ok) -> dict:
+    """The stop rule's statistics (worst follower) of one grid point's first runs, each
+    an :class:`~ccdt_jax._statistics.Estimate`; only what the rule names is computed."""
+    c = spec.confidence
+    m, th = measured[ok], theory[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = {"ratio": np.max(m / th, axis=1) if m.size else np.zeros(0),
+                 "bound": np.max(m, axis=1) if m.size else np.zeros(0)}
+    out = {}
+    for name, _ in spec.stop.targets:
+        if name == "p_exceed":
+            out[name] = proportion(int(np.sum(np.any(m > th, axis=1))), int(ok.sum()), c)
+        elif name == "p_not_ok":
+            out[name] = proportion(int(np.sum(~ok)), int(ok.size), c)
+        else:
+            stat, what = name.rsplit("_", 1)
+            out[name] = (mean(worst[what], c) if stat == "mean"
+                         else quantile(worst[what], QUANTILES[stat], c))
+    return out
+
+
+class _Cell:
+    """One grid point of one layer: its chunks so far and where its checks stand."""
+
+    def __init__(self, index: int, layout: dict, checks: list[int]):
+        self.index, self.layout, self.checks = index, layout, checks
+        self.position = 0  # the next check
+        self.parts: dict[int, xr.Dataset] = {}  # by chunk number within the cell
+        self.history: list[dict] = []
+        self.stopped_at: int | None = None
+        self.reason = ""
+
+    @property
+    def running(self) -> bool:
+        return self.stopped_at is None
+
+    def chunk_ids(self, runs: int) -> list[int]:
+        """The chunks (sweep numbering) that hold this cell's first `runs` runs."""
+        per = self.layout["chunks_per_cell"]
+        return [self.index * per + j for j in range(-(-runs // self.layout["chunk_size"]))]
+
+    def available(self) -> int:
+        """How many of the cell's first runs are loaded, contiguously from its first."""
+        n, j = 0, 0
+        while j in self.parts:
+            n += self.parts[j].sizes["run"]
+            j += 1
+        return n
+
+    def arrays(self, runs: int):
+        parts = [self.parts[j] for j in range(len(self.parts)) if j in self.parts]
+        ds = xr.concat(parts, dim="run") if len(parts) > 1 else parts[0]
+        ds = ds.isel(run=slice(0, runs))
+        return (np.asarray(ds["measured_ultimate_bound"].values, dtype=float),
+                np.asarray(ds["theoretical_bound"].values, dtype=float),
+                np.asarray(ds["status"].values).astype(str) == "ok")
+
+    def check(self, spec: SweepSpec) -> None:
+        """Run the checks the loaded runs reach; stop when the targets are met."""
+        while self.running and self.checks[self.position] <= self.available():
+            n = self.checks[self.position]
+            estimates = target_estimates(spec, *self.arrays(n))
+            met = {name: estimates[name].half_width <= width
+                   for name, width in spec.stop.targets}
+            self.history.append({"runs": n, **{k: e.to_dict() for k, e in estimates.items()}})
+            if all(met.values()):
+                self.stopped_at, self.reason = n, "target met"
+            elif n >= spec.stop.max_runs:
+                self.stopped_at, self.reason = n, "max_runs reached"
+            else:
+                self.position += 1
+
+    def result(self) -> xr.Dataset:
+        parts = [self.parts[j] for j in sorted(self.parts)]
+        ds = xr.concat(parts, dim="run") if len(parts) > 1 else parts[0]
+        return ds.isel(run=slice(0, self.stopped_at))
+
+
+def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: bool,
+                   progress: bool, devices, on_chunk) -> SweepResult:
+    """Run (or resume) the sequential sweep `spec` into `out` (see the module's text)."""
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    stride, block, chunk = spec.cell_stride, spec.block_size, spec.chunk_size
+    layout = layout_of(ctx.n_runs, chunk, block, cell_runs=spec.stop.max_runs,
+                       cell_stride=stride)
+    n_cells = ctx.n_runs // stride
+    checks = checkpoints(spec)
+    cells = [_Cell(k, layout, checks) for k in range(n_cells)]
+    on_disk = set(open_store(out, spec.fingerprint(), layout, resume=resume))
+    found = set(on_disk)  # written by an earlier call: resumed, not computed
+    devices = jax.local_devices()[: devices or None]
+    bar = tqdm(total=None, unit="run", file=sys.stderr,  # the stop is not known ahead
+               disable=not progress, desc=f"sweep {spec.name} (until "
+               + ", ".join(f"{k} ± {w:g}" for k, w in spec.stop.targets) + ")",
+               dynamic_ncols=True)
+    engine, compile_s, computed, safe, resumed = None, 0.0, 0, len(on_disk), 0
+    steady_start = None
+
+    def load(c: int) -> None:
+        nonlocal resumed
+        cell, j = divmod(c, layout["chunks_per_cell"])
+        cells[cell].parts[j] = xr.load_dataset(chunk_path(out, c), engine="netcdf4")
+        if c in found:
+            resumed += 1
+            bar.update(cells[cell].parts[j].sizes["run"])
+
+    try:
+        while any(cell.running for cell in cells):
+            need = [c for cell in cells if cell.running
+                    for c in cell.chunk_ids(cell.checks[cell.position])
+                    if c % layout["chunks_per_cell"] not in cell.parts]
+            for c in [c for c in need if c in on_disk]:
+                load(c)
+            todo = [c for c in need if c not in on_disk]
+            if todo and engine is None:
+                engine = BlockEngine(ctx, devices[: math.ceil(ctx.n_runs / block)])
+                compile_s = engine.compile_s
+                steady_start = time.perf_counter()
+            upcoming = dispatch_chunk(ctx, engine, chunk_runs(layout, todo[0])) if todo else None
+            for k, c in enumerate(todo):
+                current = upcoming
+                upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[k + 1]))
+                            if k + 1 < len(todo) else None)
+                path = write_chunk(out, c, finish_chunk(ctx, engine, current,
+                                                        on_block=bar.update))
+                on_disk.add(c)
+                safe += 1
+                computed += len(current[0])
+                load(c)
+                if on_chunk is not None:
+                    on_chunk(c, path)
+            for cell in cells:
+                cell.check(spec)
+    except KeyboardInterrupt:
+        bar.close()
+        raise SweepInterrupted(
+            f"interrupted: {safe} chunks are safe in {out}; run the same command with "
+            "--resume to continue (the sweep replays its checks and goes on exactly)") from None
+    finally:
+        if engine is not None:
+            engine.close()
+    bar.close()
+    steady_s = time.perf_counter() - steady_start if steady_start is not None else 0.0
+    attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
+             "sweep": spec.name, "block_size": block, "chunk_size": chunk,
+             "grid_axes": ",".join(spec.grid), "point_axes": ",".join(spec.point_axes),
+             "sequential": 1, "created_by": "ccdt_jax"}
+    dataset = xr.concat([cell.result() for cell in cells], dim="run")
+    dataset.attrs.update(attrs)
+    write_netcdf(dataset, out / "results.nc")
+    kept = set(np.asarray(dataset["run"].values).tolist())
+    trajectories = []
+    for index in spec.save_trajectories:
+        if index in kept:
+            from ._sweep import scenario_for_run
+
+            scenario, _ = scenario_for_run(ctx, index)
+            result = run(scenario, check=False, layer=run_values(ctx, index).layer)
+            trajectories.append(str(write_netcdf(result.to_dataset(),
+                                                 out / "trajectories" / f"run_{index:06d}.nc")))
+    stop = stop_summary(spec, ctx, cells)
+    verification = (verification_summary(ctx.scenario.simulation, engine.solve_s,
+                                         engine.verify_s) if engine is not None else None)
+    stats = sweep_stats(dataset, out / "results.nc", runs=int(dataset.sizes["run"]),
+                        computed_runs=computed, wall_s=time.perf_counter() - start,
+                        compile_s=compile_s, busy_s=steady_s, devices=len(devices),
+                        block_size=block, chunk_size=chunk, chunks=layout["chunks"],
+                        resumed_chunks=resumed, trajectories=trajectories,
+                        verification=verification, confidence=spec.confidence, stop=stop)
+    return SweepResult(dataset=dataset, out=out, stats=stats)
+
+
+def stop_summary(spec: SweepSpec, ctx: SweepContext, cells: list[_Cell]) -> dict:
+    """Where each grid point stopped and why (``summary.json``'s `stop`), with the
+    history of its checks for ``figures/convergence.png``."""
+    rows = []
+    for cell in cells:
+        first = cell.index * spec.cell_stride
+        values = run_values(ctx, first)
+        point = {k: float(ctx.table[k][first]) for k in spec.point_axes if k in ctx.table}
+        last = cell.history[-1]
+        rows.append({
+            "point": point, "layer": values.layer, "runs": cell.stopped_at,
+            "reason": cell.reason,
+            "statistics": {name: last[name] for name, _ in spec.stop.targets},
+            "history": {"runs": [h["runs"] for h in cell.history],
+                        **{name: {key: [h[name][key] for h in cell.history]
+                                  for key in ("estimate", "low", "high", "half_width")}
+                           for name, _ in spec.stop.targets}},
+        })
+    met = sum(r["reason"] == "target met" for r in rows)
+    return {"targets": dict(spec.stop.targets), "max_runs": spec.stop.max_runs,
+            "every": spec.stop.every or spec.block_size, "confidence": spec.confidence,
+            "points": rows, "all_met": met == len(rows),
+            "message": (f"target met at every grid point ({len(rows)})" if met == len(rows)
+                        else f"target met at {met} of {len(rows)} grid points; max_runs "
+                        f"({spec.stop.max_runs}) reached at the others")}

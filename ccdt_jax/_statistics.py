@@ -1,0 +1,310 @@
+"""Monte Carlo statistics you can cite: every estimate with an exact or distribution-free
+confidence interval.
+
+- A probability (a bound exceeded, a run not `ok`) is a binomial proportion with its
+  exact Clopper–Pearson interval (:func:`proportion`, ``scipy.stats.binomtest``): zero
+  of N gives ``[0, upper]``, never a bare 0 %.
+- A quantile (median, p95, p99) has the distribution-free interval between two order
+  statistics, ``x_(l) ≤ ξ_q ≤ x_(u)`` with ``P(l ≤ Binomial(N, q) < u) ≥ confidence``
+  and equal tails (:func:`quantile`: the ranks from ``scipy.stats.binom``, once per
+  N; the same interval as ``scipy.stats.quantile_test``, which the tests check, at a
+  fraction of its cost per call). It needs no assumption on the
+  distribution, which a bound ratio's long right tail would break; the bootstrap is not
+  used because it cannot put a tail quantile's upper end above the largest draw, so its
+  p99 interval undercovers at the sample sizes of a sweep. Where N is too small for an
+  end (p99's upper end needs N ≥ 368 at 95 %), that end is None: unknown, not guessed.
+- A mean has Student's t interval (:func:`mean`): asymptotic, exact only for normal
+  draws; the quantiles are the distribution-free summaries.
+
+Everything here is numpy/scipy on the per-run values a sweep stores; nothing is solved.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: The confidence level of every interval unless a spec or ``--confidence`` says otherwise.
+DEFAULT_CONFIDENCE = 0.95
+#: The quantiles every distribution summary reports, by name.
+QUANTILES = {"median": 0.5, "p95": 0.95, "p99": 0.99}
+#: The statistics a sequential sweep can stop on (``[stop]``, ``--until``): the worst
+#: follower's exceedance probability, the probability of a run not `ok`, and the mean
+#: and quantiles of the worst bound ratio and of the worst measured bound.
+STOP_STATISTICS = ("p_exceed", "p_not_ok") + tuple(
+    f"{name}_{what}" for what in ("ratio", "bound") for name in ("mean", *QUANTILES))
+
+
+def check_confidence(confidence, where: str = "confidence") -> float:
+    """`confidence` as a float in (0, 1), or a ValueError that names it."""
+    from ._errors import ScenarioError
+
+    if isinstance(confidence, bool) or not isinstance(confidence, int | float) \
+            or not 0.0 < float(confidence) < 1.0:
+        raise ScenarioError(f"{where} must be a number strictly between 0 and 1 (0.95 is "
+                            f"a 95 % interval), got {confidence!r}")
+    return float(confidence)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate and its confidence interval ``[low, high]``.
+
+    An end is None where the data cannot give it (a quantile's upper end from too few
+    runs; anything from no runs). `count` and `runs` are set for a proportion.
+    """
+
+    estimate: float | None
+    low: float | None
+    high: float | None
+    confidence: float
+    runs: int
+    count: int | None = None
+
+    @property
+    def half_width(self) -> float:
+        """Half the interval's width; infinite while an end is unknown."""
+        if self.low is None or self.high is None:
+            return math.inf
+        return 0.5 * (self.high - self.low)
+
+    def to_dict(self) -> dict:
+        out = {"estimate": self.estimate, "low": self.low, "high": self.high,
+               "half_width": None if math.isinf(self.half_width) else self.half_width,
+               "runs": self.runs}
+        if self.count is not None:
+            out["count"] = self.count
+        return out
+
+
+def _finite_or_none(value) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def proportion(count: int, runs: int, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
+    """`count` successes of `runs` trials: the fraction and its exact Clopper–Pearson
+    interval (``scipy.stats.binomtest(count, runs).proportion_ci(method="exact")``)."""
+    from scipy.stats import binomtest
+
+    count, runs = int(count), int(runs)
+    if runs == 0:
+        return Estimate(None, None, None, confidence, 0, 0)
+    ci = binomtest(count, runs).proportion_ci(confidence_level=confidence, method="exact")
+    return Estimate(count / runs, float(ci.low), float(ci.high), confidence, runs, count)
+
+
+@functools.lru_cache(maxsize=4096)
+def order_statistic_ranks(n: int, q: float, confidence: float) -> tuple[int, int]:
+    """The 1-based ranks (l, u) of the order statistics that bound the `q` quantile of
+    `n` draws at `confidence`, equal-tailed: l is the least k with
+    P(Binomial(n, q) ≤ k) ≥ α/2 and u − 1 the least with P(... ≤ u − 1) ≥ 1 − α/2.
+    l = 0 or u = n + 1 mean that end does not exist."""
+    from scipy.stats import binom
+
+    alpha = 1.0 - confidence
+    return (int(binom.ppf(alpha / 2, n, q)), int(binom.ppf(1 - alpha / 2, n, q)) + 1)
+
+
+def _quantile_of_sorted(xs: np.ndarray, q: float, confidence: float) -> Estimate:
+    n = int(xs.size)
+    if n == 0:
+        return Estimate(None, None, None, confidence, 0)
+    estimate = float(np.quantile(xs, q))
+    if n == 1:
+        return Estimate(estimate, None, None, confidence, 1)
+    low, high = order_statistic_ranks(n, float(q), float(confidence))
+    return Estimate(estimate, float(xs[low - 1]) if low >= 1 else None,
+                    float(xs[high - 1]) if high <= n else None, confidence, n)
+
+
+def quantile(values, q: float, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
+    """The `q` quantile of `values` (linear interpolation) and its distribution-free
+    interval between order statistics (:func:`order_statistic_ranks`); an end the
+    sample cannot give is None."""
+    return _quantile_of_sorted(np.sort(np.asarray(values, dtype=float).ravel()), q,
+                               confidence)
+
+
+def mean(values, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
+    """The mean of `values` and its Student t interval (``scipy.stats.t``); None ends for
+    a single value, a point interval when every value is the same."""
+    from scipy.stats import t
+
+    x = np.asarray(values, dtype=float).ravel()
+    if x.size == 0:
+        return Estimate(None, None, None, confidence, 0)
+    m = float(np.mean(x))
+    if x.size == 1:
+        return Estimate(m, None, None, confidence, 1)
+    sem = float(np.std(x, ddof=1)) / math.sqrt(x.size)
+    half = float(t.ppf(0.5 + confidence / 2, x.size - 1)) * sem
+    return Estimate(m, m - half, m + half, confidence, int(x.size))
+
+
+def distribution(values, confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Estimate]:
+    """The mean, the median, p95 and p99 of `values`, each with its interval."""
+    xs = np.sort(np.asarray(values, dtype=float).ravel())
+    out = {"mean": mean(xs, confidence)}
+    out.update({name: _quantile_of_sorted(xs, q, confidence) for name, q in QUANTILES.items()})
+    return out
+
+
+def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDENCE,
+                       followers=None) -> dict:
+    """The Monte Carlo summary of one group of runs (one grid point of one layer).
+
+    **Arguments:**
+
+    - `measured`, `theory`: (runs, followers) measured ultimate bounds and ē_i.
+    - `ok`: (runs,) which runs finished `ok`; only they carry numbers.
+    - `followers`: their names (default F1, F2, ...).
+
+    **Returns:** a dict of :class:`Estimate` (JSON: :func:`to_json`): `runs`, `ok_runs`,
+    `p_not_ok` over every run; then for the worst follower (`worst`: a run exceeds when
+    some follower's bound exceeds its own ē_i; the ratio is max_i measured/ē_i and the
+    bound max_i measured) and for each follower (`followers`): `p_exceed` over the ok
+    runs, and the `ratio` and `bound` distributions.
+    """
+    measured = np.asarray(measured, dtype=float)
+    theory = np.asarray(theory, dtype=float)
+    ok = np.asarray(ok, dtype=bool)
+    n = int(ok.size)
+    names = list(followers) if followers is not None else [
+        f"F{i + 1}" for i in range(measured.shape[1])]
+    m, th = measured[ok], theory[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = m / th
+
+    def part(exceeds, ratios, bounds):
+        return {"p_exceed": proportion(int(np.sum(exceeds)), int(exceeds.size), confidence),
+                "ratio": distribution(ratios, confidence),
+                "bound": distribution(bounds, confidence)}
+
+    return {
+        "runs": n, "ok_runs": int(ok.sum()),
+        "p_not_ok": proportion(int(np.sum(~ok)), n, confidence),
+        "worst": part(np.any(m > th, axis=1), np.max(ratio, axis=1) if m.size else ratio,
+                      np.max(m, axis=1) if m.size else m),
+        "followers": {name: part(m[:, i] > th[:, i], ratio[:, i], m[:, i])
+                      for i, name in enumerate(names)},
+    }
+
+
+def stop_statistic(summary: dict, name: str) -> Estimate:
+    """The :class:`Estimate` named `name` (one of :data:`STOP_STATISTICS`) in an
+    :func:`outcome_statistics` summary."""
+    if name == "p_not_ok":
+        return summary["p_not_ok"]
+    if name == "p_exceed":
+        return summary["worst"]["p_exceed"]
+    stat, what = name.rsplit("_", 1)
+    return summary["worst"][what][stat]
+
+
+def to_json(value):
+    """Estimates (recursively) as JSON-ready dicts."""
+    if isinstance(value, Estimate):
+        return value.to_dict()
+    if isinstance(value, dict):
+        return {k: to_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_json(v) for v in value]
+    return value
+
+
+METHODS = {
+    "proportions": "exact Clopper-Pearson (scipy.stats.binomtest(...).proportion_ci, "
+                   "method='exact')",
+    "quantiles": "distribution-free, between two order statistics, equal-tailed (the "
+                 "interval of scipy.stats.quantile_test); an end the sample cannot give "
+                 "is null",
+    "mean": "Student t (asymptotic)",
+    "p_exceed": "over the ok runs: a run exceeds when some follower's measured bound "
+                "exceeds its own e_bar_i",
+}
+
+
+def sweep_statistics(dataset, confidence: float = DEFAULT_CONFIDENCE,
+                     point_axes=None) -> dict:
+    """The intervals of a sweep's results, per grid point and layer.
+
+    A grid point is one combination of the swept axes other than the Monte Carlo seed
+    (`point_axes`; default: the dataset's ``point_axes`` attribute); the seeds (and any
+    random draws) of a point are its Monte Carlo sample. **Returns:** JSON-ready:
+    `confidence`, `methods`, `point_axes`, and `groups`, one per grid point and layer,
+    each with its `point` (axis → value), `layer` and :func:`outcome_statistics`.
+    """
+    if point_axes is None:
+        text = str(dataset.attrs.get("point_axes", ""))
+        point_axes = [a for a in text.split(",") if a]
+    point_axes = [a for a in point_axes if a in dataset.coords and a != "seed"]
+    status = np.asarray(dataset["status"].values).astype(str)
+    ok = status == "ok"
+    measured = np.asarray(dataset["measured_ultimate_bound"].values, dtype=float)
+    theory = np.asarray(dataset["theoretical_bound"].values, dtype=float)
+    followers = [str(f) for f in dataset["follower"].values]
+    layers = (np.asarray(dataset["layer"].values).astype(str) if "layer" in dataset.coords
+              else np.full(status.shape, "twin"))
+    columns = [np.asarray(dataset[a].values, dtype=float) for a in point_axes]
+    keys = np.stack(columns, axis=1) if columns else np.zeros((status.size, 0))
+    groups = []
+    for layer in dict.fromkeys(layers.tolist()):  # in order of appearance
+        mine = layers == layer
+        points, inverse = (np.unique(keys[mine], axis=0, return_inverse=True)
+                           if columns else (np.zeros((1, 0)), np.zeros(mine.sum(), int)))
+        rows = np.flatnonzero(mine)
+        for p, point in enumerate(points):
+            sel = rows[inverse.reshape(-1) == p]
+            groups.append({"point": {a: float(v) for a, v in zip(point_axes, point)},
+                           "layer": layer,
+                           **outcome_statistics(measured[sel], theory[sel], ok[sel],
+                                                confidence, followers)})
+    return {"confidence": confidence, "methods": METHODS, "point_axes": list(point_axes),
+            "groups": to_json(groups)}
+
+
+def format_percent_interval(p: dict) -> str:
+    """``3 of 256 = 1.2 % [0.24, 3.4 %]``; ``0 of 256 [0, 1.4 %]``."""
+    if not p["runs"]:
+        return "undefined (no runs)"
+    low, high = 100 * p["low"], 100 * p["high"]
+    head = f"{p['count']} of {p['runs']}"
+    if p["count"] not in (0, p["runs"]):
+        head += f" = {_sig(100 * p['estimate'])} %"
+    return f"{head} [{_sig(low)}, {_sig(high)} %]"
+
+
+def format_estimate(e: dict) -> str:
+    """``0.853 [0.848, 0.861]``, with ``—`` for an end that is unknown."""
+    if e["estimate"] is None:
+        return "undefined"
+    ends = ["—" if v is None else f"{v:.3g}" for v in (e["low"], e["high"])]
+    return f"{e['estimate']:.3g} [{ends[0]}, {ends[1]}]"
+
+
+def _sig(value: float) -> str:
+    if value == 0:
+        return "0"
+    if value >= 99.995 and value <= 100:
+        return "100"
+    return f"{value:.2g}" if value < 10 else f"{value:.3g}"
+
+
+def group_line(group: dict) -> str:
+    """The CLI's closing line of one group: ``P(bound > ē_i) = 0 of 256 [0, 1.4 %] ·
+    ratio median 0.853 [0.848, 0.861] · p99 0.95 [0.94, —]``."""
+    worst = group["worst"]
+    if not group["ok_runs"]:
+        return (f"no run finished ok · P(not ok) = "
+                f"{format_percent_interval(group['p_not_ok'])}")
+    parts = [f"P(bound > ē_i) = {format_percent_interval(worst['p_exceed'])}"]
+    if worst["ratio"]["median"]["estimate"] is not None:
+        parts.append(f"ratio median {format_estimate(worst['ratio']['median'])}")
+        parts.append(f"p99 {format_estimate(worst['ratio']['p99'])}")
+    if group["p_not_ok"]["count"]:
+        parts.append(f"P(not ok) = {format_percent_interval(group['p_not_ok'])}")
+    return " · ".join(parts)
