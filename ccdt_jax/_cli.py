@@ -268,7 +268,9 @@ def _print_bound_ratios(dataset, statistics: dict) -> None:
           "(exact for probabilities, distribution-free for quantiles):")
     shown = groups
     if len(groups) > _POINT_LINES:  # the points most likely to exceed first
-        shown = sorted(groups, key=lambda g: -(g["worst"]["p_exceed"]["high"] or 0.0))
+        # A point with no ok run first (nothing is known there), then by upper P(exceed).
+        shown = sorted(groups, key=lambda g: (g["ok_runs"] > 0,
+                                              -(g["worst"]["p_exceed"]["high"] or 0.0)))
         shown = shown[:_POINT_LINES]
     for g in shown:
         where = ", ".join(f"{k}={v:.4g}" for k, v in g["point"].items())
@@ -285,6 +287,9 @@ def _print_bound_ratios(dataset, statistics: dict) -> None:
 def _print_stop(stop: dict) -> None:
     """Where a sequential sweep stopped, and why."""
     print(f"stopped: {stop['message']}")
+    if len(stop["points"]) > _POINT_LINES:
+        print(f"  (the first {_POINT_LINES} of {len(stop['points'])} grid points; every one "
+              "is in summary.json)")
     for p in stop["points"][:_POINT_LINES]:
         where = ", ".join(f"{k}={v:.4g}" for k, v in p["point"].items())
         widths = ", ".join(
@@ -661,7 +666,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "tight at every grid point (p_exceed, p_not_ok, "
                             "{mean,median,p95,p99}_{ratio,bound}); also max_runs=N (per grid "
                             "point, default 100000) and every=N (runs between checks); "
-                            "repeatable or comma-separated, as the spec's [stop] table")
+                            "repeatable or comma-separated; replaces the spec's [stop] table")
     sweep.set_defaults(func=_cmd_sweep)
 
     tune = command("tune", "tune mu1, mu2, mu3 by gradient against the measured ultimate "

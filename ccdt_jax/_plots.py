@@ -340,10 +340,23 @@ def _mark_quantiles(ax, group: dict, prefix: str = "") -> None:
                    label=f"{prefix}{name} {e['estimate']:.3g} {ends}")
 
 
+#: intervals.png draws at most this many grid points: those with the highest upper end
+#: of P(bound > ē_i) (every point is in summary.json).
+_INTERVAL_POINTS = 40
+
+
 def plot_intervals(statistics: dict, path: Path, title: str = "") -> Path:
     """Per grid point and layer, P(bound > ē_i) and the median and p99 of the worst
-    ratio, each with its error bar (an unknown end drawn as an arrow)."""
+    ratio, each with its error bar (an unknown end drawn as an arrow); at most
+    _INTERVAL_POINTS points, the most likely to exceed."""
     groups = statistics["groups"]
+    dropped = 0
+    if len(groups) > _INTERVAL_POINTS:
+        ranked = sorted(range(len(groups)), key=lambda k: (
+            groups[k]["ok_runs"] > 0, -(groups[k]["worst"]["p_exceed"]["high"] or 0.0)))
+        keep = sorted(ranked[:_INTERVAL_POINTS])
+        dropped = len(groups) - len(keep)
+        groups = [groups[k] for k in keep]
     labels = [", ".join(f"{k}={v:.3g}" for k, v in g["point"].items()) or "all runs"
               for g in groups]
     fig, axes = new_figure(1, 2, figsize=(11, 0.3 * len(groups) + 2.6))
@@ -384,7 +397,8 @@ def plot_intervals(statistics: dict, path: Path, title: str = "") -> Path:
         ax.set_yticks(y, [f"{g['layer']}: {lab}" for g, lab in zip(groups, labels)],
                       fontsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{title}: {100 * statistics['confidence']:g} % intervals per grid point",
-                 fontsize=10)
+    fig.suptitle(f"{title}: {100 * statistics['confidence']:g} % intervals per grid point"
+                 + (f" (the {len(groups)} most likely to exceed; {dropped} more in "
+                    "summary.json)" if dropped else ""), fontsize=10)
     fig.savefig(path, dpi=110)
     return path

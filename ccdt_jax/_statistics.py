@@ -2,7 +2,9 @@
 confidence interval.
 
 - A probability (a bound exceeded, a run not `ok`) is a binomial proportion with its
-  exact Clopper–Pearson interval (:func:`proportion`, ``scipy.stats.binomtest``): zero
+  exact Clopper–Pearson interval (:func:`proportion`: the beta quantiles of
+  ``scipy.stats.beta``, the interval of ``scipy.stats.binomtest(...).proportion_ci(
+  method="exact")``, which the tests check, at a fraction of its cost per call): zero
   of N gives ``[0, upper]``, never a bare 0 %.
 - A quantile (median, p95, p99) has the distribution-free interval between two order
   statistics, ``x_(l) ≤ ξ_q ≤ x_(u)`` with ``P(l ≤ Binomial(N, q) < u) ≥ confidence``
@@ -80,21 +82,33 @@ class Estimate:
         return out
 
 
-def _finite_or_none(value) -> float | None:
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
 def proportion(count: int, runs: int, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
     """`count` successes of `runs` trials: the fraction and its exact Clopper–Pearson
-    interval (``scipy.stats.binomtest(count, runs).proportion_ci(method="exact")``)."""
-    from scipy.stats import binomtest
-
+    interval, ``[B(α/2; k, n−k+1), B(1−α/2; k+1, n−k)]`` with B the beta quantile, 0 and 1
+    at the ends (what ``scipy.stats.binomtest(count, runs).proportion_ci(method="exact")``
+    gives)."""
     count, runs = int(count), int(runs)
     if runs == 0:
         return Estimate(None, None, None, confidence, 0, 0)
-    ci = binomtest(count, runs).proportion_ci(confidence_level=confidence, method="exact")
-    return Estimate(count / runs, float(ci.low), float(ci.high), confidence, runs, count)
+    low, high = _clopper_pearson(count, runs, float(confidence))
+    return Estimate(count / runs, low, high, confidence, runs, count)
+
+
+@functools.lru_cache(maxsize=65536)
+def _clopper_pearson(count: int, runs: int, confidence: float) -> tuple[float, float]:
+    from scipy.stats import beta
+
+    alpha = 1.0 - confidence
+    low = 0.0 if count == 0 else float(beta.ppf(alpha / 2, count, runs - count + 1))
+    high = 1.0 if count == runs else float(beta.isf(alpha / 2, count + 1, runs - count))
+    return low, high
+
+
+@functools.lru_cache(maxsize=4096)
+def _student_t(df: int, confidence: float) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.5 + confidence / 2, df))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -132,8 +146,6 @@ def quantile(values, q: float, confidence: float = DEFAULT_CONFIDENCE) -> Estima
 def mean(values, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
     """The mean of `values` and its Student t interval (``scipy.stats.t``); None ends for
     a single value, a point interval when every value is the same."""
-    from scipy.stats import t
-
     x = np.asarray(values, dtype=float).ravel()
     if x.size == 0:
         return Estimate(None, None, None, confidence, 0)
@@ -141,7 +153,7 @@ def mean(values, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
     if x.size == 1:
         return Estimate(m, None, None, confidence, 1)
     sem = float(np.std(x, ddof=1)) / math.sqrt(x.size)
-    half = float(t.ppf(0.5 + confidence / 2, x.size - 1)) * sem
+    half = _student_t(int(x.size - 1), float(confidence)) * sem
     return Estimate(m, m - half, m + half, confidence, int(x.size))
 
 
@@ -154,7 +166,7 @@ def distribution(values, confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Es
 
 
 def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDENCE,
-                       followers=None) -> dict:
+                       followers=None, per_follower: bool = True) -> dict:
     """The Monte Carlo summary of one group of runs (one grid point of one layer).
 
     **Arguments:**
@@ -189,8 +201,8 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
         "p_not_ok": proportion(int(np.sum(~ok)), n, confidence),
         "worst": part(np.any(m > th, axis=1), np.max(ratio, axis=1) if m.size else ratio,
                       np.max(m, axis=1) if m.size else m),
-        "followers": {name: part(m[:, i] > th[:, i], ratio[:, i], m[:, i])
-                      for i, name in enumerate(names)},
+        "followers": ({name: part(m[:, i] > th[:, i], ratio[:, i], m[:, i])
+                       for i, name in enumerate(names)} if per_follower else None),
     }
 
 
@@ -249,22 +261,37 @@ def sweep_statistics(dataset, confidence: float = DEFAULT_CONFIDENCE,
     followers = [str(f) for f in dataset["follower"].values]
     layers = (np.asarray(dataset["layer"].values).astype(str) if "layer" in dataset.coords
               else np.full(status.shape, "twin"))
+    per_follower = _count_points(dataset, point_axes, layers) <= MAX_FOLLOWER_GROUPS
     columns = [np.asarray(dataset[a].values, dtype=float) for a in point_axes]
     keys = np.stack(columns, axis=1) if columns else np.zeros((status.size, 0))
     groups = []
     for layer in dict.fromkeys(layers.tolist()):  # in order of appearance
-        mine = layers == layer
-        points, inverse = (np.unique(keys[mine], axis=0, return_inverse=True)
-                           if columns else (np.zeros((1, 0)), np.zeros(mine.sum(), int)))
-        rows = np.flatnonzero(mine)
-        for p, point in enumerate(points):
-            sel = rows[inverse.reshape(-1) == p]
+        rows = np.flatnonzero(layers == layer)
+        points, inverse = (np.unique(keys[rows], axis=0, return_inverse=True)
+                           if columns else (np.zeros((1, 0)), np.zeros(rows.size, int)))
+        order = np.argsort(inverse.reshape(-1), kind="stable")  # one pass, not one per point
+        bounds = np.cumsum(np.bincount(inverse.reshape(-1), minlength=len(points)))[:-1]
+        for point, sel in zip(points, np.split(rows[order], bounds)):
             groups.append({"point": {a: float(v) for a, v in zip(point_axes, point)},
                            "layer": layer,
                            **outcome_statistics(measured[sel], theory[sel], ok[sel],
-                                                confidence, followers)})
+                                                confidence, followers, per_follower)})
     return {"confidence": confidence, "methods": METHODS, "point_axes": list(point_axes),
-            "groups": to_json(groups)}
+            "per_follower": per_follower, "groups": to_json(groups)}
+
+
+#: Above this many grid points (times layers) the summary keeps the worst follower's
+#: statistics only (`followers` is null): a scan of 10^4 points of one run each would
+#: otherwise write hundreds of MB of intervals that one run per point cannot narrow.
+MAX_FOLLOWER_GROUPS = 1000
+
+
+def _count_points(dataset, point_axes, layers) -> int:
+    if not point_axes:
+        return len(set(layers.tolist()))
+    keys = np.stack([np.asarray(dataset[a].values, dtype=float) for a in point_axes]
+                    + [np.unique(layers, return_inverse=True)[1].astype(float)], axis=1)
+    return int(np.unique(keys, axis=0).shape[0])
 
 
 def format_percent_interval(p: dict) -> str:

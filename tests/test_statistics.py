@@ -48,7 +48,11 @@ def order_statistic_interval(x, q: float, confidence: float):
 @pytest.mark.parametrize("k,n", [(0, 256), (256, 256), (3, 256), (0, 1), (1, 1), (7, 40)])
 @pytest.mark.parametrize("confidence", [0.95, 0.99, 0.5])
 def test_proportion_is_clopper_pearson(k, n, confidence):
+    """Against scipy.stats.binomtest's exact interval and the beta transcription."""
     e = proportion(k, n, confidence)
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=confidence, method="exact")
+    assert (e.low, e.high) == (pytest.approx(ci.low, abs=1e-12), pytest.approx(ci.high,
+                                                                             abs=1e-12))
     low, high = clopper_pearson(k, n, confidence)
     assert e.estimate == k / n and e.count == k and e.runs == n
     assert e.low == pytest.approx(low, abs=1e-12)
@@ -183,6 +187,33 @@ def test_until_and_stop_rules_parse_and_refuse():
         StopRule((("p_exceed", 0.0),), 100)
     with pytest.raises(cj.ScenarioError, match="max_runs must be an integer >= 1"):
         StopRule((("p_exceed", 0.1),), True)
+    with pytest.raises(cj.ScenarioError, match="max_runs must be a finite number"):
+        parse_until(["p_exceed=0.1,max_runs=inf"])
+    with pytest.raises(cj.ScenarioError, match="every must be a finite number"):
+        parse_until(["p_exceed=0.1", "every=nan"])
+    # 2 in a TOML file and 2.0 on the command line are one rule (one fingerprint).
+    assert StopRule((("mean_bound", 2),), 10) == parse_until(["mean_bound=2.0,max_runs=10"])
+
+
+def test_sequential_budget_and_block_messages():
+    spec = dict(scenario="example1", grid={"mu2": tuple(range(1, 12))})
+    with pytest.raises(cj.ScenarioError, match="may take up to 1100000 runs .* 11 grid points"):
+        cj.prepare_sweep(cj.SweepSpec(**spec, stop=StopRule((("p_exceed", 0.1),), 100_000)))
+    with pytest.raises(cj.ScenarioError, match=r"below one block \(256 runs\).*block size"):
+        cj.SweepSpec(scenario="example1", block_size=256,
+                     stop=StopRule((("p_exceed", 0.1),), 100))
+
+
+def test_many_grid_points_keep_the_worst_follower_only(monkeypatch):
+    import ccdt_jax._statistics as st
+
+    ds = _synthetic(grid=np.repeat([1.0, 2.0, 3.0], 100))
+    assert st.sweep_statistics(ds)["groups"][0]["followers"] is not None
+    monkeypatch.setattr(st, "MAX_FOLLOWER_GROUPS", 2)
+    summary = st.sweep_statistics(ds)
+    assert summary["per_follower"] is False and len(summary["groups"]) == 3
+    assert all(g["followers"] is None and g["worst"]["p_exceed"]["runs"] for g in
+               summary["groups"])
 
 
 @pytest.mark.parametrize("argv,message", [

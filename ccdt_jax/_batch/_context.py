@@ -85,6 +85,15 @@ def schedule_of(scenario: Scenario, row: dict) -> DoSSchedule:
 
 def check_run_budget(spec: SweepSpec, *, force: bool = False) -> None:
     """A sweep larger than `engine.max_runs` is an error unless forced (``--yes``)."""
+    if spec.stop is not None:
+        most = spec.n_runs // spec.cell_stride * spec.stop.max_runs
+        if most > spec.max_runs and not force:
+            raise ScenarioError(
+                f"the sequential sweep may take up to {most} runs (stop.max_runs = "
+                f"{spec.stop.max_runs} at each of {most // spec.stop.max_runs} grid points), "
+                f"more than engine.max_runs = {spec.max_runs}; lower stop.max_runs, or pass "
+                "--yes to allow it")
+        return
     if spec.n_runs > spec.max_runs and not force:
         raise ScenarioError(
             f"the sweep has {spec.n_runs} runs, more than engine.max_runs = {spec.max_runs}; "

@@ -44,6 +44,7 @@ from ._store import (
     verification_summary,
     write_chunk,
 )
+from ._sweep import scenario_for_run
 
 
 def checkpoints(spec: SweepSpec) -> list[int]:
@@ -209,13 +210,15 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     kept = set(np.asarray(dataset["run"].values).tolist())
     trajectories = []
     for index in spec.save_trajectories:
-        if index in kept:
-            from ._sweep import scenario_for_run
-
-            scenario, _ = scenario_for_run(ctx, index)
-            result = run(scenario, check=False, layer=run_values(ctx, index).layer)
-            trajectories.append(str(write_netcdf(result.to_dataset(),
-                                                 out / "trajectories" / f"run_{index:06d}.nc")))
+        if index not in kept:
+            if progress:
+                print(f"ccdt: run {index} is not in the result (its grid point stopped "
+                      "before it); its trajectories are not written", file=sys.stderr)
+            continue
+        scenario, _ = scenario_for_run(ctx, index)
+        result = run(scenario, check=False, layer=run_values(ctx, index).layer)
+        trajectories.append(str(write_netcdf(result.to_dataset(),
+                                             out / "trajectories" / f"run_{index:06d}.nc")))
     stop = stop_summary(spec, ctx, cells)
     verification = (verification_summary(ctx.scenario.simulation, engine.solve_s,
                                          engine.verify_s) if engine is not None else None)

@@ -211,9 +211,11 @@ class SweepSpec:
                 f"engine.block_size ({self.block_size})"
             )
         if self.stop is not None and self.chunk_size > self.stop.max_runs:
-            raise ScenarioError(
-                f"stop.max_runs ({self.stop.max_runs}) is below one chunk "
-                f"({self.chunk_size} runs): raise max_runs or lower the chunk size")
+            what = (f"one block ({self.block_size} runs): raise max_runs or lower the block "
+                    "size" if self.block_size > self.stop.max_runs else
+                    f"one chunk ({self.chunk_size} runs): raise max_runs or lower the chunk "
+                    "size")
+            raise ScenarioError(f"stop.max_runs ({self.stop.max_runs}) is below {what}")
 
     def _sequential_grid(self) -> None:
         """Replace the `seed` axis by the seed stream of a sequential sweep."""
@@ -267,7 +269,7 @@ class SweepSpec:
             # Only when set, so that twin-layer sweeps keep the fingerprints they had.
             **({"layers": list(self.layers)} if self.layers != ("twin",) else {}),
             **({"attack": self.attack} if self.attack is not None else {}),
-            # A sequential sweep's chunks depend on its rule (where each point stops).
+            # A sequential sweep's rule decides which runs its result holds.
             **({"stop": self.stop.to_dict(), "confidence": self.confidence}
                if self.stop is not None else {}),
         }, sort_keys=True)

@@ -55,6 +55,9 @@ class StopRule:
                     or not math.isfinite(width) or width <= 0):
                 raise ScenarioError(f"the target half-width of {name} must be a number > 0, "
                                     f"got {width!r}")
+        # Floats, so that 2 in a TOML file and 2.0 on the command line are one rule.
+        object.__setattr__(self, "targets",
+                           tuple((name, float(width)) for name, width in self.targets))
         for key, value in (("max_runs", self.max_runs), ("every", self.every)):
             if value is None and key == "every":
                 continue
@@ -101,6 +104,8 @@ def parse_until(items: list[str]) -> StopRule:
                 number = float(value)
             except ValueError:
                 raise ScenarioError(f"--until {key}: {value.strip()!r} is not a number") from None
+            if not math.isfinite(number):
+                raise ScenarioError(f"--until {key} must be a finite number, got {value!r}")
             if key in ("max_runs", "every"):
                 if number != int(number):
                     raise ScenarioError(f"--until {key} must be an integer, got {value!r}")

@@ -217,7 +217,8 @@ class SweepResult:
         from ._strength import attack_strength_summary, strength_axis
 
         axis = strength_axis(self.dataset)
-        strength = attack_strength_summary(self.dataset, axis) if axis else None
+        level = self.stats.get("statistics", {}).get("confidence", 0.95)
+        strength = attack_strength_summary(self.dataset, axis, level) if axis else None
         if figures:
             from .._plots import plot_sweep
             from ._figures import plot_attack_strength

@@ -28,15 +28,17 @@ def strength_axis(dataset: xr.Dataset) -> str | None:
     return axes[0] if axes else None
 
 
-def attack_strength_summary(dataset: xr.Dataset, axis: str) -> dict:
+def attack_strength_summary(dataset: xr.Dataset, axis: str,
+                            confidence: float = 0.95) -> dict:
     """Per layer and strength, the worst measured bound over the seeds (median, min, max),
     the largest ē_i, and the first strength where the single layer leaves ē_i.
 
     **Returns:** a JSON-ready dict: `axis`, `strengths`, `largest_theoretical_bound`,
     per layer `median`, `low`, `high` and `runs` (ok runs per strength, None where none
-    is ok), `median_low` and `median_high` (the median's 95 % distribution-free interval,
-    see :func:`ccdt_jax._statistics.quantile`; None where the seeds cannot give it), `single_layer_leaves_bound_at` (None if it never does within the sweep) and
-    `left_out` (runs not ok).
+    is ok), `median_low` and `median_high` (the median's distribution-free interval at
+    `confidence`, see :func:`ccdt_jax._statistics.quantile`; None where the seeds cannot
+    give it), `single_layer_leaves_bound_at` (None if it never does within the sweep)
+    and `left_out` (runs not ok).
     """
     strength = np.asarray(dataset[axis].values, dtype=float)
     layer = np.asarray(dataset["layer"].values).astype(str)
@@ -57,7 +59,7 @@ def attack_strength_summary(dataset: xr.Dataset, axis: str) -> dict:
             rows["runs"].append(int(values.size))
             for key, f in (("median", np.median), ("low", np.min), ("high", np.max)):
                 rows[key].append(float(f(values)) if values.size else None)
-            interval = quantile(values, 0.5)
+            interval = quantile(values, 0.5, confidence)
             rows["median_low"].append(interval.low)
             rows["median_high"].append(interval.high)
         summary["layers"][str(name)] = rows

@@ -50,8 +50,8 @@ class CompareResult:
         both = [r for r in self.per_seed
                 if r["twin"]["status"] == "ok" and r["single"]["status"] == "ok"]
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.array([max(r["single"]["measured_ultimate_bound"])
-                              / max(r["twin"]["measured_ultimate_bound"]) for r in both])
+            ratio = np.divide([max(r["single"]["measured_ultimate_bound"]) for r in both],
+                              [max(r["twin"]["measured_ultimate_bound"]) for r in both])
         out["paired_seeds"] = len(both)
         out["bound_ratio_single_to_twin"] = {"median": quantile(ratio, 0.5, c),
                                              "mean": mean(ratio, c)}

@@ -83,8 +83,9 @@ class TuneResult:
                                     ("tuned", self.heldout_tuned))}
         both = [s for s in rows["paper"] if s in rows["tuned"]
                 and rows["paper"][s]["status"] == "ok" and rows["tuned"][s]["status"] == "ok"]
-        ratio = np.array([max(rows["tuned"][s]["measured_ultimate_bound"])
-                          / max(rows["paper"][s]["measured_ultimate_bound"]) for s in both])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.divide([max(rows["tuned"][s]["measured_ultimate_bound"]) for s in both],
+                              [max(rows["paper"][s]["measured_ultimate_bound"]) for s in both])
         out = {"confidence": c, "paired_seeds": len(both),
                "paired_ratio": {"median": quantile(ratio, 0.5, c), "mean": mean(ratio, c)}}
         for label, held in (("paper", self.heldout_paper), ("tuned", self.heldout_tuned)):
@@ -110,12 +111,17 @@ class TuneResult:
         else:
             ends = ", ".join("?" if v is None else f"{v:.3g}"
                              for v in (median["low"], median["high"]))
+            if significant:
+                why = "larger than its interval"
+            elif median["high"] is None:
+                why = (f"not larger than its interval ({stats['paired_seeds']} seeds cannot "
+                       "give the median's upper end at this confidence; add held-out seeds)")
+            else:
+                why = ("not larger than its interval (the interval reaches 1; more held-out "
+                       "seeds would tighten it)")
             significance = (
                 f"per-seed bound ratio tuned/paper: median {median['estimate']:.3g} "
-                f"[{ends}] ({level}, {stats['paired_seeds']} seeds): the improvement is "
-                + ("larger than its interval" if significant else
-                   "not larger than its interval (the interval reaches 1; more held-out "
-                   "seeds would tighten it)"))
+                f"[{ends}] ({level}, {stats['paired_seeds']} seeds): the improvement is {why}")
         reduction = 1.0 - tuned["largest_measured_bound"] / paper["largest_measured_bound"]
         increase = tuned["mean_control_effort"] / paper["mean_control_effort"] - 1.0
         met = bool(reduction >= TARGET_BOUND_REDUCTION and increase <= TARGET_EFFORT_INCREASE
