@@ -33,7 +33,9 @@ def _enable_compilation_cache() -> None:
     cache = os.environ.get("CCDT_CACHE_DIR") or str(Path.home() / ".cache" / "ccdt_jax" / "xla")
     try:
         jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        # Every program, however quick to compile: a warm run has dozens of small ones
+        # (observing, metrics), each under JAX's default threshold of 1 s.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     except Exception:  # an unwritable home must never stop a run
         pass
 
@@ -607,9 +609,17 @@ def _common_options() -> dict[str, argparse.ArgumentParser]:
     }
 
 
+#: The names of ccdt_jax.ATTACKS, for the help text without importing the package's
+#: numerical code (a test keeps the two equal).
+ATTACK_NAMES = ("none", "fdi", "camouflage", "composite", "scenario")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = _Parser(prog="ccdt", description=_DESCRIPTION,
                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"ccdt_jax {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     common = _common_options()
 
@@ -711,8 +721,6 @@ def build_parser() -> argparse.ArgumentParser:
                          help="run each generation's blocks on an existing Dask cluster")
     falsify.set_defaults(func=_cmd_falsify)
 
-    from ._scenario import ATTACKS
-
     compare = command("compare", "the twin-layer scheme against a single-layer baseline "
                                  "under the same CPL attack",
                       "Both layers under one attack; --out defaults to "
@@ -724,8 +732,8 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--confidence", type=float, default=0.95, metavar="LEVEL",
                          help="level of the --seeds intervals (default 0.95)")
     compare.add_argument("--attack", default="composite", metavar="NAME",
-                         help="; ".join(f"{k}: {v}" for k, v in ATTACKS.items())
-                         + " (default composite)")
+                         help=f"a named CPL attack: {', '.join(ATTACK_NAMES)} (default "
+                              "composite; each is described in the report and the figures)")
     compare.set_defaults(func=_cmd_compare)
 
     check = command("check", "the paper's assumptions, DoS measures and theorem conditions "
@@ -751,6 +759,12 @@ def _set_cpu_devices(count: int | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Equinox's runtime checks return NaN instead of calling back to the host, so that
+    # every solve program can be written to the persistent compilation cache (a program
+    # with a host callback never is). What those checks guard (the save times) is
+    # checked on the host before each solve (check_save_times). Set before equinox is
+    # imported, which nothing above did; a caller's own setting wins.
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(argv)

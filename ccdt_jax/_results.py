@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from ._scenario import scenario_to_toml
+
+if TYPE_CHECKING:  # imported where used: `ccdt check` and the JSON helpers need no xarray
+    import xarray as xr
 
 
 def run_dataset(result) -> xr.Dataset:
@@ -84,6 +87,8 @@ def run_dataset(result) -> xr.Dataset:
         "scenario_toml": scenario_to_toml(sc),
         "created_by": "ccdt_jax",
     }
+    import xarray as xr
+
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
@@ -113,6 +118,8 @@ def write_netcdf(dataset: xr.Dataset, path: str | Path) -> Path:
 
 def load_run(path: str | Path) -> xr.Dataset:
     """Open a netCDF file written by ``ccdt run``."""
+    import xarray as xr
+
     return xr.load_dataset(path, engine="netcdf4")
 
 

@@ -7,4 +7,5 @@ The named CPL attacks and their default strengths are scenario presets
 """
 
 from ._compare import CompareResult as CompareResult, compare as compare
-from ._figures import plot_compare as plot_compare
+
+# ``_figures`` (matplotlib) is imported by CompareResult.save when it draws.

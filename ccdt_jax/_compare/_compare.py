@@ -91,10 +91,12 @@ class CompareResult:
         """Write what ``ccdt compare --out`` writes: ``compare.json`` (the returned
         summary, with the files under "outputs") and ``figures/*.png``."""
         from .._results import atomic_write_text, finite_or_none
-        from ._figures import plot_compare
-
         out = Path(out)
-        paths = plot_compare(self, out / "figures") if figures else []
+        paths = []
+        if figures:
+            from ._figures import plot_compare
+
+            paths = plot_compare(self, out / "figures")
         summary = finite_or_none(self.summary())
         summary["outputs"] = {"dir": str(out), "figures": [str(p) for p in paths]}
         atomic_write_text(out / "compare.json", json.dumps(summary, indent=2) + "\n")

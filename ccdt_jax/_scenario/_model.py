@@ -545,12 +545,22 @@ class SimulationSettings:
 
     @property
     def output_times(self) -> np.ndarray:
+        """The saved times, 0 to t_final every dt_output: every solve saves at these,
+        from t0 = ts[0] to t1 = ts[-1].
+
+        They are checked here, on the host, to be finite and increasing: the check that
+        diffrax makes of ``SaveAt(ts)`` inside the compiled solve is a host callback,
+        which the command line turns off (``EQX_ON_ERROR=nan``) so that the solve can
+        be cached, and "ts within [t0, t1]" holds by construction."""
         count = int(round(self.t_final / self.dt_output))
         ts = np.linspace(0.0, count * self.dt_output, count + 1)
         ts = ts[ts <= self.t_final * (1 + 1e-12)]
         if ts[-1] < self.t_final:
             ts = np.append(ts, self.t_final)
         ts[-1] = self.t_final
+        if not (np.all(np.isfinite(ts)) and np.all(np.diff(ts) > 0)):
+            raise ScenarioError(f"simulation: the saved times from t_final = {self.t_final!r}"
+                                f" and dt_output = {self.dt_output!r} are not increasing")
         return ts
 
     @property

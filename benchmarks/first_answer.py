@@ -1,0 +1,120 @@
+"""The user's wait: each command twice as whole processes, cold then warm cache.
+
+Every command runs in a new process with a fresh compilation cache (cold), then again
+with the cache the first filled (warm). Printed per call: the wall time measured from
+outside, the compile time the command reports, and the persistent cache's hits and
+misses (JAX's monitoring events). `--baseline` runs the same with EQX_ON_ERROR=raise,
+which puts equinox's runtime checks back in the compiled programs as host callbacks
+(the behaviour before), so that no solve is cached: the ratio warm/cold of each shows
+what the cache saves.
+
+Run:  python benchmarks/first_answer.py [--baseline] [--tune] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+#: Runs `ccdt_jax._cli.main(argv)` with listeners on JAX's cache events; prints them
+#: as one JSON line on stderr, prefixed so that it can be found.
+_PROBE = """
+import collections, json, sys
+from jax import monitoring
+events = collections.Counter()
+monitoring.register_event_listener(lambda name, **kw: events.update([name]))
+from ccdt_jax._cli import main
+code = main(sys.argv[1:])
+print("PROBE" + json.dumps({k.rsplit('/', 1)[-1]: v for k, v in events.items()
+                           if 'compilation_cache' in k}), file=sys.stderr)
+sys.exit(code)
+"""
+
+COMMANDS = {
+    "run example2": ["run", "example2", "--no-figures", "--json"],
+    "sweep example1 --runs 256": ["sweep", "example1", "--runs", "256", "--no-figures",
+                                  "--json"],
+    "compare example2": ["compare", "example2", "--no-figures", "--json"],
+}
+TUNE = {"tune example2": ["tune", "example2", "--no-figures", "--json"]}
+
+
+def compile_seconds(name: str, report: dict) -> float | None:
+    if name.startswith("run"):
+        return report["solver_stats"].get("compile_s")
+    if name.startswith("sweep"):
+        return report.get("compile_s")
+    if name.startswith("tune"):
+        return report.get("timings", {}).get("compile_s")
+    return None
+
+
+def one_call(argv: list[str], cache: str, out: str, eqx: str) -> dict:
+    env = dict(os.environ, CCDT_CACHE_DIR=cache, MPLBACKEND="Agg", EQX_ON_ERROR=eqx)
+    env.pop("CCDT_NO_CACHE", None)
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-c", _PROBE, *argv, "--out", out], env=env,
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    probe = next((json.loads(line[5:]) for line in done.stderr.splitlines()
+                  if line.startswith("PROBE")), {})
+    try:
+        report = json.loads(done.stdout.strip().splitlines()[-1])
+    except (json.JSONDecodeError, IndexError):
+        report = {}
+    return {"rc": done.returncode, "wall_s": wall, "cache": probe, "report": report}
+
+
+def bare(argv: list[str]) -> float:
+    """Wall seconds of the installed `ccdt` script (no probe: nothing imported first)."""
+    script = Path(sys.executable).with_name("ccdt")
+    start = time.perf_counter()
+    subprocess.run([str(script), *argv], capture_output=True, check=True)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", action="store_true",
+                        help="also run every command with EQX_ON_ERROR=raise (no solve cached)")
+    parser.add_argument("--tune", action="store_true", help="include ccdt tune example2 "
+                        "(its defaults: a few minutes per call)")
+    parser.add_argument("--json", metavar="FILE", help="write the rows as JSON")
+    args = parser.parse_args()
+    rows = []
+    for flag in ("--help", "--version"):
+        best = min(bare([flag]) for _ in range(3))
+        rows.append({"command": f"ccdt {flag}", "wall_s": best})
+        print(f"ccdt {flag}: {best:.2f} s (best of 3)")
+    commands = dict(COMMANDS, **(TUNE if args.tune else {}))
+    modes = ["nan"] + (["raise"] if args.baseline else [])
+    for mode in modes:
+        for name, argv in commands.items():
+            with tempfile.TemporaryDirectory(prefix="ccdt-first-") as tmp:
+                calls = [one_call(argv, f"{tmp}/cache", f"{tmp}/out{k}", mode) for k in (1, 2)]
+            for k, call in zip(("cold", "warm"), calls):
+                c = compile_seconds(name, call["report"])
+                row = {"command": f"ccdt {name}", "EQX_ON_ERROR": mode, "cache": k,
+                       "rc": call["rc"], "wall_s": call["wall_s"], "compile_s": c,
+                       "cache_hits": call["cache"].get("cache_hits", 0),
+                       "cache_misses": call["cache"].get("cache_misses", 0)}
+                rows.append(row)
+                print(f"ccdt {name} [EQX_ON_ERROR={mode}, {k} cache]: wall "
+                      f"{call['wall_s']:.1f} s, compile "
+                      f"{'?' if c is None else f'{c:.2f} s'}, cache hits "
+                      f"{row['cache_hits']}, misses {row['cache_misses']}"
+                      + (f", rc {call['rc']}" if call["rc"] else ""))
+            cold, warm = calls
+            print(f"  warm / cold wall: {warm['wall_s'] / cold['wall_s']:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,174 @@
+"""The user's wait (issue 20): a command line that answers without importing JAX, a lazy
+public map, and compiled programs that the persistent cache keeps, safely."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Runs ccdt's main with listeners on JAX's compilation-cache events; prints the counts.
+PROBE = """
+import collections, json, sys
+from jax import monitoring
+events = collections.Counter()
+monitoring.register_event_listener(lambda name, **kw: events.update([name]))
+monitoring.register_event_duration_secs_listener(
+    lambda name, secs, **kw: events.update([name]) if 'backend_compile' in name else None)
+from ccdt_jax._cli import main
+code = main(sys.argv[1:])
+print("PROBE" + json.dumps({k.rsplit('/', 1)[-1]: v for k, v in events.items()
+                           if 'compilation_cache' in k or 'backend_compile' in k}),
+      file=sys.stderr)
+sys.exit(code)
+"""
+
+
+def _python(code: str, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    base = {k: v for k, v in os.environ.items() if k not in ("CCDT_NO_CACHE", "EQX_ON_ERROR")}
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          env=dict(base, MPLBACKEND="Agg", **(env or {})), cwd=ROOT)
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["run", "--help"],
+                                  ["sweep", "--help"], ["run"], ["sweep", "x", "--bogus"]])
+def test_help_version_and_usage_errors_import_no_jax(argv):
+    done = _python("import sys\nfrom ccdt_jax._cli import main\ntry:\n"
+                   "    code = main(sys.argv[1:])\nexcept SystemExit as e:\n    code = e.code\n"
+                   "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'numpy', "
+                   "'scipy', 'xarray', 'matplotlib', 'equinox', 'diffrax'))\n"
+                   "print('HEAVY', heavy, code)", *argv)
+    line = next(x for x in done.stdout.splitlines() if x.startswith("HEAVY"))
+    assert line.startswith("HEAVY []"), line
+    code = int(line.split()[-1])
+    assert code == (0 if argv[-1] in ("--help", "--version") else 2)
+
+
+def test_version_is_the_package_metadata(capsys):
+    from importlib.metadata import version
+
+    import ccdt_jax as cj
+    from ccdt_jax._cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"ccdt_jax {version('ccdt_jax')}"
+    assert cj.__version__ == version("ccdt_jax")
+
+
+def test_the_lazy_map_resolves_every_public_name_and_the_cli_knows_every_attack():
+    import ccdt_jax as cj
+    from ccdt_jax._cli import ATTACK_NAMES
+
+    assert len(cj.__all__) > 50 and set(cj.__all__) <= set(dir(cj))
+    for name in cj.__all__:
+        assert getattr(cj, name) is not None, name
+    assert ATTACK_NAMES == tuple(cj.ATTACKS)
+    # Importing the package imports no JAX until a name is used; x64 is on when it is.
+    done = _python("import sys, ccdt_jax\nprint('jax' in sys.modules)\n"
+                   "import jax.numpy as jnp\nprint(jnp.zeros(1).dtype)")
+    assert done.stdout.split() == ["False", "float64"], done.stderr
+
+
+def _probe(argv, cache: Path, out: Path, **env) -> dict:
+    done = _python(PROBE, *argv, "--out", str(out), "--json",
+                   env={"CCDT_CACHE_DIR": str(cache), **env})
+    assert done.returncode == 0, done.stderr[-2000:]
+    events = next(json.loads(x[5:]) for x in done.stderr.splitlines() if x.startswith("PROBE"))
+    return {"hits": events.get("cache_hits", 0), "misses": events.get("cache_misses", 0),
+            "compiles": events.get("backend_compile_duration", 0),
+            "report": json.loads(done.stdout.strip().splitlines()[-1])}
+
+
+@pytest.fixture(scope="module")
+def short_specs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("specs")
+    sweep = root / "sweep.toml"
+    sweep.write_text('scenario = "example1"\nset = ["t_final=1"]\n[axes]\nseed = { count = 4 }\n'
+                     "[engine]\nblock_size = 2\n")
+    tune = root / "tune.toml"
+    tune.write_text('scenario = "example1"\nset = ["t_final=1"]\n[tune]\nbatch_size = 2\n'
+                    "steps = 1\nheldout_seeds = [0]\n")
+    return {"sweep": sweep, "tune": tune}
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "compare", "tune"])
+def test_every_program_is_cached_and_the_second_process_compiles_nothing(
+        tmp_path, short_specs, command):
+    """Every program of each command goes to the persistent cache (no host callback keeps
+    one out): the second process hits it for all of them and misses none. A program with
+    a callback would not even ask the cache (it is no miss), so every XLA compile of
+    the second process must be a hit."""
+    argv = {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
+            "sweep": ["sweep", str(short_specs["sweep"]), "--no-figures", "--devices", "1"],
+            "compare": ["compare", "example1", "--set", "t_final=1", "--no-figures"],
+            "tune": ["tune", str(short_specs["tune"]), "--no-figures", "--devices", "1"]}[command]
+    cache = tmp_path / "cache"
+    first = _probe(argv, cache, tmp_path / "a")
+    second = _probe(argv, cache, tmp_path / "b")
+    assert first["misses"] > 0 and second["misses"] == 0
+    assert second["hits"] >= first["misses"]
+    assert second["compiles"] == second["hits"], second
+
+
+def test_cached_results_are_bit_identical_and_a_changed_scenario_recompiles(tmp_path):
+    argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
+    cache = tmp_path / "cache"
+    _probe(argv, cache, tmp_path / "cold")
+    warm = _probe(argv, cache, tmp_path / "warm")
+    plain = _python(PROBE, *argv, "--out", str(tmp_path / "none"), "--json",
+                    env={"CCDT_NO_CACHE": "1"})
+    assert plain.returncode == 0 and warm["misses"] == 0
+    a = xr.load_dataset(tmp_path / "warm" / "trajectories.nc")
+    b = xr.load_dataset(tmp_path / "none" / "trajectories.nc")
+    for name in ("containment_error", "plant_state", "measured_ultimate_bound"):
+        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
+    # Another horizon: other shapes, so another program; the cache must not serve the old.
+    other = _probe(["run", "example1", "--set", "t_final=1.5", "--no-figures"], cache,
+                   tmp_path / "other")
+    assert other["misses"] > 0
+    assert other["report"]["t_final"] == 1.5
+
+
+def test_an_unwritable_cache_never_stops_a_run(tmp_path):
+    done = _python(PROBE, "run", "example1", "--set", "t_final=1", "--no-figures", "--json",
+                   "--out", str(tmp_path / "o"), env={"CCDT_CACHE_DIR": "/proc/forbidden"})
+    assert done.returncode == 0, done.stderr[-1000:]
+    assert json.loads(done.stdout.strip().splitlines()[-1])["status"] == "ok"
+
+
+@pytest.mark.parametrize("t_final,dt", [(1.0, 0.3), (30.0, 0.075), (0.1, 0.1), (7.0, 1 / 3),
+                                        (1e-3, 1e-4)])
+def test_saved_times_are_checked_on_the_host(t_final, dt):
+    """What diffrax's in-program check of SaveAt(ts) guarded, now on the host."""
+    import ccdt_jax as cj
+
+    ts = cj.SimulationSettings(t_final=t_final, dt_output=dt).output_times
+    assert ts[0] == 0.0 and ts[-1] == t_final and np.all(np.diff(ts) > 0)
+
+
+@pytest.mark.parametrize("argv,absent", [
+    (["check", "example1", "--json"], ("xarray", "matplotlib", "dask", "optax", "cma")),
+    (["run", "example1", "--set", "t_final=1", "--no-figures", "--json"],
+     ("matplotlib", "optax", "cma", "zarr")),
+    (["compare", "example1", "--set", "t_final=1", "--no-figures", "--json"],
+     ("matplotlib", "optax", "cma", "xarray", "dask")),
+])
+def test_each_command_imports_only_what_it_needs(tmp_path, argv, absent):
+    out = [] if argv[0] == "check" else ["--out", str(tmp_path / "o")]
+    done = _python("import sys\nfrom ccdt_jax._cli import main\ncode = main(sys.argv[1:])\n"
+                   "print('MODS', code, sorted({m.split('.')[0] for m in sys.modules}))",
+                   *argv, *out, env={"CCDT_NO_CACHE": "1"})
+    line = next(x for x in done.stdout.splitlines() if x.startswith("MODS"))
+    assert line.split()[1] == "0", done.stderr[-1000:]
+    imported = set(eval(line.split(" ", 2)[2]))
+    assert not imported & set(absent), imported & set(absent)
