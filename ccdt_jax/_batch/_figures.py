@@ -78,9 +78,9 @@ def plot_convergence(stop: dict, path: Path, title: str = "") -> Path:
             label = f"{point['layer']}{': ' + label if label else ''} ({point['reason']} " \
                     f"at {point['runs']})"
             left.fill_between(runs, series("low"), series("high"), color=color, alpha=0.2,
-                              lw=0, step="post")
-            left.plot(runs, series("estimate"), color=color, lw=1.2, label=label)
-            right.plot(runs, series("half_width"), color=color, lw=1.2)
+                              lw=0)
+            left.plot(runs, series("estimate"), "o-", color=color, lw=1.2, ms=3, label=label)
+            right.plot(runs, series("half_width"), "o-", color=color, lw=1.2, ms=3)
         left.set_ylabel(name)
         left.set_xlabel("runs of the grid point")
         left.legend(fontsize=7)
