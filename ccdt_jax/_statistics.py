@@ -206,15 +206,27 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
     }
 
 
-def stop_statistic(summary: dict, name: str) -> Estimate:
-    """The :class:`Estimate` named `name` (one of :data:`STOP_STATISTICS`) in an
-    :func:`outcome_statistics` summary."""
-    if name == "p_not_ok":
-        return summary["p_not_ok"]
-    if name == "p_exceed":
-        return summary["worst"]["p_exceed"]
-    stat, what = name.rsplit("_", 1)
-    return summary["worst"][what][stat]
+def stop_estimates(names, measured, theory, ok,
+                   confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Estimate]:
+    """The statistics `names` (of :data:`STOP_STATISTICS`, all for the worst follower) of
+    one group of runs, as :func:`outcome_statistics` would give them; only these are
+    computed (a sequential sweep asks at every check)."""
+    m, th = measured[ok], theory[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        worst = {"ratio": np.max(m / th, axis=1) if m.size else np.zeros(0),
+                 "bound": np.max(m, axis=1) if m.size else np.zeros(0)}
+    out = {}
+    for name in names:
+        if name == "p_exceed":
+            out[name] = proportion(int(np.sum(np.any(m > th, axis=1))), int(ok.sum()),
+                                   confidence)
+        elif name == "p_not_ok":
+            out[name] = proportion(int(np.sum(~ok)), int(ok.size), confidence)
+        else:
+            stat, what = name.rsplit("_", 1)
+            out[name] = (mean(worst[what], confidence) if stat == "mean"
+                         else quantile(worst[what], QUANTILES[stat], confidence))
+    return out
 
 
 def to_json(value):

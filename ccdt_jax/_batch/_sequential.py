@@ -28,8 +28,7 @@ import xarray as xr
 
 from .._errors import SweepInterrupted
 from .._results import write_netcdf
-from .._run import run
-from .._statistics import QUANTILES, mean, proportion, quantile
+from .._statistics import stop_estimates
 from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext, run_values
 from ._engine import BlockEngine
@@ -44,7 +43,7 @@ from ._store import (
     verification_summary,
     write_chunk,
 )
-from ._sweep import scenario_for_run
+from ._sweep import write_trajectories
 
 
 def checkpoints(spec: SweepSpec) -> list[int]:
@@ -55,27 +54,6 @@ def checkpoints(spec: SweepSpec) -> list[int]:
     return points + [spec.stop.max_runs]
 
 
-def target_estimates(spec: SweepSpec, measured, theory, ok) -> dict:
-    """The stop rule's statistics (worst follower) of one grid point's first runs, each
-    an :class:`~ccdt_jax._statistics.Estimate`; only what the rule names is computed."""
-    c = spec.confidence
-    m, th = measured[ok], theory[ok]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        worst = {"ratio": np.max(m / th, axis=1) if m.size else np.zeros(0),
-                 "bound": np.max(m, axis=1) if m.size else np.zeros(0)}
-    out = {}
-    for name, _ in spec.stop.targets:
-        if name == "p_exceed":
-            out[name] = proportion(int(np.sum(np.any(m > th, axis=1))), int(ok.sum()), c)
-        elif name == "p_not_ok":
-            out[name] = proportion(int(np.sum(~ok)), int(ok.size), c)
-        else:
-            stat, what = name.rsplit("_", 1)
-            out[name] = (mean(worst[what], c) if stat == "mean"
-                         else quantile(worst[what], QUANTILES[stat], c))
-    return out
-
-
 class _Cell:
     """One grid point of one layer: its chunks so far and where its checks stand."""
 
@@ -83,6 +61,7 @@ class _Cell:
         self.index, self.layout, self.checks = index, layout, checks
         self.position = 0  # the next check
         self.parts: dict[int, xr.Dataset] = {}  # by chunk number within the cell
+        self._arrays: dict[int, tuple] = {}  # the same chunks' arrays that checks read
         self.history: list[dict] = []
         self.stopped_at: int | None = None
         self.reason = ""
@@ -96,27 +75,36 @@ class _Cell:
         per = self.layout["chunks_per_cell"]
         return [self.index * per + j for j in range(-(-runs // self.layout["chunk_size"]))]
 
+    def add(self, j: int, dataset: xr.Dataset) -> None:
+        """Chunk `j` of this cell, loaded."""
+        self.parts[j] = dataset
+        self._arrays[j] = (np.asarray(dataset["measured_ultimate_bound"].values, dtype=float),
+                           np.asarray(dataset["theoretical_bound"].values, dtype=float),
+                           np.asarray(dataset["status"].values).astype(str) == "ok")
+
+    def _contiguous(self) -> list[int]:
+        """The loaded chunks, from the cell's first, up to the first gap."""
+        j = 0
+        while j in self.parts:
+            j += 1
+        return list(range(j))
+
     def available(self) -> int:
         """How many of the cell's first runs are loaded, contiguously from its first."""
-        n, j = 0, 0
-        while j in self.parts:
-            n += self.parts[j].sizes["run"]
-            j += 1
-        return n
+        return sum(self.parts[j].sizes["run"] for j in self._contiguous())
 
     def arrays(self, runs: int):
-        parts = [self.parts[j] for j in range(len(self.parts)) if j in self.parts]
-        ds = xr.concat(parts, dim="run") if len(parts) > 1 else parts[0]
-        ds = ds.isel(run=slice(0, runs))
-        return (np.asarray(ds["measured_ultimate_bound"].values, dtype=float),
-                np.asarray(ds["theoretical_bound"].values, dtype=float),
-                np.asarray(ds["status"].values).astype(str) == "ok")
+        """Measured bounds, ē_i and ok of the cell's first `runs` runs."""
+        chunks = self._contiguous()
+        return tuple(np.concatenate([self._arrays[j][k] for j in chunks])[:runs]
+                     for k in range(3))
 
     def check(self, spec: SweepSpec) -> None:
         """Run the checks the loaded runs reach; stop when the targets are met."""
         while self.running and self.checks[self.position] <= self.available():
             n = self.checks[self.position]
-            estimates = target_estimates(spec, *self.arrays(n))
+            estimates = stop_estimates([name for name, _ in spec.stop.targets],
+                                       *self.arrays(n), spec.confidence)
             met = {name: estimates[name].half_width <= width
                    for name, width in spec.stop.targets}
             self.history.append({"runs": n, **{k: e.to_dict() for k, e in estimates.items()}})
@@ -128,7 +116,8 @@ class _Cell:
                 self.position += 1
 
     def result(self) -> xr.Dataset:
-        parts = [self.parts[j] for j in sorted(self.parts)]
+        """The cell's runs up to the check where it stopped."""
+        parts = [self.parts[j] for j in self._contiguous()]
         ds = xr.concat(parts, dim="run") if len(parts) > 1 else parts[0]
         return ds.isel(run=slice(0, self.stopped_at))
 
@@ -152,13 +141,13 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
                disable=not progress, desc=f"sweep {spec.name} (until "
                + ", ".join(f"{k} ± {w:g}" for k, w in spec.stop.targets) + ")",
                dynamic_ncols=True)
-    engine, compile_s, computed, safe, resumed = None, 0.0, 0, len(on_disk), 0
+    engine, compile_s, computed, resumed = None, 0.0, 0, 0
     steady_start = None
 
     def load(c: int) -> None:
         nonlocal resumed
         cell, j = divmod(c, layout["chunks_per_cell"])
-        cells[cell].parts[j] = xr.load_dataset(chunk_path(out, c), engine="netcdf4")
+        cells[cell].add(j, xr.load_dataset(chunk_path(out, c), engine="netcdf4"))
         if c in found:
             resumed += 1
             bar.update(cells[cell].parts[j].sizes["run"])
@@ -183,7 +172,6 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
                 path = write_chunk(out, c, finish_chunk(ctx, engine, current,
                                                         on_block=bar.update))
                 on_disk.add(c)
-                safe += 1
                 computed += len(current[0])
                 load(c)
                 if on_chunk is not None:
@@ -193,7 +181,7 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     except KeyboardInterrupt:
         bar.close()
         raise SweepInterrupted(
-            f"interrupted: {safe} chunks are safe in {out}; run the same command with "
+            f"interrupted: {len(on_disk)} chunks are safe in {out}; run the same command with "
             "--resume to continue (the sweep replays its checks and goes on exactly)") from None
     finally:
         if engine is not None:
@@ -208,17 +196,12 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     dataset.attrs.update(attrs)
     write_netcdf(dataset, out / "results.nc")
     kept = set(np.asarray(dataset["run"].values).tolist())
-    trajectories = []
     for index in spec.save_trajectories:
-        if index not in kept:
-            if progress:
-                print(f"ccdt: run {index} is not in the result (its grid point stopped "
-                      "before it); its trajectories are not written", file=sys.stderr)
-            continue
-        scenario, _ = scenario_for_run(ctx, index)
-        result = run(scenario, check=False, layer=run_values(ctx, index).layer)
-        trajectories.append(str(write_netcdf(result.to_dataset(),
-                                             out / "trajectories" / f"run_{index:06d}.nc")))
+        if index not in kept and progress:
+            print(f"ccdt: run {index} is not in the result (its grid point stopped "
+                  "before it); its trajectories are not written", file=sys.stderr)
+    trajectories = write_trajectories(ctx, out, [i for i in spec.save_trajectories
+                                                 if i in kept])
     stop = stop_summary(spec, ctx, cells)
     verification = (verification_summary(ctx.scenario.simulation, engine.solve_s,
                                          engine.verify_s) if engine is not None else None)

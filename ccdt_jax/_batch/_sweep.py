@@ -162,13 +162,8 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
              "created_by": "ccdt_jax"}
     dataset = combine(out, attrs, layout)
     write_netcdf(dataset, out / "results.nc")
-    trajectories = []
-    for index in spec.save_trajectories:
-        if 0 <= index < n_runs:
-            scenario, _ = scenario_for_run(ctx, index)
-            result = run(scenario, check=False, layer=run_values(ctx, index).layer)
-            trajectories.append(str(write_netcdf(result.to_dataset(),
-                                                 out / "trajectories" / f"run_{index:06d}.nc")))
+    trajectories = write_trajectories(ctx, out, [i for i in spec.save_trajectories
+                                                 if 0 <= i < n_runs])
     wall = time.perf_counter() - start
     stats = sweep_stats(dataset, out / "results.nc", runs=n_runs, computed_runs=computed,
                         wall_s=wall, compile_s=compile_s, busy_s=steady_s,
@@ -177,6 +172,18 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                         recomputed_chunks=recomputed, trajectories=trajectories,
                         verification=verification, confidence=spec.confidence)
     return SweepResult(dataset=dataset, out=out, stats=stats)
+
+
+def write_trajectories(ctx: SweepContext, out: Path, indices) -> list[str]:
+    """Run each sweep run of `indices` again on its own (:func:`scenario_for_run`) and
+    write its full trajectories to ``out/trajectories/run_NNNNNN.nc``; the paths."""
+    paths = []
+    for index in indices:
+        scenario, _ = scenario_for_run(ctx, index)
+        result = run(scenario, check=False, layer=run_values(ctx, index).layer)
+        paths.append(str(write_netcdf(result.to_dataset(),
+                                      out / "trajectories" / f"run_{index:06d}.nc")))
+    return paths
 
 
 def verification_cost(engine) -> dict:
