@@ -29,12 +29,15 @@ import collections, json, sys
 from jax import monitoring
 events = collections.Counter()
 monitoring.register_event_listener(lambda name, **kw: events.update([name]))
-from ccdt_jax._cli import main
+from ccdt_jax._cli import finish, main
 code = main(sys.argv[1:])
 print("PROBE" + json.dumps({k.rsplit('/', 1)[-1]: v for k, v in events.items()
                            if 'compilation_cache' in k}), file=sys.stderr)
-sys.exit(code)
+finish(code)  # as the ccdt script ends
 """
+
+#: The floor of any command that solves: Python, then JAX and diffrax imported.
+_FLOOR = "import jax, diffrax"
 
 COMMANDS = {
     "run example2": ["run", "example2", "--no-figures", "--json"],
@@ -71,6 +74,12 @@ def one_call(argv: list[str], cache: str, out: str, eqx: str) -> dict:
     return {"rc": done.returncode, "wall_s": wall, "cache": probe, "report": report}
 
 
+def _floor() -> float:
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", _FLOOR], check=True)
+    return time.perf_counter() - start
+
+
 def bare(argv: list[str]) -> float:
     """Wall seconds of the installed `ccdt` script (no probe: nothing imported first)."""
     script = Path(sys.executable).with_name("ccdt")
@@ -92,6 +101,9 @@ def main() -> None:
         best = min(bare([flag]) for _ in range(3))
         rows.append({"command": f"ccdt {flag}", "wall_s": best})
         print(f"ccdt {flag}: {best:.2f} s (best of 3)")
+    floor = min(_floor() for _ in range(3))
+    rows.append({"command": f"python -c '{_FLOOR}'", "wall_s": floor})
+    print(f"python -c '{_FLOOR}' (the floor of a solving command): {floor:.2f} s (best of 3)")
     commands = dict(COMMANDS, **(TUNE if args.tune else {}))
     modes = ["nan"] + (["raise"] if args.baseline else [])
     for mode in modes:
@@ -104,6 +116,11 @@ def main() -> None:
                        "rc": call["rc"], "wall_s": call["wall_s"], "compile_s": c,
                        "cache_hits": call["cache"].get("cache_hits", 0),
                        "cache_misses": call["cache"].get("cache_misses", 0)}
+                if name.startswith("run"):
+                    stats = call["report"].get("solver_stats", {})
+                    row.update(run_s=stats.get("wall_s"), program=stats.get("program"))
+                if name.startswith("tune"):
+                    row["timings"] = call["report"].get("timings")
                 rows.append(row)
                 print(f"ccdt {name} [EQX_ON_ERROR={mode}, {k} cache]: wall "
                       f"{call['wall_s']:.1f} s, compile "

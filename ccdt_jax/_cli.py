@@ -32,6 +32,9 @@ def _enable_compilation_cache() -> None:
 
     cache = os.environ.get("CCDT_CACHE_DIR") or str(Path.home() / ".cache" / "ccdt_jax" / "xla")
     try:
+        from ._program_cache import enable
+
+        enable(cache)  # the traced programs, exported (see _program_cache)
         jax.config.update("jax_compilation_cache_dir", cache)
         # Every program, however quick to compile: a warm run has dozens of small ones
         # (observing, metrics), each under JAX's default threshold of 1 s.
@@ -779,5 +782,28 @@ def main(argv: list[str] | None = None) -> int:
     return args.func(args)
 
 
+def finish(code: int) -> None:
+    """End the process with `code` once a command is done, without tearing the
+    interpreter down.
+
+    Finalising JAX's runtime and every module costs 0.6–0.9 s on a 2-core machine
+    (measured by ``benchmarks/first_answer.py``), more than a warm run's compile, and
+    nothing is left to do: the command has written and closed its files. Output is
+    flushed and the exit handlers (`atexit`) run first, as at a normal exit.
+    """
+    import atexit
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    atexit._run_exitfuncs()
+    os._exit(code)
+
+
+def entry() -> None:
+    """The ``ccdt`` console script: :func:`main`, then :func:`finish`. An exception
+    (an interrupt included) leaves through the normal exit instead."""
+    finish(main())
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    entry()

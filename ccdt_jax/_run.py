@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +34,7 @@ from ._dynamics import (
 from ._errors import ScenarioError, SolveError
 from ._metrics import RunMetrics, bound_trend, run_metrics
 from ._outputs import Observation, observe_error_trajectory, observe_trajectory
+from ._program_cache import compile_program
 from ._scenario import Scenario
 from ._simulate import solve
 from ._status import Status
@@ -118,37 +119,29 @@ def _status(sol: diffrax.Solution, observation: Observation) -> str:
     return Status.OK.value if finite else Status.DIVERGED.value
 
 
-#: The compiled single-run solves, most recently used last. Bounded: each compiled program
-#: holds memory mappings, of which a process may have only vm.max_map_count.
-_COMPILED: OrderedDict = OrderedDict()
-_COMPILED_KEEP = 16
-
-
 def _tolerances(sim):
     # Arrays, not Python floats: filter_jit would bake floats in as static values.
     return jnp.asarray(sim.rtol), jnp.asarray(sim.atol)
 
 
 def _compiled_solve(params, y0, ts, sim, field=vector_field):
-    """The compiled solve for these shapes, and the seconds spent compiling it now.
+    """The compiled solve for these shapes, and the seconds spent building it now.
 
     Compiling ahead of time separates compile time from solve time in the stats; the
-    cache makes repeated runs of one scenario shape (other seeds, other gains) free.
+    program cache (``_program_cache``) makes repeated runs of one scenario shape (other
+    seeds, other gains, a new process) skip the trace.
     """
-    leaves, treedef = jax.tree_util.tree_flatten((params, y0))
-    key = (treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves), ts.shape,
-           sim.max_steps, field)
-    if key in _COMPILED:
-        _COMPILED.move_to_end(key)
-        return _COMPILED[key], 0.0
-    start = time.perf_counter()
-    lowered = solve.lower(params, y0, ts, *_tolerances(sim), max_steps=sim.max_steps,
-                          field=field)
-    compiled = lowered.compile()
-    _COMPILED[key] = compiled
-    while len(_COMPILED) > _COMPILED_KEEP:
-        _COMPILED.popitem(last=False)
-    return compiled, time.perf_counter() - start
+    program, seconds = compile_program(solve, params, y0, jnp.asarray(ts), *_tolerances(sim),
+                                       max_steps=sim.max_steps, field=field)
+    return program, seconds
+
+
+def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates: str):
+    """The observations of a solve and their :class:`RunMetrics`, as one program
+    (`coordinates`: "original" or "error", the coordinates `states` are in)."""
+    observe = observe_trajectory if coordinates == "original" else observe_error_trajectory
+    obs = observe(ts, states, params)
+    return obs, run_metrics(ts, obs, tail_start, settling_tolerance)
 
 
 LAYERS = ("twin", "single")
@@ -182,7 +175,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
     field_, solve_params, solve_y0 = vector_field, params, y0
-    observe_fn, observe_params = observe_trajectory, params
+    observed_coordinates, observe_params = "original", params
     if sim.coordinates == "error":
         if layer != "twin":
             raise ScenarioError("simulation.coordinates = 'error' integrates the twin "
@@ -190,7 +183,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         _check_regulator_solutions(scenario, design)
         solve_params = build_error_params(scenario, params)
         solve_y0 = to_error_coordinates(y0, solve_params)
-        field_, observe_fn = error_coordinates_vector_field, observe_error_trajectory
+        field_, observed_coordinates = error_coordinates_vector_field, "error"
         observe_params = solve_params
     elif layer == "single":
         attacks, attacker_x0 = build_cpl_attacks(scenario)
@@ -200,22 +193,35 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
 
     compiled, compile_s = _compiled_solve(solve_params, solve_y0, ts, sim, field_)
 
-    def measured(rtol, atol):
+    def solved(rtol, atol):
         start = time.perf_counter()
-        sol = compiled(solve_params, solve_y0, ts, jnp.asarray(rtol), jnp.asarray(atol),
-                       max_steps=sim.max_steps, field=field_)
+        sol = compiled(solve_params, solve_y0, jnp.asarray(ts), jnp.asarray(rtol),
+                       jnp.asarray(atol))
         jax.block_until_ready(sol.ys)
-        seconds = time.perf_counter() - start
+        return sol, time.perf_counter() - start
+
+    def measured(solution):
+        sol, seconds = solution
         ys = sol.ys.loop if layer == "single" else sol.ys
-        obs = observe_fn(sol.ts, ys, observe_params)
-        mets = run_metrics(sol.ts, obs, sim.tail_start, sim.settling_tolerance)
-        obs, mets = jax.tree_util.tree_map(np.asarray, (obs, mets))
+        measure, _ = compile_program(_observed, sol.ts, ys, observe_params,
+                                     jnp.asarray(sim.tail_start),
+                                     jnp.asarray(sim.settling_tolerance),
+                                     coordinates=observed_coordinates)
+        obs, mets = jax.tree_util.tree_map(np.asarray, measure(
+            sol.ts, ys, observe_params, jnp.asarray(sim.tail_start),
+            jnp.asarray(sim.settling_tolerance)))
         return sol, ys, obs, mets, _status(sol, obs), seconds
 
-    sol, ys, observation, metrics, status, solve_s = measured(sim.rtol, sim.atol)
-    verification = None
-    if status == Status.OK:
-        status, verification = _verify(metrics, measured, design, sim)
+    # The convergence verdict's second solve does not depend on the first: it runs at
+    # the same time, in a thread of its own (XLA drops the GIL while it solves), and
+    # is read only when the first solve is "ok".
+    factor = sim.verify_rtol_factor
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        second = pool.submit(solved, sim.rtol * factor, sim.atol * factor)
+        sol, ys, observation, metrics, status, solve_s = measured(solved(sim.rtol, sim.atol))
+        verification = None
+        if status == Status.OK:
+            status, verification = _verify(metrics, measured(second.result()), design, sim)
     if status != Status.OK:
         # A run that did not finish never shows a number that looks like a result: its
         # metrics are NaN (null in JSON); its partial trajectories are kept.
@@ -232,6 +238,9 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "layer": layer,
         "result": status,
         "compile_s": compile_s,
+        # How the solve's program was built: "traced" here, or "exported" (loaded from
+        # the program cache that an earlier process filled; see _program_cache).
+        "program": compiled.source,
         "solve_s": solve_s,
         "verification": verification,
         "wall_s": time.perf_counter() - started,
@@ -255,7 +264,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     result = RunResult(
         scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
         observation=observation, metrics=metrics, solver_stats=stats,
-        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a[-1]), ys), layer=layer,
+        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a)[-1], ys), layer=layer,
         error=error,
     )
     if check and error is not None:
@@ -265,11 +274,11 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     return result
 
 
-def _verify(metrics: RunMetrics, measured, design: Design, sim) -> tuple[str, dict]:
-    """The convergence verdict of an "ok" solve: a second solve at tolerances times
-    `sim.verify_rtol_factor`, its metrics against the first's (see ``_verdict``)."""
+def _verify(metrics: RunMetrics, second, design: Design, sim) -> tuple[str, dict]:
+    """The convergence verdict of an "ok" solve: the `second` solve's metrics (at
+    tolerances times `sim.verify_rtol_factor`) against the first's (see ``_verdict``)."""
     factor = sim.verify_rtol_factor
-    sol, _, _, check, check_status, seconds = measured(sim.rtol * factor, sim.atol * factor)
+    sol, _, _, check, check_status, seconds = second
     record = {"rtol": sim.rtol * factor, "atol": sim.atol * factor,
               "num_steps": int(sol.stats["num_steps"]), "solve_s": seconds,
               "tolerance": sim.verify_tolerance, "second_solve": check_status}

@@ -116,7 +116,9 @@ def test_every_program_is_cached_and_the_second_process_compiles_nothing(
     first = _probe(argv, cache, tmp_path / "a")
     second = _probe(argv, cache, tmp_path / "b")
     assert first["misses"] > 0 and second["misses"] == 0
-    assert second["hits"] >= first["misses"]
+    # (The second process may compile fewer programs than the first missed: it loads the
+    # traced solves, so the small programs that tracing ran are not needed.)
+    assert second["hits"] > 0
     assert second["compiles"] == second["hits"], second
 
 
@@ -172,3 +174,120 @@ def test_each_command_imports_only_what_it_needs(tmp_path, argv, absent):
     assert line.split()[1] == "0", done.stderr[-1000:]
     imported = set(eval(line.split(" ", 2)[2]))
     assert not imported & set(absent), imported & set(absent)
+
+
+# --- The program cache: traced programs exported, so a new process does not trace --------
+
+
+def _stored(cache: Path) -> dict:
+    return {p.name: p.stat().st_mtime_ns for p in (cache / "exported").glob("*.jaxexport")}
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "tune"])
+def test_the_second_process_loads_every_solve_it_traced_before(tmp_path, short_specs, command):
+    """The first process exports each solve it traces; the second loads them all and
+    traces (and so stores) none."""
+    argv = {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
+            "sweep": ["sweep", str(short_specs["sweep"]), "--no-figures", "--devices", "1"],
+            "tune": ["tune", str(short_specs["tune"]), "--no-figures", "--devices", "1"]}[command]
+    cache = tmp_path / "cache"
+    first = _probe(argv, cache, tmp_path / "a")
+    stored = _stored(cache)
+    assert len(stored) >= (2 if command == "tune" else 1), stored  # tune: forward, gradient
+    second = _probe(argv, cache, tmp_path / "b")
+    assert _stored(cache) == stored  # nothing traced again, so nothing written again
+    if command == "run":
+        assert first["report"]["solver_stats"]["program"] == "traced"
+        assert second["report"]["solver_stats"]["program"] == "exported"
+        assert second["report"]["measured_ultimate_bound"] == (
+            first["report"]["measured_ultimate_bound"])
+
+
+def test_a_damaged_program_file_is_traced_again(tmp_path):
+    argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
+    cache = tmp_path / "cache"
+    first = _probe(argv, cache, tmp_path / "a")
+    for name in _stored(cache):
+        (cache / "exported" / name).write_bytes(b"not a program")
+    again = _probe(argv, cache, tmp_path / "b")
+    assert again["report"]["status"] == "ok"
+    assert again["report"]["solver_stats"]["program"] == "traced"
+    assert again["report"]["measured_ultimate_bound"] == first["report"]["measured_ultimate_bound"]
+    assert all((cache / "exported" / n).stat().st_size > 1000 for n in _stored(cache))
+
+
+def _example_solve_arguments():
+    import jax.numpy as jnp
+
+    import ccdt_jax as cj
+    from ccdt_jax._dynamics import build_initial_state, build_params
+
+    scenario = cj.load_scenario("example1", ["t_final=0.5"])
+    params = build_params(scenario, cj.synthesize(scenario))
+    y0 = build_initial_state(scenario, params, 0)
+    ts = jnp.asarray(scenario.simulation.output_times)
+    return params, y0, ts, jnp.asarray(1e-8), jnp.asarray(1e-8)
+
+
+def test_the_key_covers_static_arguments_shapes_and_the_environment(monkeypatch):
+    import jax.numpy as jnp
+
+    from ccdt_jax import _program_cache as pc
+    from ccdt_jax._dynamics import single_layer_vector_field, vector_field
+    from ccdt_jax._simulate import solve
+
+    args = _example_solve_arguments()
+
+    def key(arguments=args, **static):
+        signature, _ = pc._Signature.of(arguments)
+        return pc._key(solve, signature, {"max_steps": 100, "field": vector_field, **static})
+
+    base = key()
+    assert base == key() and len(base) == 64
+    assert key(max_steps=101) != base
+    assert key(field=single_layer_vector_field) != base
+    shorter = args[:2] + (args[2][:-1],) + args[3:]
+    assert key(shorter) != base
+    assert key(args[:3] + (jnp.asarray(1e-8, dtype=jnp.float32), args[4])) != base
+    monkeypatch.setattr(pc, "environment_fingerprint", lambda: "another stack")
+    assert key() != base
+
+
+def test_the_fingerprint_reads_the_package_source(tmp_path, monkeypatch):
+    from ccdt_jax import _program_cache as pc
+
+    (tmp_path / "a.py").write_text("x = 1\n")
+    monkeypatch.setattr(pc, "_PACKAGE", tmp_path)
+    pc.environment_fingerprint.cache_clear()
+    try:
+        before = pc.environment_fingerprint()
+        (tmp_path / "a.py").write_text("x = 2\n")
+        pc.environment_fingerprint.cache_clear()
+        assert pc.environment_fingerprint() != before
+    finally:
+        pc.environment_fingerprint.cache_clear()
+
+
+def test_a_program_with_host_callbacks_is_compiled_as_before_and_never_stored(tmp_path):
+    """Under EQX_ON_ERROR=raise (this test process) equinox's checks are host callbacks,
+    which jax.export refuses: the program is traced and compiled as it is, and gives the
+    numbers of the plain jitted solve."""
+    import jax
+
+    from ccdt_jax import _program_cache as pc
+    from ccdt_jax._simulate import solve
+
+    args = _example_solve_arguments()
+    pc.enable(tmp_path)
+    try:
+        program, seconds = pc.compile_program(solve, *args, max_steps=4096)
+    finally:
+        pc.enable(None)
+    assert program.source == "traced" and seconds > 0
+    assert not list((tmp_path / "exported").glob("*"))
+    got = program(*args)
+    want = solve(*args, max_steps=4096)
+    for a, b in zip(jax.tree_util.tree_leaves(got.ys), jax.tree_util.tree_leaves(want.ys)):
+        assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+    with pytest.raises(TypeError, match="another structure or shape"):
+        program(args[0], args[1], args[2][:-1], *args[3:])

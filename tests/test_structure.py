@@ -143,13 +143,14 @@ def test_repeated_runs_of_one_shape_reuse_the_compiled_solve():
 
 def test_the_cache_of_compiled_solves_is_bounded(monkeypatch):
     # Each compiled program holds memory mappings (a process has vm.max_map_count).
-    from ccdt_jax import _run
+    from ccdt_jax import _program_cache
 
-    monkeypatch.setattr(_run, "_COMPILED_KEEP", 1)
+    # A run uses two programs: its solve, and its observations with their metrics.
+    monkeypatch.setattr(_program_cache, "_COMPILED_KEEP", 2)
     scenario = cj.load_scenario("example1", ["t_final=0.5"])
     cj.run(scenario, layer="twin")
-    cj.run(scenario, layer="single")  # another field: another program
-    assert len(_run._COMPILED) == 1
+    cj.run(scenario, layer="single")  # another field: another solve (same observations)
+    assert len(_program_cache._COMPILED) == 2
     assert cj.run(scenario, layer="single").solver_stats["compile_s"] == 0.0
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from .._dynamics import BlockState, lane_vector_field
 from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
+from .._program_cache import compile_programs
 from .._simulate import BlockNorm, solve_lanes
 from .._status import RUN_STATUSES
 from .._verdict import converged, convergence_gaps
@@ -167,7 +168,6 @@ class BlockEngine:
     """
 
     def __init__(self, ctx: SweepContext, devices):
-        import time
 
         self.ctx = ctx
         self.devices = list(devices)
@@ -185,15 +185,10 @@ class BlockEngine:
                          "verify": [0.0] * len(self.devices)}
         first = np.arange(0, min(ctx.block_size, ctx.n_runs))
         sample, _ = block_inputs(ctx, first)
-        start = time.perf_counter()
-
-        def compile_for(device):
-            return solve_block.lower(*jax.device_put((sample,) + self.tail, device),
-                                     max_steps=self.max_steps).compile()
-
-        with ThreadPoolExecutor(max_workers=len(self.devices)) as pool:  # at once
-            self.compiled = list(pool.map(compile_for, self.devices))
-        self.compile_s = time.perf_counter() - start
+        # Traced (or loaded from the program cache) once, compiled per device at once.
+        self.compiled, self.compile_s = compile_programs(
+            solve_block, (sample,) + self.tail, {"max_steps": self.max_steps},
+            devices=self.devices)
         self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
 
     @property
@@ -235,7 +230,7 @@ class BlockEngine:
         def work():
             start = time.perf_counter()
             placed = jax.device_put((inputs,) + tail, self.devices[device])
-            out = self.compiled[device](*placed, max_steps=self.max_steps)
+            out = self.compiled[device](*placed)
             out = jax.tree_util.tree_map(np.asarray, out)
             self._seconds["verify" if verify else "solve"][device] += (
                 time.perf_counter() - start)

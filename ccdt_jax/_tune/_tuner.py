@@ -24,6 +24,7 @@ import optax
 from .._design import Design, synthesize
 from .._dynamics import build_initial_state, build_params, to_block_state
 from .._errors import ScenarioError, SolveError
+from .._program_cache import compile_programs
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
     GAIN_NAMES,
@@ -217,17 +218,28 @@ class ShardedBatch:
             lambda *a: np.concatenate([np.asarray(x)[: len(b[0])]
                                        for x, b in zip(a, self.blocks)]), *per_block_terms)
 
+    def _programs(self, fn, args) -> list:
+        """`fn` compiled for every device, for arguments like `args` (traced, or loaded
+        from the program cache, once per process; in this thread, before the device
+        threads call it)."""
+        return compile_programs(fn, args, {}, devices=self.devices)[0]
+
     def terms(self, variables) -> RunTerms:
-        outs = self._each_block(lambda k, d: jax.block_until_ready(block_terms(
-            jax.device_put(variables, d), *self.placed[k][:3])))
+        programs = self._programs(block_terms, (variables, *self.placed[0][:3]))
+        outs = self._each_block(lambda k, d: jax.block_until_ready(
+            programs[self.blocks[k][3]](jax.device_put(variables, d), *self.placed[k][:3])))
         return self._gather(outs)
 
     def value_and_grad(self, variables, objective: Objective):
         """(mean loss, RunTerms of every run, mean gradient)."""
+        setup, y0, slopes, weight = self.placed[0]
+        programs = self._programs(block_value_and_grad, (
+            variables, setup, y0, slopes, self._objective_block(objective, 0), weight))
+
         def work(k, d):
             local = self._objective_block(objective, k)
             setup, y0, slopes, weight = self.placed[k]
-            return jax.block_until_ready(block_value_and_grad(
+            return jax.block_until_ready(programs[self.blocks[k][3]](
                 jax.device_put(variables, d), setup, y0, slopes, jax.device_put(local, d),
                 weight))
 
