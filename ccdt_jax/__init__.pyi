@@ -101,6 +101,7 @@ from ._batch import (
     to_grid as to_grid,
 )
 from ._errors import SweepInterrupted as SweepInterrupted
+from ._errors import TuneInterrupted as TuneInterrupted
 
 # Gain tuning by gradient through the solve (optax)
 from ._tune import (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -43,21 +44,38 @@ def _enable_compilation_cache() -> None:
         pass
 
 
-def _output_dir(args, default: Path) -> Path:
+#: The output locks the running command holds; :func:`main` releases them when it returns.
+_HELD = contextlib.ExitStack()
+
+
+def _output_dir(args, default: Path, command: str | None = None) -> Path:
     """The command's output directory (--out, or `default`), checked before any compute;
-    a :class:`ScenarioError` says what is wrong with it."""
+    a :class:`ScenarioError` says what is wrong with it.
+
+    With `command`, the directory's lock is taken now and held until the command
+    returns (a sweep's driver takes its own): a second writer, or a directory holding
+    another command's results, is refused before anything is computed."""
     from ._errors import ScenarioError
 
     out = Path(args.out) if args.out else default
     if problem := _writable_out(out):
         raise ScenarioError(problem)
+    if command is not None:
+        from ._output_lock import output_lock
+
+        _HELD.enter_context(output_lock(out, command))
     return out
 
 
 def _writable_out(path: Path) -> str | None:
-    """Why `path` cannot be an output directory, or None. Nothing is created here.
+    """Why `path` cannot be an output directory, or None.
 
-    Checked before any compute, so that nothing computed is lost to a bad --out."""
+    Checked for real before any compute, so that nothing computed is lost to a bad
+    --out: a probe file is created and removed in `path` (or, when it does not exist
+    yet, a probe directory in its nearest existing parent, where it will be made).
+    Permission bits are not enough: root may write anywhere they allow, yet not under
+    /proc."""
+    import shutil
     import tempfile
 
     if path.exists() and not path.is_dir():
@@ -67,14 +85,20 @@ def _writable_out(path: Path) -> str | None:
         existing = existing.parent
     if not existing.is_dir():
         return f"cannot write to --out {path}: {existing} is a file, not a directory"
-    if existing == path:
-        try:
-            with tempfile.TemporaryFile(dir=path):
+    try:
+        if existing == path:
+            with tempfile.NamedTemporaryFile(dir=path, prefix=".ccdt-probe-"):
                 pass
-        except OSError as exc:
-            return f"cannot write to --out {path}: {exc.strerror or exc}"
-    elif not os.access(existing, os.W_OK | os.X_OK):
-        return f"cannot write to --out {path}: {existing} is not writable"
+        else:
+            probe = tempfile.mkdtemp(dir=existing, prefix=".ccdt-probe-")
+            try:
+                with open(os.path.join(probe, "probe"), "wb"):
+                    pass
+            finally:
+                shutil.rmtree(probe, ignore_errors=True)
+    except OSError as exc:
+        where = "" if existing == path else f" (in {existing})"
+        return f"cannot write to --out {path}{where}: {exc.strerror or exc}"
     return None
 
 
@@ -141,13 +165,18 @@ def _cmd_run(args) -> int:
         if args.attack is not None and args.attack not in ATTACKS:
             raise ScenarioError(f"--attack must be one of {', '.join(ATTACKS)}, got "
                                 f"{args.attack!r}")
+        if args.attack not in (None, "none") and args.layer == "twin":
+            # As a sweep refuses it: the run would be the unattacked one.
+            raise ScenarioError(f"--attack {args.attack} cannot reach the twin layer (it "
+                                "never uses CPL data); add --layer single, or compare both "
+                                f"with ccdt compare {args.scenario} --attack {args.attack}")
         scenario = load_attacked_scenario(args.scenario, args.set, attack=args.attack,
                                           seed=args.seed)
         from ._design import synthesize
 
         _log(not quiet, f"{scenario.name}: synthesizing the design")
         design = synthesize(scenario)
-        out = _output_dir(args, Path("runs") / scenario.name)
+        out = _output_dir(args, Path("runs") / scenario.name, "run")
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
     _enable_compilation_cache()
@@ -312,7 +341,7 @@ def _cmd_tune(args) -> int:
     quiet = args.json
     import dataclasses
 
-    from ._errors import ScenarioError, SolveError
+    from ._errors import ScenarioError, SolveError, TuneInterrupted
     from ._tune import load_tune_spec, tune
 
     try:
@@ -324,7 +353,7 @@ def _cmd_tune(args) -> int:
         if args.set:
             changes["overrides"] = spec.overrides + tuple(args.set)
         spec = dataclasses.replace(spec, **changes) if changes else spec
-        out = _output_dir(args, Path("tune_out") / spec.name)
+        out = _output_dir(args, Path("tune_out") / spec.name, "tune")
     except ScenarioError as exc:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     _enable_compilation_cache()
@@ -337,6 +366,8 @@ def _cmd_tune(args) -> int:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     except SolveError as exc:
         return _fail(args, str(exc), 3)
+    except TuneInterrupted as exc:
+        return _tune_interrupted(args, exc, out)
     summary = result.save(out, figures=not args.no_figures)
     if args.json:
         print(json.dumps(summary))
@@ -354,6 +385,27 @@ def _cmd_tune(args) -> int:
     print(f"reproduce: {summary['reproduce'][0]}")
     print(f"report: {out / 'tune.json'}")
     return 0
+
+
+def _tune_interrupted(args, exc, out: Path) -> int:
+    """Ctrl-C during ``ccdt tune``: write the best gains so far, say so in one line, 130."""
+    if exc.tuned is None:
+        print(f"ccdt: {exc}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({"status": "interrupted", "error": str(exc)}))
+        return 130
+    from ._results import atomic_write_text, finite_or_none
+    from ._scenario import scenario_to_toml
+
+    toml = atomic_write_text(out / "tuned_scenario.toml", scenario_to_toml(exc.tuned))
+    report = finite_or_none(dict(exc.report, outputs={
+        "dir": str(out), "report": str(out / "tune.json"), "tuned_scenario": str(toml)}))
+    atomic_write_text(out / "tune.json", json.dumps(report, indent=2) + "\n")
+    print(f"ccdt: {exc}; the best gains so far (step {report['best_step']}, no held-out "
+          f"check) are in {toml}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(report))
+    return 130
 
 
 def _cmd_falsify(args) -> int:
@@ -378,7 +430,7 @@ def _cmd_falsify(args) -> int:
         if args.set:
             changes["overrides"] = spec.overrides + tuple(args.set)
         spec = dataclasses.replace(spec, **changes) if changes else spec  # validated
-        out = _output_dir(args, Path("falsify_out") / spec.name)
+        out = _output_dir(args, Path("falsify_out") / spec.name, "falsify")
     except ScenarioError as exc:
         return _fail(args, f"bad falsification spec: {exc}", 2)
     _enable_compilation_cache()
@@ -426,11 +478,43 @@ def _cmd_falsify(args) -> int:
     return 0
 
 
+def _local_cluster(workers: int):
+    """A LocalCluster of `workers` processes that ignore SIGINT.
+
+    A terminal sends Ctrl-C to the whole process group; the workers inherit an ignored
+    SIGINT from this process while they start, so only this process handles it (and
+    closes the cluster), instead of each worker printing a traceback."""
+    import signal
+
+    from distributed import LocalCluster
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address=":0")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _scheduler_client(address: str):
+    """A Dask client of the cluster at `address`; one that cannot be reached is a
+    :class:`ScenarioError` that names it (no traceback)."""
+    from distributed import Client
+
+    from ._errors import ScenarioError
+
+    try:
+        return Client(address, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ScenarioError(f"cannot reach the Dask scheduler at --scheduler {address}: "
+                            f"{exc}") from None
+
+
 def _falsify_on_dask(args, spec, kwargs, quiet):
     """The search with each generation's blocks on Dask workers."""
     import logging
 
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from ._falsify import dos_bounds, falsify
     from ._scenario import load_scenario
@@ -440,11 +524,10 @@ def _falsify_on_dask(args, spec, kwargs, quiet):
         logging.getLogger("distributed").setLevel(logging.ERROR)
     if args.scheduler:
         _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
-        with Client(args.scheduler) as client:
+        with _scheduler_client(args.scheduler) as client:
             return falsify(spec, client=client, **kwargs)
     _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
-    with LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                      dashboard_address=":0") as cluster, Client(cluster) as client:
+    with _local_cluster(args.dask_local) as cluster, Client(cluster) as client:
         return falsify(spec, client=client, **kwargs)
 
 
@@ -465,7 +548,7 @@ def _cmd_compare(args) -> int:
         from ._design import synthesize
 
         design = synthesize(scenario)  # CPL attacks do not change it
-        out = _output_dir(args, Path("compare_out") / f"{scenario.name}-{args.attack}")
+        out = _output_dir(args, Path("compare_out") / f"{scenario.name}-{args.attack}", "compare")
     except ScenarioError as exc:
         return _fail(args, f"bad scenario: {exc}", 2)
     _enable_compilation_cache()
@@ -474,9 +557,13 @@ def _cmd_compare(args) -> int:
     result = compare(scenario, args.attack, design=design, seeds=args.seeds,
                      confidence=args.confidence)
     summary = result.save(out, figures=not args.no_figures)
+    # As `ccdt run`: a layer whose solve is not "ok" shows no numbers, and exits 3.
+    failed = [f"{layer} layer: {summary[layer + '_layer']['status']}"
+              for layer in ("twin", "single") if summary[layer + "_layer"]["status"] != "ok"]
+    code = 3 if failed else 0
     if args.json:
         print(json.dumps(summary))
-        return 0
+        return code
     print(f"{scenario.name}, seed {summary['seed']}, attack '{args.attack}': "
           f"{summary['attack']['description']}")
     print(f"{'follower':>9} {'twin layer':>12} {'single layer':>13} {'bound e_i':>11}")
@@ -485,9 +572,11 @@ def _cmd_compare(args) -> int:
         eb = summary["theoretical_bound"][k]
         print(f"{name:>9} {_fmt(twin['measured_ultimate_bound'][k]):>12} "
               f"{_fmt(single['measured_ultimate_bound'][k]):>13} {_fmt(eb):>11}")
+    ratio = summary["bound_ratio_single_to_twin"]
     print(f"largest tail bound: twin {_fmt(twin['largest_measured_bound'])} "
           f"({twin['status']}), single {_fmt(single['largest_measured_bound'])} "
-          f"({single['status']}): {_fmt(summary['bound_ratio_single_to_twin'])}x")
+          f"({single['status']}): "
+          + (f"{_fmt(ratio)}x" if ratio is not None else "no ratio (a layer is not ok)"))
     mc = summary.get("monte_carlo")
     if mc:
         from ._statistics import format_estimate, group_line
@@ -499,30 +588,36 @@ def _cmd_compare(args) -> int:
         print(f"  per-seed largest-bound ratio single/twin ({mc['paired_seeds']} seeds): "
               f"median {format_estimate(mc['bound_ratio_single_to_twin']['median'])}")
     print(f"report: {out / 'compare.json'}")
-    return 0
+    if failed:
+        print(f"ccdt: error: not every solve finished ({'; '.join(failed)}): raise "
+              "simulation.max_steps, or see the report's statuses", file=sys.stderr)
+    return code
 
 
 def _sweep_on_dask(args, spec, out, quiet):
     """The sweep on a LocalCluster of --dask-local workers, or on --scheduler's cluster."""
     import logging
 
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     from ._batch import prepare, run_sweep_dask
+    from ._errors import SweepInterrupted
 
     context = prepare(spec, force=args.yes)  # bad input fails before a cluster starts
     if quiet:
         logging.getLogger("distributed").setLevel(logging.ERROR)
     kwargs = dict(resume=args.resume, force=args.yes, progress=not quiet, retries=args.retries,
                   context=context)
-    if args.scheduler:
-        _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
-        with Client(args.scheduler) as client:
+    try:
+        if args.scheduler:
+            _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
+            with _scheduler_client(args.scheduler) as client:
+                return run_sweep_dask(spec, out, client=client, **kwargs)
+        _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
+        with _local_cluster(args.dask_local) as cluster, Client(cluster) as client:
             return run_sweep_dask(spec, out, client=client, **kwargs)
-    _log(not quiet, f"starting a Dask LocalCluster of {args.dask_local} worker processes")
-    with LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                      dashboard_address=":0") as cluster, Client(cluster) as client:
-        return run_sweep_dask(spec, out, client=client, **kwargs)
+    except SweepInterrupted as exc:  # counted again now that the local workers are gone
+        raise exc.recounted() from None
 
 
 def _fmt(value) -> str:
@@ -779,7 +874,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command in ("sweep", "tune", "falsify"):
         _set_cpu_devices(args.devices)
-    return args.func(args)
+    try:
+        with _HELD:
+            return args.func(args)
+    except KeyboardInterrupt:  # one line, not a traceback (a sweep's own says more)
+        print("ccdt: interrupted", file=sys.stderr)
+        return 130
 
 
 def finish(code: int) -> None:
@@ -792,7 +892,11 @@ def finish(code: int) -> None:
     flushed and the exit handlers (`atexit`) run first, as at a normal exit.
     """
     import atexit
+    import signal
 
+    # The command is done: a Ctrl-C from here on (a third one, say) must not print an
+    # exit handler's traceback after the command's own last line.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.stdout.flush()
     sys.stderr.flush()
     atexit._run_exitfuncs()

@@ -318,7 +318,8 @@ def plot_sweep(dataset, out_dir: str | Path, statistics: dict | None = None) -> 
                          + (f"\n(ok runs only; left out: {dropped}; blank: none ok)"
                             if dropped else ""), fontsize=10)
             fig.colorbar(mesh, ax=ax)
-            path = out_dir / f"heatmap_{a}_{b}.png"
+            # `*` (every index of a CPL axis) is no character for a file name.
+            path = out_dir / f"heatmap_{a}_{b}.png".replace("*", "all")
             fig.savefig(path, dpi=110)
             paths.append(path)
     return paths

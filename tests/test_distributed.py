@@ -187,3 +187,26 @@ def test_the_slurm_recipe_builds_a_valid_job_script():
     assert "#SBATCH -p compute" in script and "#SBATCH -A acct" in script
     assert "#SBATCH --cpus-per-task=1" in script and "--nthreads 1" in script
     assert "distributed.cli.dask_worker" in script and "JAX_PLATFORMS=cpu" in script
+
+
+def test_ctrl_c_to_the_process_group_of_a_dask_sweep_is_one_line_and_counts_right(tmp_path):
+    """A terminal's Ctrl-C reaches every process of the group: the workers ignore it (no
+    worker tracebacks), and the count of safe chunks is taken once they are gone, so it
+    equals the done markers on disk."""
+    spec_path = _spec_file(tmp_path, runs=96, t_final=6.0)
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ccdt_jax._cli", "sweep", str(spec_path), "--out", str(out),
+         "--json", "--no-figures", "--dask-local", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 240
+    while not ((out / "done").is_dir() and len(done_chunks(out)) >= 2):
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, "the sweep made no progress"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr, stderr[-3000:]
+    error = json.loads(stdout.strip().splitlines()[-1])["error"]
+    assert error.startswith(f"interrupted: {len(done_chunks(out))} of 12 chunks are safe")

@@ -15,9 +15,9 @@ import xarray as xr
 
 import ccdt_jax as cj
 from ccdt_jax import SweepSpec, run_sweep
-from ccdt_jax._batch._store import sweep_lock
 from ccdt_jax._batch._zarr_store import done_chunks
 from ccdt_jax._cli import main
+from ccdt_jax._output_lock import output_lock
 
 KEYS = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
         "final_containment_error", "control_effort", "leader_model_settling_time", "num_steps")
@@ -94,7 +94,7 @@ def test_a_chunk_holding_other_runs_is_recomputed(tmp_path):
 
 def test_a_second_writer_of_one_directory_is_refused(tmp_path):
     out = tmp_path / "s"
-    with sweep_lock(out):  # as if another ccdt sweep were writing it
+    with output_lock(out, "sweep"):  # as if another ccdt sweep were writing it
         with pytest.raises(cj.ScenarioError, match="being written by another ccdt sweep"):
             run_sweep(_spec(), out, progress=False)
         assert not (out / "manifest.json").exists()

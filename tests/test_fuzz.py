@@ -170,3 +170,51 @@ def test_simulation_settings_are_accepted_or_refused_before_any_allocation(setti
         assert scenario.simulation.output_times.size <= 200_001
 
     _accepts_or_clear_error(build, data)
+
+
+# Issue 21: what found the defects of the newest features -- path spellings (leading
+# zeros, `*`, spaces), integers at the int64 and uint64 edges, booleans, huge counts.
+edge_integers = st.sampled_from([0, 1, 2**31 - 1, 2**53 - 1, 2**53, 2**63 - 1, 2**63,
+                                 2**64 - 1, 2**64, -1, -(2**63), 10**11])
+spelled_paths = st.builds(
+    lambda table, index, field, pad: f"{table}.{index if index == '*' else index.zfill(pad)}"
+                                     f".{field}{' ' if pad == 3 else ''}",
+    st.sampled_from(["fdi", "camouflage", "followers"]),
+    st.sampled_from(["*", "0", "1", "7"]),
+    st.sampled_from(["slope", "bias", "weights", "attack.slope"]),
+    st.integers(1, 3))
+edge_specs = st.one_of(
+    st.lists(st.one_of(edge_integers, st.booleans(), st.floats(allow_nan=True)), max_size=3),
+    st.fixed_dictionaries({"count": st.one_of(edge_integers, st.booleans(),
+                                              st.floats(-1, 1e12))},
+                          optional={"start": edge_integers}),
+    st.fixed_dictionaries({"linspace": st.tuples(st.floats(-1e308, 1e308),
+                                                 st.floats(-1e308, 1e308),
+                                                 st.one_of(edge_integers, st.floats(0, 10)))
+                           .map(list)}),
+    st.fixed_dictionaries({"logspace": st.tuples(st.floats(1e-300, 1e300),
+                                                 st.floats(1e-300, 1e300), edge_integers)
+                           .map(list)}))
+
+
+@SETTINGS
+@given(st.dictionaries(st.one_of(spelled_paths, st.sampled_from(["seed", "mu1", "mu2"])),
+                       edge_specs, min_size=1, max_size=3),
+       st.sampled_from(["twin", "single"]))
+def test_edge_spellings_and_sizes_give_a_bounded_grid_or_a_clear_error(axes, layer):
+    """Every accepted spec gives a bounded grid whose axis names are canonical and
+    distinct, and a run table that holds exactly its seeds."""
+    data = {"scenario": "example1", "axes": axes, "layer": layer, "attack": "fdi"}
+
+    def build(d):
+        spec = spec_from_dict(d)
+        for name, values in spec.grid.items():
+            assert len(values) <= 1_000_000, name
+            assert name == name.strip()
+            assert all(p == str(int(p)) for p in name.split(".") if p.isdigit()), name
+        if spec.n_runs <= 10_000:
+            table = spec.run_table()
+            if "seed" in spec.grid:
+                assert set(table["seed"].tolist()) <= {int(v) for v in spec.grid["seed"]}
+
+    _accepts_or_clear_error(build, data)

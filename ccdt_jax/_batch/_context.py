@@ -198,7 +198,7 @@ def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | Non
     each built (and so validated) once, before any compute starts."""
     if not spec.single_layer:
         return None
-    if not (scenario.fdi or scenario.camouflage) and spec.attack is None:
+    if not (scenario.fdi or scenario.camouflage) and spec.attack in (None, "scenario"):
         raise ScenarioError(
             "the sweep runs the single layer, but its scenario has no [[fdi]] or "
             "[[camouflage]] attack; name one with attack = \"fdi\", \"camouflage\" or "

@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError, SweepInterrupted
+from .._output_lock import output_lock
 from .._status import Status
 from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
@@ -32,7 +33,6 @@ from ._store import (
     SweepResult,
     layout_of,
     status_counts,
-    sweep_lock,
     sweep_stats,
     verification_summary,
 )
@@ -123,7 +123,7 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
     # Every bad input fails here, before any task.
     ctx = context if context is not None else prepare(spec, force=force)
     out = Path(out)
-    with sweep_lock(out):
+    with output_lock(out, "sweep"):
         return _run_on(client, ctx, spec, out, resume=resume, progress=progress,
                        retries=retries, task=task)
 
@@ -159,9 +159,11 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
             bar.update(size)
     except KeyboardInterrupt:
         bar.close()
+        client.cancel(list(futures))  # queued chunks never start
         raise SweepInterrupted(
             f"interrupted: {len(done_chunks(out))} of {n_chunks} chunks are safe in {out}; "
-            "run the same command with --resume to continue") from None
+            "run the same command with --resume to continue",
+            recount=lambda: len(done_chunks(out)), chunks=n_chunks, out=out) from None
     bar.close()
     consolidate(out)
     dataset = open_results(out)

@@ -134,7 +134,8 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     n_cells = ctx.n_runs // stride
     checks = checkpoints(spec)
     cells = [_Cell(k, layout, checks) for k in range(n_cells)]
-    on_disk = set(open_store(out, spec.fingerprint(), layout, resume=resume))
+    on_disk = set(open_store(out, spec.fingerprint(), layout, resume=resume,
+                             table=ctx.table))
     found = set(on_disk)  # written by an earlier call: resumed, not computed
     devices = jax.local_devices()[: devices or None]
     bar = tqdm(total=None, unit="run", file=sys.stderr,  # the stop is not known ahead
@@ -170,7 +171,8 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
                 upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[k + 1]))
                             if k + 1 < len(todo) else None)
                 path = write_chunk(out, c, finish_chunk(ctx, engine, current,
-                                                        on_block=bar.update))
+                                                        on_block=bar.update),
+                                   spec.fingerprint())
                 on_disk.add(c)
                 computed += len(current[0])
                 load(c)

@@ -13,6 +13,8 @@ import difflib
 import hashlib
 import itertools
 import json
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +24,9 @@ from .._errors import MALFORMED_INPUT, ScenarioError
 from .._scenario import (
     ATTACKS,
     BUILTIN_SCENARIOS,
+    MAX_SEED,
     Scenario,
+    check_gain,
     load_attacked_scenario,
     read_toml_file,
     spec_header,
@@ -83,6 +87,9 @@ _SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine", "layer", "a
               "confidence", "stop"}
 _ENGINE_KEYS = {"block_size", "chunk_size", "save_trajectories", "max_runs",
                 "share_twin_layer"}
+#: The most values one grid axis may have (a count or a range is checked against it
+#: before any value is made).
+MAX_AXIS_VALUES = 1_000_000
 #: Runs integrated together when the spec does not say (a smaller sweep is one block).
 DEFAULT_BLOCK_SIZE = 128
 #: Runs per stored chunk when the spec does not say (rounded to a multiple of the block).
@@ -143,6 +150,8 @@ class SweepSpec:
 
     def __post_init__(self):
         _check_layers(self)
+        object.__setattr__(self, "grid", _canonical_axes(self.grid, "sweep axis"))
+        object.__setattr__(self, "random", _canonical_axes(self.random, "random axis"))
         object.__setattr__(self, "confidence", check_confidence(self.confidence))
         if self.stop is not None:
             self._sequential_grid()
@@ -162,27 +171,30 @@ class SweepSpec:
                 raise ScenarioError(f"unknown sweep axis '{key}'{suggestion}; known axes: "
                                     + ", ".join(sorted(AXES)) + ", or a dotted scenario "
                                     "field such as followers.0.attack.amplitude")
-        seen: dict[str, str] = {}
+        seen: dict[str, str] = {}  # field → the axis that sets it
         for key in list(self.grid) + list(self.random):
             field_ = AXES[key].field if key in AXES and AXES[key].field else key
-            if is_cpl_axis(key):
-                table, index, name = key.split(".")
-                clash = [k for k in seen if is_cpl_axis(k) and k.split(".")[0] == table
-                         and k.split(".")[2] == name and "*" in (index, k.split(".")[1])]
-                if clash:
-                    raise ScenarioError(f"sweep axes {clash[0]!r} and {key!r} both set "
-                                        f"{key.split('.')[0]}.{index}.{name}; keep one")
-            if field_ in seen:
-                raise ScenarioError(f"sweep axes {seen[field_]!r} and {key!r} name the same "
-                                    f"field ({field_}); keep one of them")
+            clash = next(((f, k) for f, k in seen.items() if fields_overlap(f, field_)), None)
+            if clash is not None and clash[0] == field_:
+                raise ScenarioError(f"sweep axes {clash[1]!r} and {key!r} name the same field "
+                                    f"({field_}); keep one of them")
+            if clash is not None:  # through a `*`: name the field both reach
+                both = ".".join(b if a == "*" else a
+                                for a, b in zip(clash[0].split("."), field_.split(".")))
+                raise ScenarioError(f"sweep axes {clash[1]!r} and {key!r} both set {both}; "
+                                    "keep one of them")
             seen[field_] = key
         both = set(self.grid) & set(self.random)
         if both:
             raise ScenarioError(f"axis {sorted(both)[0]!r} is both a grid axis and random")
         for key, values in self.grid.items():
-            values = tuple(float(v) for v in values)
-            if not values:
+            if not len(values):
                 raise ScenarioError(f"sweep axis '{key}' has an empty range")
+            if len(values) > MAX_AXIS_VALUES:
+                raise ScenarioError(f"sweep axis '{key}' has {len(values)} values; at most "
+                                    f"{MAX_AXIS_VALUES} per axis")
+            _check_raw_values(key, values)
+            values = tuple(float(v) for v in values)
             _check_values(key, values)
             self.grid[key] = values
         for key, (kind, low, high) in self.random.items():
@@ -196,6 +208,14 @@ class SweepSpec:
             _check_values(key, (low, high))
         if self.random and self.random_runs < 1:
             raise ScenarioError("[random] axes need runs >= 1")
+        saved = tuple(self.save_trajectories)
+        twice = sorted({i for i in saved if saved.count(i) > 1})
+        if twice:
+            raise ScenarioError(f"engine.save_trajectories names run {twice[0]} twice")
+        outside = [i for i in saved if not 0 <= i < self.n_runs]
+        if outside:
+            raise ScenarioError(f"engine.save_trajectories: run {outside[0]} is not in the "
+                                f"sweep (runs 0..{self.n_runs - 1})")
         if self.block_size is None:
             object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
         if self.chunk_size is None:
@@ -355,6 +375,10 @@ def _check_cpl_axis(key: str, layers: tuple[str, ...]) -> None:
 
 
 def _check_layers(spec: SweepSpec) -> None:
+    if isinstance(spec.layers, str):  # one layer by name, as in a spec file
+        object.__setattr__(spec, "layers", (spec.layers,))
+    if isinstance(spec.layers, list):
+        object.__setattr__(spec, "layers", tuple(spec.layers))
     layers = spec.layers
     if (not isinstance(layers, tuple) or not layers or len(set(layers)) != len(layers)
             or any(x not in LAYERS for x in layers)):
@@ -383,6 +407,9 @@ def _check_values(key: str, values) -> None:
         raise ScenarioError(f"sweep axis '{key}' must hold non-negative integers")
     if axis.minimum == "positive" and np.any(arr <= 0):
         raise ScenarioError(f"sweep axis '{key}' must be > 0, got {arr.min():g}")
+    if axis.field.startswith("gains."):
+        for v in arr:  # the scenario's own rule for a gain
+            check_gain(float(v), f"sweep axis '{key}'")
     if axis.minimum == "non-negative" and np.any(arr < 0):
         raise ScenarioError(f"sweep axis '{key}' must be >= 0, got {arr.min():g}")
 
@@ -404,20 +431,97 @@ def _axis_values(key: str, spec) -> tuple[float, ...]:
         if k not in known:
             raise ScenarioError(f"unknown key '{k}' in [axes.{key}]; known keys: "
                                 + ", ".join(sorted(known)))
+    forms = [k for k in ("values", "linspace", "logspace", "count") if k in spec]
+    if len(forms) > 1:
+        raise ScenarioError(f"[axes.{key}] gives both {forms[0]} and {forms[1]}; give one")
+    if "start" in spec and forms != ["count"]:
+        raise ScenarioError(f"[axes.{key}] start goes with count")
     if "values" in spec:
+        if not isinstance(spec["values"], list):
+            raise ScenarioError(f"[axes.{key}] values must be a list, got {spec['values']!r}")
         return tuple(spec["values"])
-    if "linspace" in spec:
-        low, high, num = spec["linspace"]
-        return tuple(np.linspace(low, high, int(num)))
-    if "logspace" in spec:
-        low, high, num = spec["logspace"]
-        if low <= 0 or high <= 0:
-            raise ScenarioError(f"[axes.{key}] logspace needs positive bounds")
-        return tuple(np.geomspace(low, high, int(num)))
+    for form in ("linspace", "logspace"):
+        if form in spec:
+            triple = spec[form]
+            if not isinstance(triple, list) or len(triple) != 3:
+                raise ScenarioError(f"[axes.{key}] {form} must be [low, high, count], got "
+                                    f"{triple!r}")
+            low, high = (_finite_number(v, f"[axes.{key}] {form} bound") for v in triple[:2])
+            num = _count(triple[2], f"[axes.{key}] {form} count")
+            if form == "logspace" and (low <= 0 or high <= 0):
+                raise ScenarioError(f"[axes.{key}] logspace needs positive bounds")
+            return tuple(np.linspace(low, high, num) if form == "linspace"
+                         else np.geomspace(low, high, num))
     if "count" in spec:
-        start = int(spec.get("start", 0))
-        return tuple(range(start, start + int(spec["count"])))
+        start = _integer(spec.get("start", 0), f"[axes.{key}] start")
+        return tuple(range(start, start + _count(spec["count"], f"[axes.{key}] count")))
     raise ScenarioError(f"[axes.{key}] needs values, linspace, logspace or count")
+
+
+def _count(value, where: str) -> int:
+    """A number of axis values: an integer from 1 to MAX_AXIS_VALUES, checked before
+    any value is made."""
+    number = _integer(value, where, 1)
+    if number > MAX_AXIS_VALUES:
+        raise ScenarioError(f"{where} is {number}; at most {MAX_AXIS_VALUES} values per axis")
+    return number
+
+
+def _finite_number(value, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+            value):
+        raise ScenarioError(f"{where} must be a finite number, got {value!r}")
+    return float(value)
+
+
+#: An axis name: a known axis, or a dotted scenario path whose parts are names,
+#: indices or ``*``.
+_AXIS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|[0-9]+|\*))*")
+
+
+def canonical_axis_name(key) -> str:
+    """An axis name as the spec compares and stores it: indices without leading zeros
+    (``fdi.00.slope`` is ``fdi.0.slope``). A name with spaces or other characters is a
+    :class:`ScenarioError`."""
+    if not isinstance(key, str) or not _AXIS_NAME.fullmatch(key):
+        raise ScenarioError(f"sweep axis {key!r} is not an axis name: a known axis or a "
+                            "dotted scenario path of names, indices and '*' (no spaces)")
+    return ".".join(str(int(p)) if p.isdigit() else p for p in key.split("."))
+
+
+def fields_overlap(a: str, b: str) -> bool:
+    """Whether two (canonical) field paths can name one value: equal part by part, where
+    ``*`` matches any index (``followers.*.attack.slope`` overlaps
+    ``followers.0.attack.slope``)."""
+    pa, pb = a.split("."), b.split(".")
+    return len(pa) == len(pb) and all(x == y or "*" in (x, y) for x, y in zip(pa, pb))
+
+
+def _canonical_axes(axes: dict, what: str) -> dict:
+    """`axes` under their canonical names; two spellings of one name are an error."""
+    out: dict = {}
+    spelled: dict[str, str] = {}
+    for key, value in axes.items():
+        name = canonical_axis_name(key)
+        if name in out:
+            raise ScenarioError(f"{what}s {spelled[name]!r} and {key!r} are one axis ({name}); "
+                                "keep one of them")
+        out[name], spelled[name] = value, key
+    return out
+
+
+def _check_raw_values(key: str, values) -> None:
+    """The values as given: numbers (not booleans); a seed axis holds integers from 0 to
+    MAX_SEED, checked before they become floats."""
+    for v in values:
+        if isinstance(v, bool | np.bool_) or not isinstance(v, int | float | np.number):
+            raise ScenarioError(f"sweep axis '{key}' holds {v!r}; its values must be numbers")
+    axis = AXES.get(key)
+    if axis is not None and axis.integer:
+        for v in values:
+            if v != int(v) or not 0 <= int(v) <= MAX_SEED:
+                raise ScenarioError(f"sweep axis '{key}' holds {v!r}; a seed is an integer "
+                                    f"from 0 to {MAX_SEED}")
 
 
 def _integer(value, where: str, minimum: int = 0) -> int:

@@ -5,15 +5,12 @@ chunk file that exists is whole; the manifest records the spec's fingerprint and
 layout (chunk size, block size, runs), so that ``--resume`` never mixes results of two
 different specs or two layouts, and never writes a run twice. A resume verifies the
 chunks it trusts and recomputes any that does not open or does not hold its runs. A
-directory is written by one process at a time (:func:`sweep_lock`).
+directory is written by one process at a time (:func:`ccdt_jax._output_lock.output_lock`).
 """
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
-import os
 import shutil
 import sys
 import time
@@ -28,38 +25,10 @@ from .._results import atomic_write_text, write_netcdf
 from .._status import Status
 
 MANIFEST = "manifest.json"
-LOCK = ".lock"
 
 
 def chunk_path(out: Path, index: int) -> Path:
     return out / "chunks" / f"chunk_{index:06d}.nc"
-
-
-@contextlib.contextmanager
-def sweep_lock(out: Path):
-    """Hold `out`'s lock while a sweep writes it; a second writer is refused.
-
-    The lock is an ``flock`` on ``out/.lock``: the operating system releases it when
-    its holder exits, however it exits, so a killed sweep never leaves a stale lock.
-    """
-    out.mkdir(parents=True, exist_ok=True)
-    handle = open(out / LOCK, "a+")
-    try:
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "unknown"
-            raise ScenarioError(
-                f"{out} is being written by another ccdt sweep (pid {holder}); wait for it "
-                "to finish, or choose another --out") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(str(os.getpid()))
-        handle.flush()
-        yield
-    finally:
-        handle.close()  # closing releases the lock
 
 
 def layout_of(n_runs: int, chunk_size: int, block_size: int, *,
@@ -100,12 +69,13 @@ def check_layout(out: Path, old: dict, layout: dict) -> None:
 
 
 def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,
-               log=None) -> list[int]:
+               log=None, table: dict[str, np.ndarray] | None = None) -> list[int]:
     """Create or reopen a sweep directory; returns the chunks already finished and sound.
 
-    On a resume, every finished chunk is verified (it opens, and holds exactly its runs
-    and the expected variables); one that is not is moved to ``chunks/corrupt/`` and
-    recomputed, and `log` is told.
+    On a resume, every finished chunk is verified: it opens, was written by this sweep
+    (its fingerprint), and holds exactly its runs, the expected variables and, where
+    `table` (the run table) is given, this sweep's run values (seeds and axis values).
+    One that is not is moved to ``chunks/corrupt/`` and recomputed, and `log` is told.
     """
     manifest = out / MANIFEST
     if manifest.exists():
@@ -115,12 +85,16 @@ def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,
                 f"{out} already holds a sweep ({len(finished_chunks(out))} chunks done); "
                 "pass --resume to continue it, or choose another --out"
             )
+        if old.get("store"):
+            raise ScenarioError(
+                f"{out} holds a sweep run on Dask (its results are in {old['store']}); resume "
+                "it on Dask (--dask-local or --scheduler), or choose another --out")
+        check_layout(out, old, layout)  # first: it names the setting that differs
         if old.get("fingerprint") != fingerprint:
             raise ScenarioError(
                 f"{out} holds a different sweep (spec fingerprint {old.get('fingerprint')} "
                 f"!= {fingerprint}); refusing to mix their results"
             )
-        check_layout(out, old, layout)
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     if not manifest.exists():
         atomic_write_text(manifest, json.dumps({"fingerprint": fingerprint, **layout}))
@@ -128,7 +102,8 @@ def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,
     for index in finished_chunks(out):
         if index >= layout["chunks"]:
             continue  # cannot happen with a checked layout; never combined
-        problem = chunk_problem(out, index, layout) if resume else None
+        problem = (chunk_problem(out, index, layout, fingerprint=fingerprint, table=table)
+                   if resume else None)
         if problem is None:
             sound.append(index)
             continue
@@ -152,18 +127,29 @@ CHUNK_VARIABLES = ("measured_ultimate_bound", "theoretical_bound", "epsilon_meas
                    "bound_ratio", "status", "num_steps", "dbar")
 
 
-def chunk_problem(out: Path, index: int, layout: dict) -> str | None:
-    """Why chunk `index` cannot be trusted, or None when it opens and holds its runs."""
+def chunk_problem(out: Path, index: int, layout: dict, *, fingerprint: str | None = None,
+                  table: dict[str, np.ndarray] | None = None) -> str | None:
+    """Why chunk `index` cannot be trusted, or None when it opens and holds its runs
+    (with `fingerprint`: written by that sweep; with `table`: with its run values)."""
     expected = chunk_runs(layout, index)
     try:
         ds = xr.load_dataset(chunk_path(out, index), engine="netcdf4")
     except Exception as exc:  # noqa: BLE001 - any failure to read it means recompute
         return f"{type(exc).__name__}: {exc}"
+    if fingerprint is not None and ds.attrs.get(CHUNK_FINGERPRINT) != fingerprint:
+        return (f"it was written by another sweep (fingerprint "
+                f"{ds.attrs.get(CHUNK_FINGERPRINT, 'none')}, not {fingerprint})")
     missing = [name for name in CHUNK_VARIABLES if name not in ds.variables]
     if missing:
         return f"missing variables {missing}"
     if "run" not in ds.coords or not np.array_equal(ds["run"].values, expected):
         return f"it does not hold runs {expected[0]}..{expected[-1]}"
+    for key, values in (table or {}).items():
+        if key == "layer":
+            continue  # stored by name; the runs' other values tell the layers apart
+        if key not in ds.coords or not np.array_equal(ds[key].values,
+                                                      np.asarray(values)[expected]):
+            return f"its {key} values are not this sweep's for runs {expected[0]}..{expected[-1]}"
     return None
 
 
@@ -171,8 +157,14 @@ def finished_chunks(out: Path) -> list[int]:
     return sorted(int(p.stem.split("_")[1]) for p in (out / "chunks").glob("chunk_*.nc"))
 
 
-def write_chunk(out: Path, index: int, dataset: xr.Dataset) -> Path:
-    """Write one chunk durably: a temporary file, fsync, then an atomic rename."""
+#: The chunk attribute that names the sweep that wrote it (its spec fingerprint).
+CHUNK_FINGERPRINT = "sweep_fingerprint"
+
+
+def write_chunk(out: Path, index: int, dataset: xr.Dataset, fingerprint: str) -> Path:
+    """Write one chunk durably (a temporary file, fsync, then an atomic rename), marked
+    with the fingerprint of the sweep that wrote it."""
+    dataset.attrs[CHUNK_FINGERPRINT] = fingerprint
     return write_netcdf(dataset, chunk_path(out, index))
 
 

@@ -37,8 +37,9 @@ def attack_strength_summary(dataset: xr.Dataset, axis: str,
     per layer `median`, `low`, `high` and `runs` (ok runs per strength, None where none
     is ok), `median_low` and `median_high` (the median's distribution-free interval at
     `confidence`, see :func:`ccdt_jax._statistics.quantile`; None where the seeds cannot
-    give it), `single_layer_leaves_bound_at` (None if it never does within the sweep)
-    and `left_out` (runs not ok).
+    give it), `single_layer_leaves_bound_at` (None if it never does within the sweep),
+    `left_out` (runs not ok) and `pooled_axes` (the other swept axes, whose values are
+    pooled into each strength's runs).
     """
     strength = np.asarray(dataset[axis].values, dtype=float)
     layer = np.asarray(dataset["layer"].values).astype(str)
@@ -48,9 +49,13 @@ def attack_strength_summary(dataset: xr.Dataset, axis: str,
     worst = np.where(ok, np.max(measured, axis=1), np.nan)
     outside = ok & np.any(measured > theory, axis=1)
     strengths = np.unique(strength)
+    grid = [a for a in str(dataset.attrs.get("grid_axes", "")).split(",") if a]
+    # The other swept axes (another CPL axis, a gain) are pooled into each strength's
+    # runs; the summary names them, so that nobody reads the pool as one setting.
+    pooled = [a for a in grid if a != axis and a != "seed" and a in dataset.coords]
     summary = {"axis": axis, "strengths": strengths.tolist(),
                "largest_theoretical_bound": float(np.max(theory)),
-               "left_out": int(np.sum(~ok)), "layers": {}}
+               "left_out": int(np.sum(~ok)), "pooled_axes": pooled, "layers": {}}
     for name in np.unique(layer):
         rows = {"median": [], "low": [], "high": [], "runs": [], "median_low": [],
                 "median_high": []}

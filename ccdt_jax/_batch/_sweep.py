@@ -15,6 +15,7 @@ import xarray as xr
 
 from .._design import synthesize
 from .._errors import ScenarioError, SweepInterrupted
+from .._output_lock import output_lock
 from .._results import write_netcdf
 from .._run import run
 from .._scenario import load_attacked_scenario
@@ -27,7 +28,6 @@ from ._store import (
     combine,
     layout_of,
     open_store,
-    sweep_lock,
     sweep_stats,
     verification_summary,
     write_chunk,
@@ -95,10 +95,10 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     if spec.stop is not None:
         from ._sequential import run_sequential
 
-        with sweep_lock(out):
+        with output_lock(out, "sweep"):
             return run_sequential(ctx, spec, out, resume=resume, progress=progress,
                                   devices=devices, on_chunk=on_chunk)
-    with sweep_lock(out):
+    with output_lock(out, "sweep"):
         return _run_prepared(ctx, spec, out, resume=resume, progress=progress,
                              devices=devices, on_chunk=on_chunk)
 
@@ -113,7 +113,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     n_chunks = layout["chunks"]
     recomputed: list[int] = []
     done = set(open_store(out, spec.fingerprint(), layout, resume=resume,
-                          log=_collect(recomputed, progress)))
+                          log=_collect(recomputed, progress), table=ctx.table))
     todo = [c for c in range(n_chunks) if c not in done]
     # No more devices than blocks: a device that gets no block is not compiled for.
     devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
@@ -138,7 +138,8 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                 # they never wait for the disk or for the host's set-up of a block.
                 current, upcoming = upcoming, dispatch(todo[k + 1]) if k + 1 < len(todo) else None
                 path = write_chunk(out, c, finish_chunk(ctx, engine, current,
-                                                        on_block=bar.update))
+                                                        on_block=bar.update),
+                                   spec.fingerprint())
                 safe += 1
                 if on_chunk is not None:
                     on_chunk(c, path)
@@ -227,7 +228,7 @@ def _run_variants(spec: SweepSpec, out: Path, **kwargs) -> SweepResult:
     check_run_budget(spec, force=kwargs.get("force", False))
     start = time.perf_counter()
     variants = _variant_specs(spec)  # every variant is validated before anything is written
-    with sweep_lock(out):
+    with output_lock(out, "sweep"):
         return _combine_variants(spec, out, variants, start, **kwargs)
 
 

@@ -56,6 +56,10 @@ def create_or_reopen(out: Path, template: xr.Dataset, fingerprint: str, layout: 
         if not resume:
             raise ScenarioError(f"{out} already holds a sweep ({len(done_chunks(out))} chunks "
                                 "done); pass --resume to continue it, or choose another --out")
+        if not old.get("store"):
+            raise ScenarioError(f"{out} holds a sweep run in-process (its results are in "
+                                "chunks/); resume it without --dask-local or --scheduler, or "
+                                "choose another --out")
         if old.get("fingerprint") != fingerprint:
             raise ScenarioError(f"{out} holds a different sweep (spec fingerprint "
                                 f"{old.get('fingerprint')} != {fingerprint}); refusing to mix "

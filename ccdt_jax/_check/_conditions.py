@@ -122,9 +122,11 @@ def check_scenario(scenario: Scenario) -> dict:
         "assumption4", len(bad4), 0, not bad4,
         "followers failing the regulator rank condition: " + (", ".join(bad4) or "none")))
     slope = max(f.attack.derivative_bound for f in scenario.followers)
+    # An infinite d̄ bounds nothing (Assumption 5 asks for a finite one), nor does inf ≤ inf.
     conditions.append(_condition("assumption5", slope, scenario.dbar,
-                                 slope <= scenario.dbar * (1 + 1e-12),
-                                 "largest ||d chi_i/dt|| against d-bar"))
+                                 bool(np.isfinite(scenario.dbar))
+                                 and slope <= scenario.dbar * (1 + 1e-12),
+                                 "largest ||d chi_i/dt|| against a finite d-bar"))
 
     tau_a = dos["tau_a"]
     graph_ok = not missing

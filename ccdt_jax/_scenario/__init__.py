@@ -8,6 +8,7 @@ from ._actuation import (
 )
 from ._cpl_attacks import CamouflageAttacker as CamouflageAttacker, FDIAttack as FDIAttack
 from ._model import (
+    MAX_SEED as MAX_SEED,
     DoSSchedule as DoSSchedule,
     Follower as Follower,
     Gains as Gains,
@@ -18,6 +19,7 @@ from ._model import (
     RandomDoS as RandomDoS,
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
+    check_gain as check_gain,
 )
 from ._presets import (
     ATTACKS as ATTACKS,

@@ -31,6 +31,9 @@ def state_space_matrices(system, where: str) -> tuple[np.ndarray, ...]:
         raise ScenarioError(f"{where}: the system is discrete-time (dt = {dt}); the scheme "
                             "is continuous-time, so give a continuous-time system (dt = 0)")
     A, B, C, D = (np.atleast_2d(np.asarray(getattr(system, k), dtype=float)) for k in _PARTS)
+    if A.size == 0:
+        raise ScenarioError(f"{where}: the system has no states (A is empty); the scheme's "
+                            "followers and leaders are state-space systems with n >= 1")
     n = A.shape[0]
     B = B.reshape(n, -1) if B.size == 0 else B
     D = D.reshape(C.shape[0], -1) if D.size == 0 else D
@@ -49,10 +52,11 @@ def follower_matrices(system, where: str = "follower") -> tuple[np.ndarray, ...]
 
 
 def leader_matrices(system, where: str = "leaders") -> tuple[np.ndarray, np.ndarray]:
-    """(S, R) of the leaders' autonomous system."""
-    A, B, C, _ = state_space_matrices(system, where)
-    if B.size and np.any(B != 0):
-        raise ScenarioError(
-            f"{where}: the leaders' system must be autonomous (x' = S x, y = R x, EQ1), "
-            f"but it has a nonzero {B.shape[0]}x{B.shape[1]} input matrix B")
+    """(S, R) of the leaders' autonomous system; its B and D must be zero."""
+    A, B, C, D = state_space_matrices(system, where)
+    for name, M in (("input matrix B", B), ("feedthrough D", D)):
+        if M.size and np.any(M != 0):
+            raise ScenarioError(
+                f"{where}: the leaders' system must be autonomous (x' = S x, y = R x, EQ1), "
+                f"but it has a nonzero {M.shape[0]}x{M.shape[1]} {name}")
     return A, C

@@ -72,6 +72,10 @@ class CamouflageAttacker:
         targets = tuple(self.targets)
         if not targets:
             raise ScenarioError(f"{where}: targets must name at least one follower")
+        twice = sorted({t for t in targets if targets.count(t) > 1})
+        if twice:
+            raise ScenarioError(f"{where}: targets name {twice[0]!r} twice; give each "
+                                "follower once, with its weight")
         missing = [t for t in targets if t not in followers]
         if missing:
             raise ScenarioError(f"{where}: targets {missing} are not followers "

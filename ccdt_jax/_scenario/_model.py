@@ -21,6 +21,28 @@ from ._control import follower_matrices, leader_matrices
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._validate import _matrix, _positive, _vector
 
+#: The largest seed (initial states, random DoS): sweeps carry their run values as
+#: float64, which holds every integer up to 2^53 exactly, and files store it as int64;
+#: one bound for a run and a sweep, so that every seed a run takes reproduces in both.
+MAX_SEED = 2**53 - 1
+#: The loosest relative tolerance a solve takes: at 10 % the adaptive steps control no
+#: digit, and a run could pass its convergence verdict with meaningless numbers.
+MAX_RTOL = 0.1
+#: The range of a gain (μ1, μ2, μ3, ω, α̃1): within it μ² and 1/μ² stay finite and
+#: normal in double precision (Theorem 2's P̄2 scales as 1/μ2²). One rule for a run and
+#: a sweep axis.
+GAIN_RANGE = (1e-150, 1e150)
+
+
+def check_gain(value, where: str) -> float:
+    """A gain as a float, or a :class:`ScenarioError` naming `where`."""
+    number = _positive(value, where)
+    low, high = GAIN_RANGE
+    if not low <= number <= high:
+        raise ScenarioError(f"{where} must be in [{low:g}, {high:g}] (so that its square and "
+                            f"inverse square stay finite), got {number:g}")
+    return number
+
 
 @dataclass(frozen=True)
 class Leaders:
@@ -241,6 +263,9 @@ class RandomDoS:
                                                     allow_zero=True))
         if isinstance(self.seed, bool) or int(self.seed) != self.seed:
             raise ScenarioError(f"dos.random.seed must be an integer, got {self.seed!r}")
+        if not 0 <= int(self.seed) <= MAX_SEED:
+            raise ScenarioError(f"dos.random.seed must be an integer from 0 to {MAX_SEED}, "
+                                f"got {self.seed}")
         object.__setattr__(self, "seed", int(self.seed))
 
     def intervals_until(self, t_final: float) -> np.ndarray:
@@ -341,6 +366,9 @@ class DoSSchedule:
             pieces.append(np.stack([starts, starts + p.duration], axis=1))
         merged = np.concatenate(pieces, axis=0)
         merged = merged[merged[:, 0] < t_final]
+        if merged.shape[0] > MAX_DOS_ATTACKS:  # explicit, random and periodic together
+            raise ScenarioError(_too_many_attacks(
+                f"the DoS schedule ({merged.shape[0]:,} attacks)", t_final))
         merged = merged[np.argsort(merged[:, 0], kind="stable")]
         overlapping = np.flatnonzero(merged[1:, 0] < merged[:-1, 1]) + 1
         if overlapping.size:
@@ -412,7 +440,7 @@ class Gains:
 
     def __post_init__(self):
         for name in ("mu1", "mu2", "mu3", "omega", "alpha1_tilde"):
-            object.__setattr__(self, name, _positive(getattr(self, name), f"gains.{name}"))
+            object.__setattr__(self, name, check_gain(getattr(self, name), f"gains.{name}"))
         if self.dbar is not None:
             object.__setattr__(self, "dbar", _positive(self.dbar, "gains.dbar"))
         if self.G is not None:
@@ -440,16 +468,25 @@ class InitialConditions:
     def __post_init__(self):
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
             raise ScenarioError(f"initial.seed must be an integer, got {self.seed!r}")
-        if int(self.seed) < 0:
-            raise ScenarioError(f"initial.seed must be >= 0, got {self.seed}")
+        if not 0 <= int(self.seed) <= MAX_SEED:
+            raise ScenarioError(f"initial.seed must be an integer from 0 to {MAX_SEED}, "
+                                f"got {self.seed}")
         if self.distribution not in ("uniform", "normal"):
             raise ScenarioError(
                 f"initial.distribution must be 'uniform' or 'normal', got {self.distribution!r}"
             )
+        for name in ("low", "high"):
+            if isinstance(getattr(self, name), bool) or not isinstance(
+                    getattr(self, name), int | float | np.number):
+                raise ScenarioError(f"initial.{name} must be a number, got "
+                                    f"{getattr(self, name)!r}")
         if not float(self.low) < float(self.high):
             raise ScenarioError(
                 f"initial.low ({self.low}) must be below initial.high ({self.high})"
             )
+        if not math.isfinite(float(self.high) - float(self.low)):
+            raise ScenarioError(f"initial.high - initial.low must be finite (numpy draws "
+                                f"from that range), got [{self.low:g}, {self.high:g}]")
         _positive(self.scale, "initial.scale")
         object.__setattr__(self, "seed", int(self.seed))
 
@@ -502,6 +539,10 @@ class SimulationSettings:
     def __post_init__(self):
         for name in ("t_final", "dt_output", "rtol", "atol", "settling_tolerance"):
             object.__setattr__(self, name, _positive(getattr(self, name), f"simulation.{name}"))
+        if self.rtol >= MAX_RTOL:
+            raise ScenarioError(f"simulation.rtol must be below {MAX_RTOL:g} (a relative "
+                                f"tolerance of 10 % controls no digit of the solution), got "
+                                f"{self.rtol:g}")
         if isinstance(self.max_steps, bool) or int(self.max_steps) != self.max_steps:
             raise ScenarioError(f"simulation.max_steps must be an integer, got {self.max_steps!r}")
         if int(self.max_steps) < 1:
@@ -614,7 +655,14 @@ class Scenario:
         object.__setattr__(self, "camouflage", tuple(self.camouflage))
         leader_names = list(self.leaders.names)
         for k, attack in enumerate(self.fdi):
-            attack.resolve(names, leader_names, q, f"fdi.{k}")
+            sender, is_leader, receiver, _, _ = attack.resolve(names, leader_names, q,
+                                                               f"fdi.{k}")
+            edges = graph.pinning if is_leader else graph.adjacency
+            if not edges[receiver, sender] > 0:
+                raise ScenarioError(
+                    f"fdi.{k}: the graph has no link {attack.sender} → {attack.receiver} "
+                    f"(graph.{'pinning' if is_leader else 'adjacency'}[{receiver}][{sender}] "
+                    "is 0), so there is no transmission to falsify")
         attacker_names = [a.name for a in self.camouflage]
         if len(set(attacker_names)) != len(attacker_names):
             raise ScenarioError(f"camouflage attacker names must be unique, got {attacker_names}")

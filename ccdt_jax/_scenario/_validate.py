@@ -53,6 +53,8 @@ def _number_or_vector(value, size: int, where: str) -> np.ndarray:
 
 
 def _positive(value, where: str, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool | np.bool_):  # TOML's true is no number
+        raise ScenarioError(f"{where} must be a number, got {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):

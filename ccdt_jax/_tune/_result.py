@@ -8,6 +8,7 @@ spec → :func:`build_problem` → :func:`train` (optax over the jitted objectiv
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import optax
 
+from .._errors import TuneInterrupted
 from .._run import RunResult
 from .._scenario import Scenario, load_scenario
 from ._heldout import heldout_evaluation
@@ -218,6 +220,28 @@ class TuneResult:
         return out
 
 
+def _interrupted(spec, scenario, tuned, history, timings) -> TuneInterrupted:
+    """What an interrupted tune keeps: the best gains of the steps it took (a training
+    loss, not a held-out check), as the report ``ccdt tune`` writes."""
+    if not history:
+        return TuneInterrupted("tuning interrupted before its first step; nothing to keep",
+                               history=[])
+    best = min(history, key=lambda r: r["loss"] if math.isfinite(r["loss"]) else math.inf)
+    report = {
+        "scenario": scenario.name, "stop_reason": "interrupted",
+        "steps_taken": len(history), "best_step": best["step"],
+        "paper_gains": {k: getattr(scenario.gains, k) for k in GAIN_NAMES},
+        "tuned_gains": {k: getattr(tuned.gains, k) for k in GAIN_NAMES},
+        "heldout": None,
+        "note": "interrupted by Ctrl-C: the gains are the best of the steps taken by "
+                "training loss; no held-out check was run (ccdt run on tuned_scenario.toml "
+                "measures them)",
+        "history": history, "timings": timings,
+    }
+    return TuneInterrupted(f"tuning interrupted after {len(history)} steps", history=history,
+                           tuned=tuned, report=report)
+
+
 def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
          optimizer: optax.GradientTransformation | None = None, progress: bool = True,
          on_step=None) -> TuneResult:
@@ -248,6 +272,9 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
         variables, history, stop_reason, timings = train(
             problem, spec, optimizer=optimizer, progress=progress, on_step=on_step)
         tuned = tuned_scenario(problem, variables)
+        if stop_reason == "interrupted":
+            background.shutdown(wait=False, cancel_futures=True)
+            raise _interrupted(spec, problem.scenario, tuned, history, timings)
         held_start = time.perf_counter()
         heldout_tuned, run_tuned = heldout_evaluation(
             tuned, spec.heldout_seeds, progress=progress, label="tuned gains",

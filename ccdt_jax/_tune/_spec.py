@@ -178,6 +178,10 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
     for key in ("learning_rate", "schedule"):
         if key in optimizer:
             kwargs[key] = optimizer.pop(key)
+    rate = kwargs.get("learning_rate", 1.0)
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
+        raise ScenarioError(f"[optimizer] learning_rate must be a positive number, got "
+                            f"{rate!r}")
     return TuneSpec(scenario=scenario, overrides=overrides,
                     name=str(data.get("name", "")), optimizer_options=optimizer,
                     **kwargs, **tune)

@@ -311,7 +311,11 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
     train_start = time.perf_counter()
     for step in range(spec.steps + 1):
         t0 = time.perf_counter()
-        loss, terms, grads = batch.value_and_grad(variables, objective)
+        try:
+            loss, terms, grads = batch.value_and_grad(variables, objective)
+        except KeyboardInterrupt:  # Ctrl-C: keep the best gains so far (tune says so)
+            stop_reason = "interrupted"
+            break
         step_s = time.perf_counter() - t0
         if first_gradient_s is None:
             first_gradient_s = step_s
