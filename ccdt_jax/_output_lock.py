@@ -48,11 +48,14 @@ def output_lock(out: Path, command: str):
     its holder exits, however it exits, so a killed command never leaves a stale lock.
     """
     out = Path(out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     handle = open(out / LOCK, "a+")
+    locked = False
     try:
         try:
             fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            locked = True
         except BlockingIOError:
             handle.seek(0)
             pid, _, holder = handle.read().strip().partition(" ")
@@ -72,4 +75,12 @@ def output_lock(out: Path, command: str):
             (out / MARKER).write_text(json.dumps({"command": command}) + "\n")
         yield
     finally:
+        try:
+            if locked and created and {p.name for p in out.iterdir()} <= {LOCK, MARKER}:
+                # Nothing was written (the command failed first): leave no directory.
+                for name in (LOCK, MARKER):
+                    (out / name).unlink(missing_ok=True)
+                out.rmdir()
+        except OSError:
+            pass
         handle.close()  # closing releases the lock

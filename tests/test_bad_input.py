@@ -154,8 +154,9 @@ def test_max_steps_reached_is_reported_not_hidden():
 
 
 def test_divergence_is_reported_not_hidden():
-    # A huge gain makes the explicit solve blow up well before the step budget runs out.
-    scenario = cj.load_scenario("example1", ["mu3=1e200", "t_final=1.0", "max_steps=4000"])
+    # A huge gain (the largest range allows is 1e150) makes the explicit solve blow up
+    # well before the step budget runs out.
+    scenario = cj.load_scenario("example1", ["mu3=1e100", "t_final=1.0", "max_steps=4000"])
     with pytest.raises(cj.SolveError) as info:
         cj.run(scenario)
     assert info.value.result.status != "ok"

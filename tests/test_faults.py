@@ -170,7 +170,8 @@ def test_sigkill_at_random_points_then_resume_gives_every_run_once(tmp_path, cap
         if k == 1:
             # A second resume while this one runs is refused, and changes nothing.
             lock, deadline = out / ".lock", time.time() + 120
-            while not (lock.exists() and lock.read_text().strip() == str(proc.pid)):
+            # The lock holds "PID COMMAND".
+            while not (lock.exists() and lock.read_text().split()[:1] == [str(proc.pid)]):
                 assert proc.poll() is None and time.time() < deadline, "no lock taken"
                 time.sleep(0.05)
             rival = subprocess.run(command + ["--resume"], env=env, capture_output=True,

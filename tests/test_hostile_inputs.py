@@ -412,3 +412,65 @@ def test_a_real_sigint_to_tune_exits_130_without_a_crash(tmp_path, when):
     if when == "steps":
         report = json.loads((out / "tune.json").read_text())
         assert report["stop_reason"] == "interrupted" and report["steps_taken"] >= 3
+
+
+def test_two_cpl_axes_are_summarised_per_value_of_the_other_and_files_have_no_star(tmp_path):
+    from ccdt_jax._batch import attack_strength_summary
+
+    spec = spec_from_dict({
+        "scenario": "example1", "set": ["t_final=0.5"], "layer": ["twin", "single"],
+        "attack": "composite",
+        "axes": {"fdi.*.slope": [1e-3, 1e-2], "camouflage.*.weights": [0.5, 1.0],
+                 "seed": [0, 1]}})
+    result = cj.run_sweep(spec, tmp_path / "s", progress=False)
+    summary = attack_strength_summary(result.dataset, "fdi.*.slope")
+    assert summary["pooled_axes"] == ["camouflage.*.weights"]
+    groups = summary["by_other_axes"]
+    assert [g["values"] for g in groups] == [{"camouflage.*.weights": 0.5},
+                                             {"camouflage.*.weights": 1.0}]
+    for group in groups:
+        assert group["strengths"] == [1e-3, 1e-2]
+        for layer in ("twin", "single"):  # 2 strengths x 2 seeds, ok or left out
+            assert sum(group["layers"][layer]["runs"]) <= 4
+    # The pooled runs are the groups' runs together.
+    pooled = summary["layers"]["twin"]["runs"]
+    assert pooled == [sum(g["layers"]["twin"]["runs"][k] for g in groups) for k in range(2)]
+    result.save(figures=True)
+    names = [p.name for p in (tmp_path / "s" / "figures").glob("*.png")]
+    assert names and not any("*" in n for n in names), names
+
+
+def test_an_empty_followers_list_says_so():
+    data = dict(cj.scenario_to_dict(cj.load_scenario("example1")), followers=[])
+    with pytest.raises(cj.ScenarioError, match="needs at least one follower"):
+        cj.scenario_from_dict(data)
+
+
+def test_three_quick_sigints_to_a_sweep_end_in_one_line_and_no_traceback(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('scenario = "example1"\nset = ["t_final=4"]\n[axes]\nseed = { count = 64 }\n'
+                    "[engine]\nblock_size = 4\nchunk_size = 4\n")
+    out = tmp_path / "o"
+    env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    proc = subprocess.Popen([sys.executable, "-m", "ccdt_jax._cli", "sweep", str(spec),
+                             "--out", str(out), "--no-figures", "--devices", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(env, CCDT_NO_CACHE="1", MPLBACKEND="Agg"))
+    deadline = time.time() + 240
+    while len(list((out / "chunks").glob("chunk_*.nc")) if (out / "chunks").is_dir()
+              else []) < 1:
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    for _ in range(3):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr, stderr[-3000:]

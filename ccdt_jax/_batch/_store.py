@@ -89,12 +89,16 @@ def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,
             raise ScenarioError(
                 f"{out} holds a sweep run on Dask (its results are in {old['store']}); resume "
                 "it on Dask (--dask-local or --scheduler), or choose another --out")
-        check_layout(out, old, layout)  # first: it names the setting that differs
+        different = ScenarioError(
+            f"{out} holds a different sweep (spec fingerprint {old.get('fingerprint')} "
+            f"!= {fingerprint}); refusing to mix their results")
+        if old.get("fingerprint") != fingerprint and old.get("runs") != layout["runs"]:
+            raise different
+        # The same runs in another layout: say which setting differs, not just the
+        # fingerprint (the block and chunk sizes are part of it).
+        check_layout(out, old, layout)
         if old.get("fingerprint") != fingerprint:
-            raise ScenarioError(
-                f"{out} holds a different sweep (spec fingerprint {old.get('fingerprint')} "
-                f"!= {fingerprint}); refusing to mix their results"
-            )
+            raise different
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     if not manifest.exists():
         atomic_write_text(manifest, json.dumps({"fingerprint": fingerprint, **layout}))

@@ -30,6 +30,25 @@ def strength_axis(dataset: xr.Dataset) -> str | None:
 
 def attack_strength_summary(dataset: xr.Dataset, axis: str,
                             confidence: float = 0.95) -> dict:
+    """:func:`strength_summary` over every run, and, when the sweep varies other axes
+    beside the strength (another CPL axis, a gain), the same per value of them under
+    `by_other_axes` (a list of ``{"values": {axis: value}, **summary}``), so that a
+    pooled band is never read as one setting's."""
+    summary = strength_summary(dataset, axis, confidence)
+    others = summary["pooled_axes"]
+    if others:
+        keys = np.stack([np.asarray(dataset[a].values, dtype=float) for a in others], axis=1)
+        groups = []
+        for combo in np.unique(keys, axis=0):
+            mask = np.all(keys == combo, axis=1)
+            part = strength_summary(dataset.isel(run=np.flatnonzero(mask)), axis, confidence)
+            part.pop("pooled_axes")
+            groups.append({"values": {a: float(v) for a, v in zip(others, combo)}, **part})
+        summary["by_other_axes"] = groups
+    return summary
+
+
+def strength_summary(dataset: xr.Dataset, axis: str, confidence: float = 0.95) -> dict:
     """Per layer and strength, the worst measured bound over the seeds (median, min, max),
     the largest ē_i, and the first strength where the single layer leaves ē_i.
 

@@ -8,7 +8,6 @@ spec → :func:`build_problem` → :func:`train` (optax over the jitted objectiv
 from __future__ import annotations
 
 import json
-import math
 import shlex
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -223,13 +222,12 @@ class TuneResult:
 def _interrupted(spec, scenario, tuned, history, timings) -> TuneInterrupted:
     """What an interrupted tune keeps: the best gains of the steps it took (a training
     loss, not a held-out check), as the report ``ccdt tune`` writes."""
-    if not history:
+    if timings.get("best_step") is None:
         return TuneInterrupted("tuning interrupted before its first step; nothing to keep",
-                               history=[])
-    best = min(history, key=lambda r: r["loss"] if math.isfinite(r["loss"]) else math.inf)
+                               history=history)
     report = {
         "scenario": scenario.name, "stop_reason": "interrupted",
-        "steps_taken": len(history), "best_step": best["step"],
+        "steps_taken": len(history), "best_step": timings["best_step"],
         "paper_gains": {k: getattr(scenario.gains, k) for k in GAIN_NAMES},
         "tuned_gains": {k: getattr(tuned.gains, k) for k in GAIN_NAMES},
         "heldout": None,

@@ -305,63 +305,64 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
                           measure_references=jnp.asarray(True))
     variables = problem.variables
     opt_state = optimizer.init(variables)
-    history, best = [], (math.inf, variables)
+    history, best = [], (math.inf, variables, None)
     bar = _progress(progress, spec.steps)
     stop_reason, quiet_steps, first_gradient_s = "budget: steps", 0, None
     train_start = time.perf_counter()
-    for step in range(spec.steps + 1):
-        t0 = time.perf_counter()
-        try:
+    try:
+        for step in range(spec.steps + 1):
+            t0 = time.perf_counter()
             loss, terms, grads = batch.value_and_grad(variables, objective)
-        except KeyboardInterrupt:  # Ctrl-C: keep the best gains so far (tune says so)
-            stop_reason = "interrupted"
-            break
-        step_s = time.perf_counter() - t0
-        if first_gradient_s is None:
-            first_gradient_s = step_s
-            if not np.all(np.isfinite(terms.soft_bound)):
-                raise SolveError(
-                    "the training solve at the starting gains did not finish (steps per run "
-                    f"{np.asarray(terms.num_steps).tolist()}, max_steps {spec.max_steps}); "
-                    "loosen tune.rtol or raise tune.max_steps")
-            objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
-                                  *weights)
-        grad_norm = float(optax.tree.norm(grads))
-        record = {"step": step, "loss": loss,
-                  "largest_soft_bound": float(np.max(terms.soft_bound)),
-                  "mean_effort": float(np.mean(terms.effort)), **_gains_dict(problem, variables),
-                  "grad_norm": grad_norm, "num_steps": int(np.max(terms.num_steps)),
-                  "step_s": step_s}
-        if variables.log_omega is not None:
-            record["omega"] = float(np.exp(variables.log_omega))
-        history.append(record)
-        if on_step is not None:
-            on_step(record)
-        if bar is not None and step:
-            bar.update(1)
-        if bar is not None:
-            bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{record[k]:.3g}" for k in GAIN_NAMES})
-        if not (np.isfinite(loss) and np.isfinite(grad_norm)):
-            stop_reason = "stopped: non-finite loss or gradient (a training solve failed)"
-            break
-        if loss < best[0]:
-            best = (loss, variables)
-        if step and abs(loss - history[-2]["loss"]) < spec.convergence_tol:
-            quiet_steps += 1
-            if quiet_steps >= spec.patience:
-                stop_reason = "converged"
+            step_s = time.perf_counter() - t0
+            if first_gradient_s is None:
+                first_gradient_s = step_s
+                if not np.all(np.isfinite(terms.soft_bound)):
+                    raise SolveError(
+                        "the training solve at the starting gains did not finish (steps per run "
+                        f"{np.asarray(terms.num_steps).tolist()}, max_steps {spec.max_steps}); "
+                        "loosen tune.rtol or raise tune.max_steps")
+                objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
+                                      *weights)
+            grad_norm = float(optax.tree.norm(grads))
+            record = {"step": step, "loss": loss,
+                      "largest_soft_bound": float(np.max(terms.soft_bound)),
+                      "mean_effort": float(np.mean(terms.effort)),
+                      **_gains_dict(problem, variables),
+                      "grad_norm": grad_norm, "num_steps": int(np.max(terms.num_steps)),
+                      "step_s": step_s}
+            if variables.log_omega is not None:
+                record["omega"] = float(np.exp(variables.log_omega))
+            history.append(record)
+            if on_step is not None:
+                on_step(record)
+            if bar is not None and step:
+                bar.update(1)
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{record[k]:.3g}" for k in GAIN_NAMES})
+            if not (np.isfinite(loss) and np.isfinite(grad_norm)):
+                stop_reason = "stopped: non-finite loss or gradient (a training solve failed)"
                 break
-        else:
-            quiet_steps = 0
-        if step == spec.steps:
-            break
-        if time.perf_counter() - train_start > spec.max_wall_s:
-            stop_reason = "budget: max_wall_s"
-            break
-        updates, opt_state = optimizer.update(grads, opt_state, variables)
-        variables = optax.apply_updates(variables, updates)
+            if loss < best[0]:
+                best = (loss, variables, step)
+            if step and abs(loss - history[-2]["loss"]) < spec.convergence_tol:
+                quiet_steps += 1
+                if quiet_steps >= spec.patience:
+                    stop_reason = "converged"
+                    break
+            else:
+                quiet_steps = 0
+            if step == spec.steps:
+                break
+            if time.perf_counter() - train_start > spec.max_wall_s:
+                stop_reason = "budget: max_wall_s"
+                break
+            updates, opt_state = optimizer.update(grads, opt_state, variables)
+            variables = optax.apply_updates(variables, updates)
+    except KeyboardInterrupt:  # Ctrl-C: keep the best gains so far (tune says so)
+        stop_reason = "interrupted"
     if bar is not None:
         bar.close()
     timings = {"first_gradient_s": first_gradient_s,
-               "train_s": time.perf_counter() - train_start, "devices": len(problem.devices)}
+               "train_s": time.perf_counter() - train_start, "devices": len(problem.devices),
+               "best_step": best[2]}
     return best[1], history, stop_reason, timings
