@@ -131,9 +131,8 @@ def _compiled_solve(params, y0, ts, sim, field=vector_field):
     program cache (``_program_cache``) makes repeated runs of one scenario shape (other
     seeds, other gains, a new process) skip the trace.
     """
-    program, seconds = compile_program(solve, params, y0, jnp.asarray(ts), *_tolerances(sim),
-                                       max_steps=sim.max_steps, field=field)
-    return program, seconds
+    return compile_program(solve, params, y0, jnp.asarray(ts), *_tolerances(sim),
+                           max_steps=sim.max_steps, field=field)
 
 
 def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates: str):
@@ -203,13 +202,10 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     def measured(solution):
         sol, seconds = solution
         ys = sol.ys.loop if layer == "single" else sol.ys
-        measure, _ = compile_program(_observed, sol.ts, ys, observe_params,
-                                     jnp.asarray(sim.tail_start),
-                                     jnp.asarray(sim.settling_tolerance),
-                                     coordinates=observed_coordinates)
-        obs, mets = jax.tree_util.tree_map(np.asarray, measure(
-            sol.ts, ys, observe_params, jnp.asarray(sim.tail_start),
-            jnp.asarray(sim.settling_tolerance)))
+        args = (sol.ts, ys, observe_params, jnp.asarray(sim.tail_start),
+                jnp.asarray(sim.settling_tolerance))
+        measure, _ = compile_program(_observed, *args, coordinates=observed_coordinates)
+        obs, mets = jax.tree_util.tree_map(np.asarray, measure(*args))
         return sol, ys, obs, mets, _status(sol, obs), seconds
 
     # The convergence verdict's second solve does not depend on the first: it runs at

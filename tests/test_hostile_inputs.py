@@ -21,21 +21,16 @@ def _spec(axes: dict, **top):
 # --- 1. one field per axis, however it is spelled -----------------------------------------
 
 
-@pytest.mark.parametrize("axes", [
-    {"fdi.00.slope": [0.1], "fdi.0.slope": [0.2]},
-    {"followers.0.attack.slope": [0.1], "followers.00.attack.slope": [0.2]},
+@pytest.mark.parametrize("axes,match", [
+    ({"fdi.00.slope": [0.1], "fdi.0.slope": [0.2]}, "are one axis"),
+    ({"followers.0.attack.slope": [0.1], "followers.00.attack.slope": [0.2]}, "are one axis"),
+    # A `*` path overlaps every index.
+    ({"followers.*.attack.slope": [0.1], "followers.0.attack.slope": [0.2]},
+     "both set followers.0.attack.slope"),
+    ({"fdi.*.slope": [0.1], "fdi.1.slope": [0.2]}, "both set fdi.1.slope"),
 ])
-def test_two_spellings_of_one_axis_are_refused(axes):
-    with pytest.raises(cj.ScenarioError, match="are one axis"):
-        _spec(axes, layer="single", attack="fdi")
-
-
-@pytest.mark.parametrize("axes", [
-    {"followers.*.attack.slope": [0.1], "followers.0.attack.slope": [0.2]},
-    {"fdi.*.slope": [0.1], "fdi.1.slope": [0.2]},
-])
-def test_a_star_path_overlaps_every_index(axes):
-    with pytest.raises(cj.ScenarioError, match="both set (followers.0.attack|fdi.1).slope"):
+def test_one_field_is_one_axis_however_it_is_spelled(axes, match):
+    with pytest.raises(cj.ScenarioError, match=match):
         _spec(axes, layer="single", attack="fdi")
 
 
