@@ -12,7 +12,7 @@ names from here.
 
 # Errors, and how a run ended (a value, not an exception)
 from ._errors import ScenarioError as ScenarioError, SolveError as SolveError
-from ._status import Status as Status
+from ._status import LAYERS as LAYERS, Layer as Layer, Status as Status
 
 # Scenarios: the problem data, TOML in and out, the paper's two examples
 from ._scenario import (

@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from ._status import Status
+from ._status import LAYERS, Status
 
 _DESCRIPTION = """\
 ccdt: simulate resilient output containment of heterogeneous multi-agent systems
@@ -207,8 +207,6 @@ def _cmd_sweep(args) -> int:
                             ("--devices", args.devices), ("--runs", args.runs)):
             if value is not None and value < 1:
                 raise ScenarioError(f"{flag} must be >= 1, got {value}")
-        import dataclasses
-
         from ._batch import parse_until
         from ._statistics import check_confidence
 
@@ -221,13 +219,7 @@ def _cmd_sweep(args) -> int:
                                 "max_runs=N for the most)")
         spec = load_sweep_spec(args.spec, runs=args.runs, stop=stop, confidence=confidence)
         if args.block_size is not None or args.chunk_size is not None:
-            block = args.block_size if args.block_size is not None else spec.block_size
-            chunk = (args.chunk_size if args.chunk_size is not None
-                     else max(spec.chunk_size // block, 1) * block)
-            if spec.stop is not None and args.chunk_size is None:
-                if chunk > spec.stop.max_runs:  # the default chunk fits max_runs
-                    chunk = max(spec.stop.max_runs // block, 1) * block
-            spec = dataclasses.replace(spec, block_size=block, chunk_size=chunk)
+            spec = spec.with_engine(block_size=args.block_size, chunk_size=args.chunk_size)
         out = _output_dir(args, Path("sweeps_out") / spec.name)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {exc}", 2)
@@ -252,7 +244,7 @@ def _cmd_sweep(args) -> int:
             result = run_sweep(spec, out, resume=args.resume, force=args.yes,
                                progress=not quiet)
     except ScenarioError as exc:
-        return _fail(args, f"bad sweep: {exc}", 2)
+        return _fail(args, f"bad sweep: {_with_flags(str(exc))}", 2)
     except KeyboardInterrupt as exc:  # SweepInterrupted says how many chunks are safe
         message = str(exc) or (f"interrupted; the chunks written to {out} are safe, and "
                                "the same command with --resume continues")
@@ -559,7 +551,7 @@ def _cmd_compare(args) -> int:
     summary = result.save(out, figures=not args.no_figures)
     # As `ccdt run`: a layer whose solve is not "ok" shows no numbers, and exits 3.
     failed = [f"{layer} layer: {summary[layer + '_layer']['status']}"
-              for layer in ("twin", "single") if summary[layer + "_layer"]["status"] != "ok"]
+              for layer in LAYERS if summary[layer + "_layer"]["status"] != "ok"]
     code = 3 if failed else 0
     if args.json:
         print(json.dumps(summary))
@@ -583,7 +575,7 @@ def _cmd_compare(args) -> int:
 
         print(f"over seeds {mc['seeds'][0]}..{mc['seeds'][-1]}, "
               f"{100 * mc['confidence']:g} % intervals:")
-        for layer in ("twin", "single"):
+        for layer in LAYERS:
             print(f"  {layer} layer: {group_line(mc[layer + '_layer'])}")
         print(f"  per-seed largest-bound ratio single/twin ({mc['paired_seeds']} seeds): "
               f"median {format_estimate(mc['bound_ratio_single_to_twin']['median'])}")
@@ -667,6 +659,18 @@ def _cmd_show(args) -> int:
     return 0
 
 
+#: The settings that a command-line flag also sets, as messages name them.
+_SETTING_FLAGS = {"engine.block_size": "--block-size", "engine.chunk_size": "--chunk-size",
+                  "stop.max_runs": "--until max_runs=N"}
+
+
+def _with_flags(message: str) -> str:
+    """A lower layer's message, with the flag beside each setting it names."""
+    for setting, flag in _SETTING_FLAGS.items():
+        message = message.replace(setting, f"{setting} ({flag})", 1)
+    return message
+
+
 def _fail(args, message: str, code: int) -> int:
     if getattr(args, "json", False):
         print(json.dumps({"error": message, "status": "error"}))
@@ -730,7 +734,7 @@ def build_parser() -> argparse.ArgumentParser:
                   "out", "seed", "set", "json", "no_figures")
     run.add_argument("scenario", metavar="NAME|FILE.toml",
                      help="example1, example2 or a scenario TOML file")
-    run.add_argument("--layer", choices=["twin", "single"], default="twin",
+    run.add_argument("--layer", choices=list(LAYERS), default="twin",
                      help="twin: the paper's double-layer scheme (default); single: the "
                           "baseline whose observers use CPL data, so the scenario's [[fdi]] "
                           "and [[camouflage]] reach it")

@@ -36,8 +36,8 @@ from ._metrics import RunMetrics, bound_trend, run_metrics
 from ._outputs import Observation, observe_error_trajectory, observe_trajectory
 from ._program_cache import compile_program
 from ._scenario import Scenario
-from ._simulate import solve
-from ._status import Status
+from ._simulate import solve, solve_status
+from ._status import LAYERS, Status
 from ._verdict import converged, convergence_gaps, worst_gap
 
 
@@ -110,13 +110,9 @@ class RunResult:
 
 
 def _status(sol: diffrax.Solution, observation: Observation) -> str:
-    if sol.result == diffrax.RESULTS.max_steps_reached:
-        return Status.MAX_STEPS_REACHED.value
-    if sol.result != diffrax.RESULTS.successful:
-        return Status.SOLVER_FAILED.value
     finite = all(np.all(np.isfinite(np.asarray(leaf)))
                  for leaf in jax.tree_util.tree_leaves(sol.ys))
-    return Status.OK.value if finite else Status.DIVERGED.value
+    return Status.from_code(solve_status(sol.result, finite)).value
 
 
 def _tolerances(sim):
@@ -143,9 +139,6 @@ def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates
     return obs, run_metrics(ts, obs, tail_start, settling_tolerance)
 
 
-LAYERS = ("twin", "single")
-
-
 def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = None,
         check: bool = True, layer: str = "twin") -> RunResult:
     """Simulate one scenario and measure it.
@@ -165,7 +158,7 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     **Returns:** a :class:`RunResult`.
     """
     if layer not in LAYERS:
-        raise ValueError(f"layer must be one of {LAYERS}, got {layer!r}")
+        raise ValueError(f"layer must be one of {', '.join(LAYERS)}, got {layer!r}")
     started = time.perf_counter()
     design = design if design is not None else synthesize(scenario)
     seed = scenario.initial.seed if seed is None else int(seed)

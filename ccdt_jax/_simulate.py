@@ -25,6 +25,18 @@ from ._dynamics import (
     read_shared,
     vector_field,
 )
+from ._status import Status
+
+
+def solve_status(result, finite):
+    """The :attr:`Status.code` of a solve that ended with diffrax's `result`: ok,
+    max_steps_reached or solver_failed, and diverged where it finished but `finite` is
+    False. Elementwise, traced or not (the block solve's per-run codes, a run's one)."""
+    ended = jnp.where(result == diffrax.RESULTS.successful, Status.OK.code,
+                      jnp.where(result == diffrax.RESULTS.max_steps_reached,
+                                Status.MAX_STEPS_REACHED.code, Status.SOLVER_FAILED.code))
+    return jnp.where(ended == Status.OK.code,
+                     jnp.where(finite, Status.OK.code, Status.DIVERGED.code), ended)
 
 
 def step_size_controller(params, rtol: ScalarLike, atol: ScalarLike):

@@ -53,6 +53,30 @@ _DESCRIPTIONS = {
                         "than simulation.verify_tolerance: the numbers are not converged",
 }
 
+class Layer(enum.StrEnum):
+    """Which scheme a run integrates; its position is the code a sweep's run table's
+    `layer` column holds.
+
+    - `TWIN`: the paper's double-layer scheme; FDI and camouflage cannot reach it.
+    - `SINGLE`: the single-layer baseline, whose observers and estimators use CPL data,
+      so those attacks do (``_dynamics/_single_layer.py``).
+    """
+
+    TWIN = "twin"
+    SINGLE = "single"
+
+    @property
+    def code(self) -> int:
+        return LAYERS.index(self)
+
+    @classmethod
+    def from_code(cls, code: int) -> Layer:
+        return LAYERS[int(code)]
+
+
+#: Every layer, in code order (the members are strings: ``"twin" in LAYERS``).
+LAYERS = tuple(Layer)
+
 #: The statuses a run can end with (those a metric can be reported for, or not).
 RUN_STATUSES = (Status.OK, Status.MAX_STEPS_REACHED, Status.DIVERGED, Status.SOLVER_FAILED,
                 Status.TOO_STIFF, Status.UNCONVERGED)

@@ -14,7 +14,6 @@ from ._engine import BlockEngine as BlockEngine
 from ._spec import (
     AXES as AXES,
     CPL_AXIS_FIELDS as CPL_AXIS_FIELDS,
-    LAYERS as LAYERS,
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
 )

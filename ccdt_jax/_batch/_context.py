@@ -18,7 +18,8 @@ from .._design import Design, synthesize, theorem_G
 from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, build_params
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
-from ._spec import DOS_AXES, LAYERS, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
+from .._status import Layer
+from ._spec import DOS_AXES, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
 
 #: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
 #: fastest linear rate is λ needs at least λ·T/3.5 steps over a horizon T.
@@ -112,7 +113,7 @@ def twin_layer_configurations(table: dict[str, np.ndarray], scenario: Scenario) 
     columns = [np.asarray(table[k], dtype=float) if k in table
                else np.full(n, defaults.get(k, 0.0)) for k in TWIN_LAYER_AXES]
     if "layer" in table:
-        single = np.asarray(table["layer"]) == LAYERS.index("single")
+        single = np.asarray(table["layer"]) == Layer.SINGLE.code
         columns.append(single.astype(float))
         columns += [np.where(single, table[k], 0.0) for k in table
                     if is_cpl_axis(k) and k.startswith("camouflage.")]
@@ -204,7 +205,7 @@ def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | Non
             "[[camouflage]] attack; name one with attack = \"fdi\", \"camouflage\" or "
             "\"composite\" (or attack = \"none\" for the single layer unattacked), or add "
             "the tables to the scenario")
-    single = np.asarray(table["layer"]) == LAYERS.index("single")
+    single = np.asarray(table["layer"]) == Layer.SINGLE.code
     keys = [k for k in table if is_cpl_axis(k)]
     combos = {tuple(float(table[k][r]) for k in keys) for r in np.flatnonzero(single)}
     out = {}
@@ -284,7 +285,8 @@ def run_values(ctx: SweepContext, index: int) -> RunValues:
         return ctx.runs[index]
     g = ctx.scenario.gains
     swept = {k: float(v[index]) for k, v in ctx.table.items() if k not in ("seed", "layer")}
-    layer = LAYERS[int(ctx.table["layer"][index])] if "layer" in ctx.table else "twin"
+    layer = (Layer.from_code(ctx.table["layer"][index]) if "layer" in ctx.table
+             else Layer.TWIN)
     scale = swept.get("attack_scale", 1.0)
     return RunValues(
         mu1=swept.get("mu1", g.mu1), mu2=swept.get("mu2", g.mu2), mu3=swept.get("mu3", g.mu3),

@@ -32,7 +32,7 @@ from .._dynamics import BlockState, lane_vector_field
 from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
 from .._program_cache import compile_programs
-from .._simulate import BlockNorm, solve_lanes
+from .._simulate import BlockNorm, solve_lanes, solve_status
 from .._status import RUN_STATUSES
 from .._verdict import converged, convergence_gaps
 from ._blocks import BlockInputs, block_inputs
@@ -135,11 +135,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     }
     finite = jnp.all(jnp.isfinite(metrics["measured_ultimate_bound"]), axis=0)
     finite = finite & final["alive"][0]
-    result = sol.result
-    block_status = jnp.where(result == diffrax.RESULTS.successful, OK,
-                             jnp.where(result == diffrax.RESULTS.max_steps_reached, MAX_STEPS,
-                                       SOLVER_FAILED))
-    status = jnp.where(block_status == OK, jnp.where(finite, OK, DIVERGED), block_status)
+    status = solve_status(sol.result, finite)
     y_end = jax.tree_util.tree_map(lambda x: x[0], final["y"])
     h = (ts[-1] - ts[0]) * 10.0 / max_steps
     t_end = jnp.minimum(sol.ts[1][0], ts[-1] - h)

@@ -9,6 +9,7 @@ that runs ("twin", the paper's scheme, or "single", the baseline the CPL attacks
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import hashlib
 import itertools
@@ -32,6 +33,7 @@ from .._scenario import (
     spec_header,
 )
 from .._statistics import DEFAULT_CONFIDENCE, check_confidence
+from .._status import LAYERS
 from ._stop import StopRule, stop_rule
 
 
@@ -78,8 +80,6 @@ AXES = {
 #: number (every component, every target). They reach only the single layer; the
 #: camouflage fields change its observers, so they are part of a configuration.
 CPL_AXIS_FIELDS = {"fdi": ("bias", "slope"), "camouflage": ("weights", "initial_state")}
-#: The layers a spec can run: code (the run table's `layer` column) → name.
-LAYERS = ("twin", "single")
 DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
 #: The axes that change the twin layer and the regulator solvers (their configuration).
 TWIN_LAYER_AXES = tuple(k for k, a in AXES.items() if a.twin_layer)
@@ -219,10 +219,7 @@ class SweepSpec:
         if self.block_size is None:
             object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
         if self.chunk_size is None:
-            fit = (self.stop.max_runs // self.block_size if self.stop is not None
-                   else -(-self.n_runs // self.block_size))  # a sequential chunk fits max_runs
-            blocks = max(1, min(round(DEFAULT_CHUNK_RUNS / self.block_size), fit))
-            object.__setattr__(self, "chunk_size", self.block_size * blocks)
+            object.__setattr__(self, "chunk_size", self._whole_blocks(DEFAULT_CHUNK_RUNS))
         if self.block_size < 1 or self.chunk_size < 1:
             raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
         if self.chunk_size % self.block_size:
@@ -236,6 +233,24 @@ class SweepSpec:
                     f"one chunk ({self.chunk_size} runs): raise max_runs or lower the chunk "
                     "size")
             raise ScenarioError(f"stop.max_runs ({self.stop.max_runs}) is below {what}")
+
+    def _whole_blocks(self, runs: int, block: int | None = None) -> int:
+        """The chunk rule: `runs` rounded to whole blocks (of `block`, default the spec's),
+        at least one, and no more than the sweep needs (a sequential chunk fits in
+        `stop.max_runs`)."""
+        block = block or self.block_size
+        most = (self.stop.max_runs // block if self.stop is not None
+                else -(-self.n_runs // block))
+        return block * max(1, min(round(runs / block), most))
+
+    def with_engine(self, *, block_size: int | None = None,
+                    chunk_size: int | None = None) -> SweepSpec:
+        """The spec with another block and/or chunk size. A chunk size not given is the
+        spec's own rounded to whole blocks of the new size (see :meth:`_whole_blocks`)."""
+        block = block_size or self.block_size
+        chunk = chunk_size if chunk_size is not None else self._whole_blocks(
+            self.chunk_size, block)
+        return dataclasses.replace(self, block_size=block, chunk_size=chunk)
 
     def _sequential_grid(self) -> None:
         """Replace the `seed` axis by the seed stream of a sequential sweep."""

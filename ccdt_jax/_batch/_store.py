@@ -59,13 +59,13 @@ def chunk_runs(layout: dict, index: int) -> np.ndarray:
 
 def check_layout(out: Path, old: dict, layout: dict) -> None:
     """A resume must use the layout the sweep was started with."""
-    for key, flag in (("chunk_size", "--chunk-size"), ("block_size", "--block-size"),
-                      ("runs", "the spec's runs"), ("cell_runs", "stop.max_runs")):
+    for key, setting in (("chunk_size", "engine.chunk_size"), ("block_size", "engine.block_size"),
+                         ("runs", "the spec's axes"), ("cell_runs", "stop.max_runs")):
         if key in old and old[key] != layout[key]:
             raise ScenarioError(
                 f"{out} was started with {key.replace('_', ' ')} {old[key]} "
-                f"({old.get('chunks', '?')} chunks), not {layout[key]}; --resume must use the "
-                f"same layout: drop {flag} or pass the value it was started with")
+                f"({old.get('chunks', '?')} chunks), not {layout[key]}; a resume must use the "
+                f"same layout: set {setting} to the value it was started with")
 
 
 def open_store(out: Path, fingerprint: str, layout: dict, *, resume: bool,

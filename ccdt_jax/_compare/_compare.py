@@ -12,6 +12,7 @@ from .._design import Design, synthesize
 from .._errors import ScenarioError
 from .._run import RunResult, run
 from .._scenario import Scenario, with_attack
+from .._status import LAYERS
 
 
 @dataclass
@@ -41,7 +42,7 @@ class CompareResult:
         c = self.confidence
         theory = np.asarray(self.twin_layer.design.error_bounds, dtype=float)
         out = {"seeds": [r["seed"] for r in self.per_seed], "confidence": c}
-        for layer in ("twin", "single"):
+        for layer in LAYERS:
             measured = np.array([r[layer]["measured_ultimate_bound"] for r in self.per_seed],
                                 dtype=float)
             ok = np.array([r[layer]["status"] == "ok" for r in self.per_seed])
@@ -125,16 +126,16 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
     attacked, description = with_attack(scenario, attack)
     design = design if design is not None else synthesize(attacked)
     results = [run(attacked, seed=seed, design=design, layer=layer, check=False)
-               for layer in ("twin", "single")]
+               for layer in LAYERS]
     first = results[0].seed
     per_seed = []
     for k in range(seeds if seeds > 1 else 0):
         pair = results if k == 0 else [
             run(attacked, seed=first + k, design=design, layer=layer, check=False)
-            for layer in ("twin", "single")]
+            for layer in LAYERS]
         per_seed.append({"seed": first + k, **{
             name: {"status": str(r.status),
                    "measured_ultimate_bound": [float(v) for v in
                                                r.metrics.measured_ultimate_bound]}
-            for name, r in zip(("twin", "single"), pair)}})
+            for name, r in zip(LAYERS, pair)}})
     return CompareResult(description, *results, per_seed=per_seed, confidence=confidence)

@@ -38,10 +38,10 @@ import numpy as np
 
 from .._batch import BlockEngine, RunValues, SweepContext, SweepSpec, prepare
 from .._errors import ScenarioError, SweepInterrupted
-from .._status import RUN_STATUSES
+from .._status import LAYERS, RUN_STATUSES
 from ._admissible import dos_bounds
 from ._space import Decoded, SearchSpace
-from ._spec import FALSIFY_LAYERS, FalsifySpec
+from ._spec import FalsifySpec
 
 METHODS = ("search", "random")
 #: The least population into which the incumbent is injected.
@@ -147,7 +147,7 @@ class LayerSearch:
     def new_states(self) -> dict[str, MethodState]:
         spec = self.spec
         seeds = np.random.SeedSequence([spec.seed, METHODS.index("search"),
-                                        FALSIFY_LAYERS.index(self.layer)]).generate_state(2)
+                                        LAYERS.index(self.layer)]).generate_state(2)
         search = MethodState("search")
         if self.space.schedule_size:
             search.schedule_es = _strategy(self.space.schedule_size, max(self.n_schedules, 2),
@@ -159,7 +159,7 @@ class LayerSearch:
         if spec.random:
             states["random"] = MethodState(
                 "random", rng=np.random.default_rng([spec.seed, METHODS.index("random"),
-                                                     FALSIFY_LAYERS.index(self.layer)]))
+                                                     LAYERS.index(self.layer)]))
         return states
 
     def _ask(self, state: MethodState):

@@ -17,13 +17,12 @@ from pathlib import Path
 
 from .._errors import ScenarioError
 from .._scenario import ATTACKS, BUILTIN_SCENARIOS, read_toml_file, spec_header
+from .._status import LAYERS
 
 #: What the search maximizes (see :func:`ccdt_jax._falsify._space.objective_of`).
 OBJECTIVES = ("bound_ratio", "bound", "settling_time", "effort")
 #: The admissible DoS schedules (see :mod:`ccdt_jax._falsify._admissible`).
 ADMISSIBLE = ("theorems", "nominal", "explicit")
-#: The layers a search may attack.
-FALSIFY_LAYERS = ("twin", "single")
 
 _TOP_KEYS = {"name", "scenario", "set", "layer", "attack", "objective", "budget", "seed",
              "search"}
@@ -117,7 +116,7 @@ class FalsifySpec:
         if not self.name:
             object.__setattr__(self, "name", f"{Path(self.scenario).stem}-falsify")
         layers = (self.layers,) if isinstance(self.layers, str) else tuple(self.layers)
-        if not layers or any(x not in FALSIFY_LAYERS for x in layers) \
+        if not layers or any(x not in LAYERS for x in layers) \
                 or len(set(layers)) != len(layers):
             raise ScenarioError(f"layer must be \"twin\", \"single\" or a list of both, got "
                                 f"{self.layers!r}")

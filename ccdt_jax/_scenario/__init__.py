@@ -7,16 +7,18 @@ from ._actuation import (
     SampledAttack as SampledAttack,
 )
 from ._cpl_attacks import CamouflageAttacker as CamouflageAttacker, FDIAttack as FDIAttack
+from ._dos import (
+    DoSSchedule as DoSSchedule,
+    PeriodicDoS as PeriodicDoS,
+    RandomDoS as RandomDoS,
+)
 from ._model import (
     MAX_SEED as MAX_SEED,
-    DoSSchedule as DoSSchedule,
     Follower as Follower,
     Gains as Gains,
     Graph as Graph,
     InitialConditions as InitialConditions,
     Leaders as Leaders,
-    PeriodicDoS as PeriodicDoS,
-    RandomDoS as RandomDoS,
     Scenario as Scenario,
     SimulationSettings as SimulationSettings,
     check_gain as check_gain,

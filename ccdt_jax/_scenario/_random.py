@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._model import (
+from ._dos import (
     DoSSchedule,
+    PeriodicDoS,
+)
+from ._model import (
     Follower,
     Gains,
     Graph,
     Leaders,
-    PeriodicDoS,
     RampAttack,
     Scenario,
     SimulationSettings,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import tomllib
 from importlib import resources
@@ -13,41 +14,44 @@ import numpy as np
 import tomli_w
 
 from .._errors import MALFORMED_INPUT, ScenarioError
-from ._actuation import AbstractActuationAttack, ActuationAttack
+from ._actuation import ATTACK_KINDS, AbstractActuationAttack, ActuationAttack
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
-from ._model import (
+from ._dos import (
     DoSSchedule,
+    PeriodicDoS,
+    RandomDoS,
+)
+from ._model import (
     Follower,
     Gains,
     Graph,
     InitialConditions,
     Leaders,
-    PeriodicDoS,
-    RandomDoS,
     Scenario,
     SimulationSettings,
 )
 
-_TOP_KEYS = {
-    "name", "description", "leaders", "followers", "graph", "dos", "gains", "initial",
-    "simulation", "fdi", "camouflage",
-}
-_FDI_KEYS = {"sender", "receiver", "bias", "slope"}
-_CAMOUFLAGE_KEYS = {"name", "targets", "initial_state", "weights", "S"}
-_LEADER_KEYS = {"S", "R", "initial_states", "names"}
-_FOLLOWER_KEYS = {"name", "A", "B", "C", "attack", "Q", "R", "K", "initial_state",
-                  "initial_estimate"}
-_ATTACK_KEYS = {"kind", "slope", "offset", "amplitude", "frequency", "phase", "max_slope",
-                "interval", "seed", "times", "values"}
-_GRAPH_KEYS = {"adjacency", "pinning"}
-_DOS_KEYS = {"periodic", "intervals", "random", "edges"}
-_RANDOM_DOS_KEYS = {"rate", "mean_duration", "seed", "start"}
-_PERIODIC_KEYS = {"start", "period", "duration"}
-_GAIN_KEYS = {"mu1", "mu2", "mu3", "omega", "dbar", "alpha1_tilde", "G"}
-_INITIAL_KEYS = {"seed", "distribution", "low", "high", "scale"}
-_SIMULATION_KEYS = {"t_final", "dt_output", "rtol", "atol", "max_steps", "tail_fraction",
-                    "tail", "settling_tolerance", "coordinates", "verify_rtol_factor",
-                    "verify_tolerance"}
+
+def _keys(cls) -> set[str]:
+    """The keys of a scenario table: the fields of the dataclass it builds."""
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+_TOP_KEYS = _keys(Scenario)
+_FDI_KEYS = _keys(FDIAttack)
+_CAMOUFLAGE_KEYS = _keys(CamouflageAttacker)
+_LEADER_KEYS = _keys(Leaders)
+_FOLLOWER_KEYS = _keys(Follower)
+#: An attack table: its kind, the ramp, and the fields any kind takes.
+_ATTACK_KEYS = {"kind", "slope", "offset"}.union(
+    *(cls.fields for cls in ATTACK_KINDS.values()))
+_GRAPH_KEYS = _keys(Graph)
+_DOS_KEYS = _keys(DoSSchedule)
+_RANDOM_DOS_KEYS = _keys(RandomDoS)
+_PERIODIC_KEYS = _keys(PeriodicDoS)
+_GAIN_KEYS = _keys(Gains)
+_INITIAL_KEYS = _keys(InitialConditions)
+_SIMULATION_KEYS = _keys(SimulationSettings)
 
 # Bare names accepted by `--set`, resolved to their dotted path.
 _SHORTHANDS = {

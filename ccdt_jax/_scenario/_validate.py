@@ -8,6 +8,11 @@ import numpy as np
 
 from .._errors import ScenarioError
 
+#: The largest seed (initial states, random DoS): sweeps carry their run values as
+#: float64, which holds every integer up to 2^53 exactly, and files store it as int64;
+#: one bound for a run and a sweep, so that every seed a run takes reproduces in both.
+MAX_SEED = 2**53 - 1
+
 
 def _numbers(value, where: str, ndim: int) -> np.ndarray:
     """A read-only float64 array of `ndim` dimensions, all finite, or a ScenarioError."""
