@@ -24,6 +24,7 @@ from .._dynamics import (
     to_block_state,
 )
 from ._context import SweepContext, gain_G, run_cpl_attacks, run_values, too_stiff
+from ._spec import AXES, LANE_AXES
 
 
 class BlockInputs(eqx.Module):
@@ -98,14 +99,12 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     union = np.unique(switches[np.isfinite(switches)])
     jump_ts = np.concatenate([union, t_final + 1.0 + np.arange(ctx.jump_count - union.size)])
 
-    def per_run(name):
-        return jnp.asarray(np.array([getattr(r, name) for r in rows]))
-
+    lanes = [AXES[k].lane for k in LANE_AXES]  # every per-run parameter, one per run
     batch = eqx.tree_at(
-        lambda p: (p.mu1, p.mu2, p.mu3, p.omega, p.dbar, p.G, p.dos_switch_times),
+        lambda p: tuple(getattr(p, lane) for lane in lanes) + (p.G, p.dos_switch_times),
         base,
-        (per_run("mu1"), per_run("mu2"), per_run("mu3"), per_run("omega"), per_run("dbar"),
-         jnp.asarray(np.stack(Gs)), jnp.asarray(switches[configuration])),
+        tuple(jnp.asarray(np.array([getattr(r, lane) for r in rows])) for lane in lanes)
+        + (jnp.asarray(np.stack(Gs)), jnp.asarray(switches[configuration])),
     )
     batch = eqx.tree_at(lambda p: p.groups, batch, _block_attacks(ctx, rows))
     cpl, attackers = _block_cpl_attacks(ctx, rows)

@@ -19,7 +19,7 @@ from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, bu
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
 from .._status import Layer
-from ._spec import DOS_AXES, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
+from ._spec import AXES, DOS_AXES, LANE_AXES, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
 
 #: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
 #: fastest linear rate is λ needs at least λ·T/3.5 steps over a horizon T.
@@ -189,9 +189,9 @@ def cpl_key(values: dict) -> tuple:
     return tuple(sorted((k, v) for k, v in values.items() if is_cpl_axis(k)))
 
 
-def cpl_overrides(values: dict) -> list[str]:
-    """The ``--set`` overrides that give a scenario a run's CPL-axis values."""
-    return [f"{key}={value!r}" for key, value in values.items() if is_cpl_axis(key)]
+def cpl_values(values: dict) -> dict[str, float]:
+    """The overrides (``{field: value}``) that give a scenario a run's CPL-axis values."""
+    return {key: value for key, value in values.items() if is_cpl_axis(key)}
 
 
 def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | None:
@@ -212,7 +212,7 @@ def _cpl_attacks(spec: SweepSpec, scenario: Scenario, table: dict) -> dict | Non
     for combo in sorted(combos):
         values = dict(zip(keys, combo))
         try:
-            attacked = override_scenario(scenario, cpl_overrides(values)) if keys else scenario
+            attacked = override_scenario(scenario, cpl_values(values)) if keys else scenario
         except ScenarioError as exc:
             raise ScenarioError(f"sweep axes {values}: {exc}") from None
         params, x0 = build_cpl_attacks(attacked)
@@ -252,8 +252,9 @@ class RunValues:
     """What one run of a sweep integrates: its swept values, with the scenario's own
     values for the axes not swept.
 
-    - `mu1`, `mu2`, `mu3`, `omega`: its gains; `attack_scale`: the factor on every
-      actuation-attack slope; `dbar`: d̄ (the scenario's, or its own times the scale).
+    - `mu1`, `mu2`, `mu3`, `omega`, `dbar`: its per-run parameters, one per `lane` of
+      :data:`AXES` (d̄ is the scenario's, or its design's times the scale);
+      `attack_scale`: the factor on every actuation-attack slope.
     - `seed`: of its initial-state draw; `dos`: its DoS schedule.
     - `configuration`: its twin-layer configuration (see `SweepContext`).
     - `layer`: "twin" or "single".
@@ -279,21 +280,29 @@ class RunValues:
     scenario: Scenario | None = None
 
 
+def lane_default(ctx: SweepContext, lane: str, attack_scale: float = 1.0) -> float:
+    """A per-run parameter's value in a run that does not sweep it: the scenario's (its
+    params'), and for d̄ derived from the attacks, that times the run's attack scale."""
+    value = float(np.asarray(getattr(ctx.params, lane)))
+    if lane == "dbar" and ctx.scenario.gains.dbar is None:
+        value *= attack_scale
+    return value
+
+
 def run_values(ctx: SweepContext, index: int) -> RunValues:
-    """The :class:`RunValues` of run `index`."""
+    """The :class:`RunValues` of run `index`, from the run table and :data:`AXES`."""
     if ctx.runs is not None:
         return ctx.runs[index]
-    g = ctx.scenario.gains
     swept = {k: float(v[index]) for k, v in ctx.table.items() if k not in ("seed", "layer")}
     layer = (Layer.from_code(ctx.table["layer"][index]) if "layer" in ctx.table
              else Layer.TWIN)
     scale = swept.get("attack_scale", 1.0)
+    lanes = {AXES[k].lane: swept[k] if k in swept else lane_default(ctx, AXES[k].lane, scale)
+             for k in LANE_AXES}
     return RunValues(
-        mu1=swept.get("mu1", g.mu1), mu2=swept.get("mu2", g.mu2), mu3=swept.get("mu3", g.mu3),
-        omega=swept.get("omega", g.omega), attack_scale=scale,
-        dbar=g.dbar if g.dbar is not None else ctx.design.dbar * scale,
-        seed=int(ctx.table["seed"][index]), dos=schedule_of(ctx.scenario, swept),
-        configuration=int(ctx.configuration[index]), swept=swept, layer=layer)
+        **lanes, attack_scale=scale, seed=int(ctx.table["seed"][index]),
+        dos=schedule_of(ctx.scenario, swept), configuration=int(ctx.configuration[index]),
+        swept=swept, layer=layer)
 
 
 def theoretical_bounds(ctx: SweepContext, values: list[RunValues]):

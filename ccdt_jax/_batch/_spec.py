@@ -48,6 +48,14 @@ class Axis:
     - `integer`: its values must be integers (the seed).
     - `twin_layer`: it changes the twin layer and the regulator solvers (a block's
       configurations), so it varies slowest in the run order.
+    - `lane`: the per-run parameter of the block's params it sets (a field of
+      :class:`ccdt_jax.ClosedLoopParams` that the engine gives one value per run), or
+      "" when it enters another way (the DoS schedule, the initial-state draw, the
+      attack slopes).
+
+    How an axis reaches a run follows from these: :func:`run_values` reads every
+    `lane` axis (the scenario's own value when it is not swept), the block inputs set
+    each `lane` per run, and :func:`scenario_for_run` sets its `field`.
     """
 
     description: str
@@ -55,6 +63,7 @@ class Axis:
     minimum: str = ""
     integer: bool = False
     twin_layer: bool = False
+    lane: str = ""
 
 
 #: The quantities a sweep can vary, in the run order of the twin-layer ones: the one
@@ -66,10 +75,15 @@ AXES = {
                          "non-negative", twin_layer=True),
     "dos_start": Axis("start t0 of the periodic DoS", "dos.periodic.start", "non-negative",
                       twin_layer=True),
-    "mu1": Axis("observer gain of EQ15", "gains.mu1", "positive", twin_layer=True),
-    "mu3": Axis("regulator-solver gain of EQ48", "gains.mu3", "positive", twin_layer=True),
-    "mu2": Axis("estimator gain of EQ200", "gains.mu2", "positive"),
-    "omega": Axis("compensator smoothing constant of EQ65", "gains.omega", "positive"),
+    "mu1": Axis("observer gain of EQ15", "gains.mu1", "positive", twin_layer=True,
+                lane="mu1"),
+    "mu3": Axis("regulator-solver gain of EQ48", "gains.mu3", "positive", twin_layer=True,
+                lane="mu3"),
+    "mu2": Axis("estimator gain of EQ200", "gains.mu2", "positive", lane="mu2"),
+    "omega": Axis("compensator smoothing constant of EQ65", "gains.omega", "positive",
+                  lane="omega"),
+    "dbar": Axis("the bound d̄ of Assumption 5 in the adaptive law (EQ65) and the bounds",
+                 "gains.dbar", "positive", lane="dbar"),
     "attack_scale": Axis("factor on every actuation-attack slope (d̄ scales with it)", "",
                          "non-negative"),
     "seed": Axis("seed of the initial-state draw", "initial.seed", "non-negative",
@@ -81,6 +95,8 @@ AXES = {
 #: camouflage fields change its observers, so they are part of a configuration.
 CPL_AXIS_FIELDS = {"fdi": ("bias", "slope"), "camouflage": ("weights", "initial_state")}
 DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
+#: The axes that set a per-run parameter of the block (see `Axis.lane`).
+LANE_AXES = tuple(k for k, a in AXES.items() if a.lane)
 #: The axes that change the twin layer and the regulator solvers (their configuration).
 TWIN_LAYER_AXES = tuple(k for k, a in AXES.items() if a.twin_layer)
 _SPEC_KEYS = {"name", "scenario", "set", "axes", "random", "engine", "layer", "attack",

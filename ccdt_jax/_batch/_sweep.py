@@ -18,11 +18,11 @@ from .._errors import ScenarioError, SweepInterrupted
 from .._output_lock import output_lock
 from .._results import write_netcdf
 from .._run import run
-from .._scenario import load_attacked_scenario
+from .._scenario import override_scenario
 from ._chunks import dispatch_chunk, finish_chunk
-from ._context import SweepContext, check_run_budget, cpl_overrides, prepare, run_values
+from ._context import RunValues, SweepContext, check_run_budget, prepare, run_values
 from ._engine import BlockEngine
-from ._spec import AXES, DOS_AXES, SweepSpec, is_scenario_axis, scenario_axes
+from ._spec import AXES, DOS_AXES, SweepSpec, scenario_axes
 from ._store import (
     SweepResult,
     combine,
@@ -41,23 +41,31 @@ def scenario_for_run(ctx: SweepContext, index: int):
     ``ccdt run SCENARIO --layer LAYER [--attack ATTACK] --set ...`` with the overrides.
     """
     values = run_values(ctx, index)
-    overrides = list(ctx.spec.overrides)
-    overrides += [f"{key}={value!r}" for key, value in values.swept.items()
-                  if is_scenario_axis(key)]
-    overrides += cpl_overrides(values.swept)
-    for key in ("mu1", "mu2", "mu3", "omega"):
-        if key in ctx.table:
-            overrides.append(f"{AXES[key].field}={getattr(values, key)!r}")
+    changes = run_overrides(ctx, values)
+    scenario = override_scenario(ctx.scenario, changes)
+    return scenario, list(ctx.spec.overrides) + [f"{key}={value!r}"
+                                                 for key, value in changes.items()]
+
+
+def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
+    """The fields (``{path: value}``) that turn the swept scenario into run `values`'s:
+    each swept axis's `field` (:data:`AXES`), the periodic DoS whole when a DoS axis is
+    swept, the slopes an attack scale scales, and the scenario-field and CPL axes as
+    they are. The seed is set too (the scenario's own when no seed axis is swept)."""
+    changes = {key: value for key, value in values.swept.items()
+               if key not in AXES and "." in key}  # scenario-field and CPL axes
+    changes |= {AXES[key].field: value for key, value in values.swept.items()
+                if key in AXES and AXES[key].field and key not in DOS_AXES}
+    p = values.dos.periodic
+    if p is not None and any(key in ctx.table for key in DOS_AXES):
+        changes |= {AXES[key].field: getattr(p, AXES[key].field.split(".")[-1])
+                    for key in DOS_AXES}
     if "attack_scale" in ctx.table:
         for i, f in enumerate(ctx.scenario.followers):
-            slope = (values.attack_scale * f.attack.slope).tolist()
-            overrides.append(f"followers.{i}.attack.slope={slope!r}")
-    p = values.dos.periodic
-    if p is not None and any(k in ctx.table for k in DOS_AXES):
-        overrides += [f"dos.periodic.start={p.start!r}", f"dos.periodic.period={p.period!r}",
-                      f"dos.periodic.duration={p.duration!r}"]
-    return load_attacked_scenario(ctx.spec.scenario, overrides, attack=ctx.spec.attack,
-                                  seed=values.seed), overrides
+            changes[f"followers.{i}.attack.slope"] = (values.attack_scale
+                                                      * f.attack.slope).tolist()
+    changes["initial.seed"] = values.seed
+    return changes
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: bool = False,

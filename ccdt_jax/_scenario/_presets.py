@@ -23,7 +23,7 @@ import numpy as np
 from .._errors import ScenarioError
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
 from ._model import Scenario
-from ._toml import load_scenario, override_scenario
+from ._toml import load_scenario, override_scenario, parse_overrides
 
 FDI_BIAS = 1.0
 FDI_SLOPE = 0.05
@@ -91,7 +91,8 @@ def with_attack(scenario: Scenario, attack: str) -> tuple[Scenario, dict]:
 
 
 def is_cpl_override(item: str) -> bool:
-    """A ``key=value`` override of an ``[[fdi]]`` or ``[[camouflage]]`` field."""
+    """An override (``key=value``, or its key) of an ``[[fdi]]`` or ``[[camouflage]]``
+    field."""
     return item.split("=", 1)[0].strip().split(".")[0] in ("fdi", "camouflage")
 
 
@@ -104,9 +105,10 @@ def load_attacked_scenario(source, overrides=(), *, attack: str | None = None,
     With `attack` None (or "scenario") the scenario's own ``[[fdi]]`` and
     ``[[camouflage]]`` tables are used.
     """
-    plain = [o for o in overrides if not is_cpl_override(o)]
-    cpl = [o for o in overrides if is_cpl_override(o)]
+    values = overrides if isinstance(overrides, dict) else parse_overrides(list(overrides))
+    plain = {k: v for k, v in values.items() if not is_cpl_override(k)}
+    cpl = {k: v for k, v in values.items() if is_cpl_override(k)}
     if attack in (None, "scenario"):
-        return load_scenario(source, plain + cpl, seed=seed)
+        return load_scenario(source, plain | cpl, seed=seed)
     scenario, _ = with_attack(load_scenario(source, plain, seed=seed), attack)
     return override_scenario(scenario, cpl) if cpl else scenario

@@ -337,35 +337,64 @@ def _parse_value(raw: str) -> Any:
         return raw
 
 
-def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
-    """Apply `key=value` overrides to raw scenario tables and return a new dict.
+def override_path(key: str) -> tuple[str, ...]:
+    """The path of an override key, parsed once: a dotted path (``gains.mu1``,
+    ``followers.0.attack.slope``, ``fdi.*.slope``) or the bare name of a gain,
+    simulation, initial or periodic-DoS setting (``mu1``, ``t_final``, ``seed``)."""
+    if not isinstance(key, str) or not key:
+        raise ScenarioError(f"an override key is a dotted path such as gains.mu1, got {key!r}")
+    if "." in key:
+        return tuple(key.split("."))
+    if key in _SHORTHANDS:
+        return _SHORTHANDS[key]
+    if key in ("name", "description", "fdi", "camouflage"):
+        return (key,)
+    hint = difflib.get_close_matches(key, sorted(_SHORTHANDS), n=1)
+    suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
+    raise ScenarioError(
+        f"--set: unknown key '{key}'{suggestion}; use a dotted path such as "
+        "gains.mu1 or one of: " + ", ".join(sorted(_SHORTHANDS))
+    )
 
-    Keys are dotted paths (``gains.mu1``, ``followers.0.attack.slope``) or the bare
-    names of gains, simulation, initial and periodic-DoS settings (``mu1``,
-    ``t_final``, ``seed``, ``duration``). An index ``*`` means every entry of a list
-    (``fdi.*.slope`` sets the slope of every FDI attack). Values are TOML literals
-    (``3.5``, ``[[1, 0], [0, 1]]``); the word ``default`` removes the key so its default
-    applies.
-    """
-    data = copy.deepcopy(data)
+
+def parse_overrides(overrides) -> dict[str, Any]:
+    """``key=value`` strings (``--set``, a spec's ``set``) as ``{key: value}``, each value
+    a TOML literal (``3.5``, ``[[1, 0], [0, 1]]``; a bare word stays a string)."""
+    values: dict[str, Any] = {}
     for item in overrides:
-        if "=" not in item:
+        if not isinstance(item, str) or "=" not in item:
             raise ScenarioError(f"--set expects key=value, got {item!r}")
         key, raw = (part.strip() for part in item.split("=", 1))
-        if "." in key:
-            path = tuple(key.split("."))
-        elif key in _SHORTHANDS:
-            path = _SHORTHANDS[key]
-        elif key in ("name", "description", "fdi", "camouflage"):
-            path = (key,)
-        else:
-            hint = difflib.get_close_matches(key, sorted(_SHORTHANDS), n=1)
-            suggestion = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise ScenarioError(
-                f"--set: unknown key '{key}'{suggestion}; use a dotted path such as "
-                "gains.mu1 or one of: " + ", ".join(sorted(_SHORTHANDS))
-            )
-        _set_path(data, path, _parse_value(raw), key)
+        override_path(key)  # an unknown key is an error before any value is parsed
+        values.pop(key, None)  # a later override of one key wins, and comes last
+        values[key] = _parse_value(raw)
+    return values
+
+
+def _plain(value):
+    """A value as the scenario tables hold it: numpy arrays and scalars as lists and
+    Python numbers."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    """Apply overrides to raw scenario tables and return a new dict.
+
+    `overrides` is a mapping ``{key: value}`` of Python values (numbers, lists, numpy
+    arrays), or ``key=value`` strings as ``--set`` takes them (:func:`parse_overrides`).
+    Keys are :func:`override_path` keys. An index ``*`` means every entry of a list
+    (``fdi.*.slope`` sets the slope of every FDI attack); the value ``"default"``
+    removes the key so its default applies.
+    """
+    if not isinstance(overrides, dict):
+        overrides = parse_overrides(list(overrides))
+    data = copy.deepcopy(data)
+    for key, value in overrides.items():
+        _set_path(data, override_path(key), _plain(value), key)
     return data
 
 
@@ -404,9 +433,10 @@ def _set_path(node: Any, path: tuple[str, ...], value: Any, key: str, depth: int
 
 
 def override_scenario(scenario: Scenario, overrides) -> Scenario:
-    """`scenario` with ``key=value`` overrides applied (through its TOML tables, so they
-    are validated as a loaded scenario's are)."""
-    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), list(overrides)))
+    """`scenario` with overrides applied: ``{key: value}`` (values, as sweeps pass them;
+    no value goes through text) or ``key=value`` strings. They are applied to its tables
+    and the tables validated as a loaded scenario's are."""
+    return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), overrides))
 
 
 def spec_header(data: dict, known_keys: set[str], kind: str,
@@ -433,19 +463,20 @@ def spec_header(data: dict, known_keys: set[str], kind: str,
     return scenario, tuple(overrides)
 
 
-def load_scenario(source: str | Path, overrides: list[str] | tuple[str, ...] = (),
+def load_scenario(source: str | Path, overrides: dict | list[str] | tuple[str, ...] = (),
                   *, seed: int | None = None) -> Scenario:
     """Load a built-in scenario (``"example1"``, ``"example2"``) or a TOML file.
 
     **Arguments:**
 
     - `source`: a built-in name or a path to a ``.toml`` file.
-    - `overrides`: ``key=value`` strings as accepted by ``ccdt run --set``.
+    - `overrides`: ``{key: value}``, or ``key=value`` strings as ``ccdt run --set``
+      takes them (see :func:`apply_overrides`).
     - `seed`: if given, replaces ``initial.seed``.
 
     **Returns:** a validated :class:`Scenario`.
     """
-    data = apply_overrides(load_scenario_dict(source), list(overrides))
+    data = apply_overrides(load_scenario_dict(source), overrides)
     if seed is not None:
         data.setdefault("initial", {})["seed"] = int(seed)
     return scenario_from_dict(data)
