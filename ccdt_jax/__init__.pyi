@@ -69,6 +69,7 @@ from ._dynamics import (
 
 # Solving, observing, measuring
 from ._simulate import solve as solve
+from ._solvers import SOLVERS as SOLVERS, SolverChoice as SolverChoice
 from ._outputs import Observation as Observation, observe as observe
 from ._metrics import RunMetrics as RunMetrics, run_metrics as run_metrics
 from ._run import RunResult as RunResult, run as run

@@ -37,6 +37,7 @@ from ._outputs import Observation, observe_error_trajectory, observe_trajectory
 from ._program_cache import compile_program
 from ._scenario import Scenario
 from ._simulate import solve, solve_status
+from ._solvers import SOLVERS, solver_named
 from ._status import LAYERS, Status
 from ._verdict import converged, convergence_gaps, worst_gap
 
@@ -128,7 +129,8 @@ def _compiled_solve(params, y0, ts, sim, field=vector_field):
     seeds, other gains, a new process) skip the trace.
     """
     return compile_program(solve, params, y0, jnp.asarray(ts), *_tolerances(sim),
-                           max_steps=sim.max_steps, field=field)
+                           max_steps=sim.max_steps, field=field,
+                           solver=solver_named(sim.solver))
 
 
 def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates: str):
@@ -222,7 +224,8 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         "max_steps": sim.max_steps,
         "rtol": sim.rtol,
         "atol": sim.atol,
-        "solver": "Tsit5 + PIDController, DoS switches as jump_ts",
+        "solver": f"{SOLVERS[sim.solver].diffrax_name} + PIDController, DoS switches as "
+                  "jump_ts",
         "coordinates": sim.coordinates,
         "layer": layer,
         "result": status,

@@ -4,7 +4,8 @@
 - :func:`solve_lanes`: one block in lane layout with one shared adaptive step, whose
   error norm is :class:`BlockNorm` (the sweep engine and the tuner).
 
-Both use Tsit5 with a PID controller clipped at the DoS switch times.
+Both take the scenario's solver (``simulation.solver``) and the one step control of
+:mod:`ccdt_jax._solvers`: a PID controller clipped at the DoS switch times.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ._dynamics import (
     read_shared,
     vector_field,
 )
+from ._solvers import DEFAULT_SOLVER, adaptive_control, solver_named
 from ._status import Status
 
 
@@ -40,16 +42,10 @@ def solve_status(result, finite):
 
 
 def step_size_controller(params, rtol: ScalarLike, atol: ScalarLike):
-    """Adaptive PID control, clipped so that no step straddles a DoS switch.
-
-    The vector field is discontinuous at every switch time; declaring them as
-    `jump_ts` makes each step end just before a switch and the next start just after,
-    which keeps Tsit5 at full order (DESIGN: undeclared jumps cost accuracy and zero
-    the gradients with respect to switch times).
-    """
-    pid = diffrax.PIDController(rtol=rtol, atol=atol)
+    """A run's step control (:func:`ccdt_jax._solvers.adaptive_control`), clipped at its
+    DoS switch times (none without DoS)."""
     jumps = params.dos_switch_times
-    return diffrax.ClipStepSizeController(pid, jump_ts=jumps if jumps.shape[0] else None)
+    return adaptive_control(rtol, atol, jumps if jumps.shape[0] else None)
 
 
 @eqx.filter_jit
@@ -64,6 +60,7 @@ def solve(
     field=vector_field,
     t0: ScalarLike | None = None,
     checkpoints: int | None = None,
+    solver: diffrax.AbstractSolver | None = None,
 ) -> diffrax.Solution:
     """Integrate the closed loop from t0 (default ts[0]) to ts[-1], saving at every ts.
 
@@ -71,13 +68,15 @@ def solve(
 
     - `params`, `initial_state`: see :func:`build_params` and :func:`build_initial_state`.
     - `ts`: the saved times (increasing).
-    - `rtol`, `atol`: tolerances of the adaptive Tsit5 steps (arrays or floats: no recompile).
+    - `rtol`, `atol`: tolerances of the adaptive steps (arrays or floats: no recompile).
     - `max_steps`: the step budget (static).
     - `field`: the vector field (static): :func:`vector_field`, the twin-layer scheme,
       or :func:`single_layer_vector_field` with its own params and state.
     - `t0`: the start time, when it is not the first saved time.
     - `checkpoints`: of diffrax's RecursiveCheckpointAdjoint (static): the states a
       backward pass keeps per solve (default: diffrax's choice from `max_steps`).
+    - `solver`: the diffrax solver (static; :func:`ccdt_jax._solvers.solver_named` of
+      ``simulation.solver``; None: the default, Tsit5).
 
     **Returns:** a `diffrax.Solution`; `result` and `stats` say how the solve ended.
     It never throws under jit: read `sol.result`.
@@ -85,7 +84,7 @@ def solve(
     ts = jnp.asarray(ts)
     return diffrax.diffeqsolve(
         diffrax.ODETerm(field),
-        diffrax.Tsit5(),
+        solver or solver_named(DEFAULT_SOLVER),
         t0=ts[0] if t0 is None else t0,
         t1=ts[-1],
         dt0=None,
@@ -143,7 +142,7 @@ def solve_lanes(
     jump_ts: Float[Array, " jumps"] | None,
     max_steps: int,
     checkpoints: int | None = None,
-    solver: diffrax.AbstractSolver = diffrax.Tsit5(),
+    solver: diffrax.AbstractSolver | None = None,
 ) -> diffrax.Solution:
     """Integrate a block of runs in lane layout from t0 to t1 with one adaptive step.
 
@@ -158,11 +157,11 @@ def solve_lanes(
 
     **Returns:** a `diffrax.Solution`; it never throws: read `sol.result`.
     """
-    norm = BlockNorm(params.configuration, params.sharing)
-    controller = diffrax.ClipStepSizeController(
-        diffrax.PIDController(rtol=rtol, atol=atol, norm=norm), jump_ts=jump_ts)
+    controller = adaptive_control(rtol, atol, jump_ts,
+                                  BlockNorm(params.configuration, params.sharing))
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(field), solver, t0=t0, t1=t1, dt0=None, y0=y0, args=args,
+        diffrax.ODETerm(field), solver or solver_named(DEFAULT_SOLVER), t0=t0, t1=t1,
+        dt0=None, y0=y0, args=args,
         saveat=saveat, stepsize_controller=controller, max_steps=max_steps, throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
     )

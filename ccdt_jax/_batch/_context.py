@@ -18,12 +18,10 @@ from .._design import Design, synthesize, theorem_G
 from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, build_params
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
+from .._solvers import SOLVERS
 from .._status import Layer
 from ._spec import AXES, DOS_AXES, LANE_AXES, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
 
-#: Tsit5's stability interval on the negative real axis is about [-3.5, 0]: a run whose
-#: fastest linear rate is λ needs at least λ·T/3.5 steps over a horizon T.
-_STABILITY_INTERVAL = 3.5
 #: A run is flagged `too_stiff` (not integrated) only when that bound exceeds max_steps
 #: by this factor; closer calls are integrated, and a block they stall is split.
 _TOO_STIFF_MARGIN = 10.0
@@ -322,11 +320,13 @@ def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
 
 
 def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
-    """True when an explicit solver could not follow the run's fastest rate within
-    `max_steps` steps, by far: λ·T/3.5 > 10·max_steps (the run is flagged, not
-    integrated)."""
+    """True when the explicit solver could not follow the run's fastest rate within
+    `max_steps` steps, by far: λ·T/L > 10·max_steps, L the solver's stability interval
+    on the negative real axis (3.5 for Tsit5; :data:`ccdt_jax.SOLVERS`). The run is
+    flagged, not integrated."""
     sim = ctx.scenario.simulation
-    steps_needed = stiffness_estimate(ctx, row) * sim.t_final / _STABILITY_INTERVAL
+    interval = SOLVERS[sim.solver].stability_interval
+    steps_needed = stiffness_estimate(ctx, row) * sim.t_final / interval
     return not steps_needed <= _TOO_STIFF_MARGIN * sim.max_steps
 
 

@@ -33,6 +33,7 @@ from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
 from .._program_cache import compile_programs
 from .._simulate import BlockNorm, solve_lanes, solve_status
+from .._solvers import DEFAULT_SOLVER, solver_named
 from .._status import RUN_STATUSES
 from .._verdict import converged, convergence_gaps
 from ._blocks import BlockInputs, block_inputs
@@ -43,7 +44,7 @@ OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF, UNCONVERGED = (s.code for s i
 _DIVERGED_ABOVE = 1e100
 #: A run whose probe step at the block's end (a step that would cross the horizon in
 #: max_steps / 10 steps) has an error this many times the tolerance needs steps of at
-#: most about a quarter of that size (the error of Tsit5 grows as h⁵): it is one of
+#: most about a quarter of that size (a fifth-order error grows as h⁵): it is one of
 #: the runs that force the block's steps down (see BlockEngine).
 _FORCES_STEPS_ABOVE = 100.0
 #: How many times a block is solved again without the runs that forced its steps.
@@ -102,7 +103,7 @@ def _probe(y: BlockState, t, args, rtol, atol, norm: BlockNorm, solver, h):
 
 @eqx.filter_jit
 def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolerance,
-                *, max_steps: int, solver: diffrax.AbstractSolver = diffrax.Tsit5()):
+                *, max_steps: int, solver: diffrax.AbstractSolver | None = None):
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
 
     **Returns:** `(metrics, status, num_steps, probe)`: the metrics of every run lane;
@@ -111,8 +112,10 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     step from where the solve stopped, of the size that would cross the horizon in
     `max_steps / 10` steps (large for the runs that force the block's steps down).
 
-    `solver` (static) is Tsit5; `benchmarks/step_profile.py` passes its competitors.
+    `solver` (static): the scenario's (``simulation.solver``; None: the default);
+    `benchmarks/step_profile.py` passes its competitors.
     """
+    solver = solver or solver_named(DEFAULT_SOLVER)
     params = inputs.params
     args = (params, inputs.run_active, inputs.shared_active)
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_observables),
@@ -183,7 +186,8 @@ class BlockEngine:
         sample, _ = block_inputs(ctx, first)
         # Traced (or loaded from the program cache) once, compiled per device at once.
         self.compiled, self.compile_s = compile_programs(
-            solve_block, (sample,) + self.tail, {"max_steps": self.max_steps},
+            solve_block, (sample,) + self.tail,
+            {"max_steps": self.max_steps, "solver": solver_named(sim.solver)},
             devices=self.devices)
         self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
 

@@ -61,7 +61,7 @@ def polish(search: LayerSearch, best: Candidate, steps: int, *, progress: bool =
                         tail_times=jnp.asarray(ts[ts >= sim.tail_start]),
                         rtol=jnp.asarray(_RTOL), atol=jnp.asarray(_ATOL), sharpness=20.0,
                         G_scales_with_mu2=False, max_steps=sim.max_steps * 4,
-                        checkpoints=4096)
+                        checkpoints=4096, solver=sim.solver)
     dbar = space.dbar
     lo, hi = space.initial_box
     width = hi - lo

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._errors import ScenarioError
+from .._solvers import DEFAULT_SOLVER, SOLVERS
 from ._actuation import AbstractActuationAttack, RampAttack
 from ._control import follower_matrices, leader_matrices
 from ._cpl_attacks import CamouflageAttacker, FDIAttack
@@ -307,7 +308,9 @@ class SimulationSettings:
 
     - `t_final`: the horizon, in seconds.
     - `dt_output`: spacing of the saved times 0, dt, 2dt, ..., t_final.
-    - `rtol`, `atol`: tolerances of the adaptive Tsit5 solve.
+    - `rtol`, `atol`: tolerances of the adaptive solve.
+    - `solver`: the ODE solver, a name in :data:`ccdt_jax.SOLVERS` ("tsit5", the
+      default; "dopri5"; "dopri8"), for runs, sweeps, tuning and comparison alike.
     - `max_steps`: the solver's step budget; reaching it is reported, never hidden.
     - `tail_fraction`: the tail window for the measured ultimate bound is the last
       `tail_fraction` of the horizon (default one third).
@@ -336,8 +339,12 @@ class SimulationSettings:
     coordinates: str = "original"
     verify_rtol_factor: float = 0.1
     verify_tolerance: float = 1e-3
+    solver: str = DEFAULT_SOLVER
 
     def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ScenarioError(f"simulation.solver must be one of {', '.join(SOLVERS)}, "
+                                f"got {self.solver!r}")
         for name in ("t_final", "dt_output", "rtol", "atol", "settling_tolerance"):
             object.__setattr__(self, name, _positive(getattr(self, name), f"simulation.{name}"))
         if self.rtol >= MAX_RTOL:

@@ -263,7 +263,7 @@ def scenario_to_dict(scenario: Scenario) -> dict:
                          "settling_tolerance": s.settling_tolerance,
                          "coordinates": s.coordinates,
                          "verify_rtol_factor": s.verify_rtol_factor,
-                         "verify_tolerance": s.verify_tolerance}
+                         "verify_tolerance": s.verify_tolerance, "solver": s.solver}
     if s.tail is not None:
         out["simulation"]["tail"] = s.tail
     if scenario.fdi:

@@ -28,6 +28,7 @@ from .._design import rescale_theorem_G
 from .._dynamics import BlockState, ClosedLoopParams, LaneParams, lane_params, lane_vector_field
 from .._outputs import observe_lanes
 from .._simulate import solve_lanes
+from .._solvers import DEFAULT_SOLVER, solver_named
 from ._lqr import care_newton_kleinman
 
 #: The gains the tuner always moves, in this order.
@@ -60,7 +61,8 @@ class TuningSetup(eqx.Module):
     - `mu2_reference`: the μ2 at which `params.G` was computed.
     - `sharpness`: the power p of the soft maximum.
     - `tail_times`: saved times of the tail window (the last one is t_final).
-    - `rtol`, `atol`, `max_steps`, `checkpoints`: the training solve.
+    - `rtol`, `atol`, `max_steps`, `checkpoints`, `solver`: the training solve (the
+      solver is the scenario's ``simulation.solver``).
     """
 
     params: ClosedLoopParams
@@ -73,6 +75,7 @@ class TuningSetup(eqx.Module):
     G_scales_with_mu2: bool = eqx.field(static=True)
     max_steps: int = eqx.field(static=True)
     checkpoints: int | None = eqx.field(static=True)
+    solver: str = eqx.field(static=True, default=DEFAULT_SOLVER)
 
 
 def gains_of(variables: TuningVariables, setup: TuningSetup) -> Float[Array, " 3"]:
@@ -156,7 +159,7 @@ def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup,
     sol = solve_lanes(_training_field, y0, params, params, saveat, t0=0.0,
                       t1=setup.tail_times[-1], rtol=setup.rtol, atol=setup.atol,
                       jump_ts=jumps if jumps.shape[0] else None, max_steps=setup.max_steps,
-                      checkpoints=setup.checkpoints)
+                      checkpoints=setup.checkpoints, solver=solver_named(setup.solver))
     squared, energy = sol.ys  # (T, N, B), (1, N, B)
     if error_scale is not None:
         squared = squared / jnp.asarray(error_scale)[None, :, None] ** 2

@@ -108,7 +108,7 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingP
         tail_times=jnp.asarray(ts[ts >= sim.tail_start]), rtol=jnp.asarray(spec.rtol),
         atol=jnp.asarray(spec.atol), sharpness=float(spec.sharpness),
         G_scales_with_mu2=design.G_source == "theorem", max_steps=spec.max_steps,
-        checkpoints=spec.checkpoints,
+        checkpoints=spec.checkpoints, solver=sim.solver,
     )
     log_q = log_r = None
     if spec.tune_lqr_weights:
