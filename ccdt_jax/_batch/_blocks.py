@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import Array, Bool, Float
+from .._device_pool import padded_block
 from .._dynamics import (
     BlockState,
     CPLAttackParams,
@@ -75,12 +76,10 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     """The :class:`BlockInputs` of the runs `indices`, and which of them are flagged
     `too_stiff` (not integrated).
 
-    A short last block is padded with copies of its first run: a copy leaves the block's
-    largest per-run error, and so its steps, unchanged.
+    A short last block is padded with copies of its first run (:func:`padded_block`).
     """
-    size = ctx.block_size
     indices = np.asarray(indices)
-    padded = np.concatenate([indices, np.full(size - len(indices), indices[0])])
+    padded = padded_block(indices, ctx.block_size)
     rows = [run_values(ctx, int(i)) for i in padded]
     t_final = ctx.scenario.simulation.t_final
     base = ctx.params

@@ -19,7 +19,6 @@ still reaches `max_steps`, the runs that force its steps are found, flagged
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import diffrax
@@ -28,10 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._device_pool import DevicePool, padded_block
 from .._dynamics import BlockState, lane_vector_field
 from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
-from .._program_cache import compile_programs
 from .._simulate import BlockNorm, solve_lanes, solve_status
 from .._solvers import DEFAULT_SOLVER, solver_named
 from .._status import RUN_STATUSES
@@ -169,7 +168,8 @@ class BlockEngine:
     def __init__(self, ctx: SweepContext, devices):
 
         self.ctx = ctx
-        self.devices = list(devices)
+        self.pool = DevicePool(devices)
+        self.devices = self.pool.devices
         sim = ctx.scenario.simulation
         self.max_steps = sim.max_steps
         self.tail = (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
@@ -185,11 +185,9 @@ class BlockEngine:
         first = np.arange(0, min(ctx.block_size, ctx.n_runs))
         sample, _ = block_inputs(ctx, first)
         # Traced (or loaded from the program cache) once, compiled per device at once.
-        self.compiled, self.compile_s = compile_programs(
+        self.compiled, self.compile_s = self.pool.compile(
             solve_block, (sample,) + self.tail,
-            {"max_steps": self.max_steps, "solver": solver_named(sim.solver)},
-            devices=self.devices)
-        self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
+            {"max_steps": self.max_steps, "solver": solver_named(sim.solver)})
 
     @property
     def solve_s(self) -> float:
@@ -203,26 +201,18 @@ class BlockEngine:
 
     def close(self):
         """Stop the device threads; blocks queued but not started are dropped."""
-        for pool in self._threads:
-            pool.shutdown(wait=False, cancel_futures=True)
-        self._threads = []
+        self.pool.close()
 
     def reopen(self):
         """Start the device threads again after :meth:`close` (the programs are kept)."""
-        if not self._threads:
-            self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
+        self.pool.reopen()
 
     def device_of(self, members: np.ndarray) -> int:
-        return int(members[0] // self.ctx.block_size) % len(self.devices)
+        return self.pool.device_of(members[0] // self.ctx.block_size)
 
     def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False):
         """Run the block's solve on `device`, in that device's own thread (`verify`: at
-        the verdict's tighter tolerances).
-
-        A call of the compiled solve returns only when the solve is done (XLA's CPU
-        client runs a while loop in the calling thread), so each device gets a thread
-        of its own; XLA drops the GIL while it computes, and the devices work at once.
-        """
+        the verdict's tighter tolerances; see :class:`DevicePool`)."""
         import time
 
         tail = self.verify_tail if verify else self.tail
@@ -236,7 +226,7 @@ class BlockEngine:
                 time.perf_counter() - start)
             return out
 
-        return self._threads[device].submit(work)
+        return self.pool.submit(device, work)
 
     def dispatch(self, members: np.ndarray):
         """Start the solve of the block of runs `members`, and its verification solve
@@ -272,7 +262,7 @@ class BlockEngine:
         check = {k: np.full_like(v, np.nan) for k, v in metrics.items()}
         check_code = np.full(B, SOLVER_FAILED)
         self._resolve(verifying, ok, inputs, device, check, check_code, verify=True)
-        padded = np.concatenate([members, np.full(B - len(members), members[0])])
+        padded = padded_block(members, B)
         theory, eps_theory = theoretical_bounds(self.ctx,
                                                 [run_values(self.ctx, int(i)) for i in padded])
         sim = self.ctx.scenario.simulation

@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import equinox as eqx
@@ -22,9 +21,9 @@ import numpy as np
 import optax
 
 from .._design import Design, synthesize
+from .._device_pool import DevicePool, padded_block
 from .._dynamics import build_initial_state, build_params, to_block_state
 from .._errors import ScenarioError, SolveError
-from .._program_cache import compile_programs
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
     GAIN_NAMES,
@@ -169,24 +168,27 @@ def block_value_and_grad(variables, setup, y0, slopes, objective: Objective, wei
 
 class ShardedBatch:
     """The training batch as blocks of `block_size` runs, each one lane-layout solve
-    whose runs share the twin layer, spread over the devices round-robin.
+    whose runs share the twin layer, run by the block runner of sweeps
+    (:class:`ccdt_jax._device_pool.DevicePool`: block k on device k mod D, each device
+    in its own thread).
 
     Blocks are fixed by run (a short last block is padded with copies of its first run,
-    weighted zero), so the numbers do not depend on the number of devices. Each device
-    runs its blocks in its own thread; the loss is a mean of per-run terms, so the
-    devices never talk inside a solve and the gradient is the host-side sum.
+    weighted zero), so the numbers do not depend on the number of devices. The loss is
+    a mean of per-run terms, so the devices never talk inside a solve and the gradient
+    is the host-side sum.
     """
 
     def __init__(self, problem: TrainingProblem, devices, block_size: int = 2):
-        self.devices = list(devices)
+        self.pool = DevicePool(devices)
+        self.devices = self.pool.devices
         batch = int(problem.y0.state_estimate.shape[0])
         block = min(block_size, batch)
         self.blocks = []  # (runs, padded indices, weights, device index)
         for k, lo in enumerate(range(0, batch, block)):
             runs = np.arange(lo, min(lo + block, batch))
-            padded = np.concatenate([runs, np.full(block - len(runs), runs[0])])
             weight = (np.arange(block) < len(runs)).astype(float)
-            self.blocks.append((runs, padded, weight, k % len(self.devices)))
+            self.blocks.append((runs, padded_block(runs, block), weight,
+                                self.pool.device_of(k)))
         self.placed = []
         for runs, padded, weight, d in self.blocks:
             y0 = to_block_state(jax.tree_util.tree_map(lambda a: a[padded], problem.y0),
@@ -196,22 +198,8 @@ class ShardedBatch:
                                               self.devices[d]))
 
     def _each_block(self, fn):
-        """fn(block index, device) for every block, each device's blocks in its own thread.
-
-        A call of a jitted solve returns only when it is done here (XLA's CPU client
-        runs a while loop in the calling thread), so each device gets a thread; XLA
-        drops the GIL while it computes.
-        """
-        def device_work(d):
-            return [(k, fn(k, self.devices[d])) for k, b in enumerate(self.blocks) if b[3] == d]
-
-        used = sorted({b[3] for b in self.blocks})
-        if len(used) == 1:
-            done = device_work(used[0])
-        else:
-            with ThreadPoolExecutor(max_workers=len(used)) as pool:
-                done = [item for part in pool.map(device_work, used) for item in part]
-        return [out for _, out in sorted(done, key=lambda item: item[0])]
+        """fn(block index, device) for every block, on the block runner's threads."""
+        return self.pool.each_block(len(self.blocks), fn)
 
     def _gather(self, per_block_terms) -> RunTerms:
         return jax.tree_util.tree_map(
@@ -220,9 +208,8 @@ class ShardedBatch:
 
     def _programs(self, fn, args) -> list:
         """`fn` compiled for every device, for arguments like `args` (traced, or loaded
-        from the program cache, once per process; in this thread, before the device
-        threads call it)."""
-        return compile_programs(fn, args, {}, devices=self.devices)[0]
+        from the program cache, once per process)."""
+        return self.pool.compile(fn, args)[0]
 
     def terms(self, variables) -> RunTerms:
         programs = self._programs(block_terms, (variables, *self.placed[0][:3]))

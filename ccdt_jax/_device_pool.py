@@ -1,0 +1,77 @@
+"""The block runner of sweeps and tuning: blocks of runs, spread over the local devices.
+
+Both the sweep engine (:class:`ccdt_jax._batch._engine.BlockEngine`) and the tuner
+(:class:`ccdt_jax._tune._tuner.ShardedBatch`) cut their runs into fixed blocks, pad a
+short last block with copies of its first run (:func:`padded_block`), send block k to
+device k mod D, compile each program once per device (traced once, or loaded from the
+program cache) and run each device's blocks in a thread of its own
+(:class:`DevicePool`).
+
+A call of a compiled program returns only when it is done on XLA's CPU client (the
+while loop of a solve runs in the calling thread), so each device gets a thread; XLA
+drops the GIL while it computes, and the devices work at once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+from ._program_cache import compile_programs
+
+
+def padded_block(runs: np.ndarray, size: int) -> np.ndarray:
+    """The indices of a block of `size` lanes holding `runs`: a short block is padded
+    with copies of its first run (a copy leaves the block's largest per-run error, and
+    so its steps, unchanged)."""
+    runs = np.asarray(runs)
+    return np.concatenate([runs, np.full(size - len(runs), runs[0])])
+
+
+class DevicePool:
+    """The devices of a block runner, each with one worker thread.
+
+    **Arguments:**
+
+    - `devices`: the JAX devices; block k runs on device ``k mod len(devices)``, by its
+      position, so a run's device never depends on how the work is grouped.
+    """
+
+    def __init__(self, devices):
+        self.devices = list(devices)
+        self._threads: list[ThreadPoolExecutor] = []
+        self.reopen()
+
+    def device_of(self, block: int) -> int:
+        """The index of the device that runs block number `block`."""
+        return int(block) % len(self.devices)
+
+    def compile(self, fn: Callable, args: tuple, static: dict | None = None):
+        """`fn` compiled for every device, for arguments like `args` (in this thread,
+        before any device thread calls it), and the seconds it took."""
+        return compile_programs(fn, args, static or {}, devices=self.devices)
+
+    def submit(self, device: int, work: Callable[[], object]) -> Future:
+        """Run `work()` in device `device`'s thread (after the work queued there)."""
+        return self._threads[device].submit(work)
+
+    def each_block(self, count: int, work: Callable[[int, object], object]) -> list:
+        """``work(k, device)`` for blocks k = 0 .. count-1, each on its device's thread,
+        all devices at once; the results in block order."""
+        futures = [self.submit(self.device_of(k), lambda k=k: work(k, self.devices[
+            self.device_of(k)])) for k in range(count)]
+        return [f.result() for f in futures]
+
+    def close(self) -> None:
+        """Stop the threads; work queued but not started is dropped."""
+        for pool in self._threads:
+            pool.shutdown(wait=False, cancel_futures=True)
+        self._threads = []
+
+    def reopen(self) -> None:
+        """Start the threads again after :meth:`close` (compiled programs are kept by
+        their owners)."""
+        if not self._threads:
+            self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]
