@@ -331,7 +331,6 @@ def _plural(n: int, word: str) -> str:
 
 def _cmd_tune(args) -> int:
     quiet = args.json
-    import dataclasses
 
     from ._errors import ScenarioError, SolveError, TuneInterrupted
     from ._tune import load_tune_spec, tune
@@ -339,13 +338,8 @@ def _cmd_tune(args) -> int:
     try:
         if args.devices is not None and args.devices < 1:
             raise ScenarioError(f"--devices must be >= 1, got {args.devices}")
-        spec = load_tune_spec(args.spec)
-        changes = {k: v for k, v in (("steps", args.steps), ("batch_size", args.batch_size),
-                                     ("confidence", args.confidence)) if v is not None}
-        if args.set:
-            changes["overrides"] = spec.overrides + tuple(args.set)
-        spec = dataclasses.replace(spec, **changes) if changes else spec
-        out = _output_dir(args, Path("tune_out") / spec.name, "tune")
+        spec, out = _spec_and_out(args, load_tune_spec, "tune", steps=args.steps,
+                                  batch_size=args.batch_size, confidence=args.confidence)
     except ScenarioError as exc:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     _enable_compilation_cache()
@@ -402,7 +396,6 @@ def _tune_interrupted(args, exc, out: Path) -> int:
 
 def _cmd_falsify(args) -> int:
     quiet = args.json
-    import dataclasses
 
     from ._errors import ScenarioError, SolveError, SweepInterrupted
     from ._falsify import falsify, load_falsify_spec
@@ -414,15 +407,9 @@ def _cmd_falsify(args) -> int:
             raise ScenarioError(f"--dask-local must be >= 1, got {args.dask_local}")
         if args.dask_local and args.scheduler:
             raise ScenarioError("give --dask-local or --scheduler, not both")
-        spec = load_falsify_spec(args.spec)
-        changes = {k: v for k, v in (("budget", args.budget), ("seed", args.seed),
-                                     ("polish", args.polish)) if v is not None}
-        if args.no_random:
-            changes["random"] = False
-        if args.set:
-            changes["overrides"] = spec.overrides + tuple(args.set)
-        spec = dataclasses.replace(spec, **changes) if changes else spec  # validated
-        out = _output_dir(args, Path("falsify_out") / spec.name, "falsify")
+        spec, out = _spec_and_out(args, load_falsify_spec, "falsify", budget=args.budget,
+                                  seed=args.seed, polish=args.polish,
+                                  random=False if args.no_random else None)
     except ScenarioError as exc:
         return _fail(args, f"bad falsification spec: {exc}", 2)
     _enable_compilation_cache()
@@ -659,6 +646,21 @@ def _cmd_show(args) -> int:
     return 0
 
 
+def _spec_and_out(args, load, command: str, **flags):
+    """The spec of a tune or falsify command line, and its output directory (locked;
+    default ``COMMAND_out/NAME``): the spec `load` reads from ``args.spec``, with the
+    flags that were given (None: not given) and the --set overrides after its own (the
+    spec validates them)."""
+    import dataclasses
+
+    spec = load(args.spec)
+    changes = {k: v for k, v in flags.items() if v is not None}
+    if args.set:
+        changes["overrides"] = spec.overrides + tuple(args.set)
+    spec = dataclasses.replace(spec, **changes) if changes else spec
+    return spec, _output_dir(args, Path(f"{command}_out") / spec.name, command)
+
+
 #: The settings that a command-line flag also sets, as messages name them.
 _SETTING_FLAGS = {"engine.block_size": "--block-size", "engine.chunk_size": "--chunk-size",
                   "stop.max_runs": "--until max_runs=N"}
@@ -676,6 +678,18 @@ def _fail(args, message: str, code: int) -> int:
         print(json.dumps({"error": message, "status": "error"}))
     print(f"ccdt: error: {message}", file=sys.stderr)
     return code
+
+
+def _parallel_options(parser, work: str, local_note: str = "",
+                      scheduler_note: str = "") -> None:
+    """--devices, --dask-local and --scheduler, for a command whose `work` spreads."""
+    parser.add_argument("--devices", type=int, metavar="D",
+                        help="CPU devices to spread blocks over (default: one per core)")
+    parser.add_argument("--dask-local", type=int, metavar="N",
+                        help=f"run {work} on a Dask LocalCluster of N worker processes"
+                             + local_note)
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help=f"run {work} on an existing Dask cluster" + scheduler_note)
 
 
 class _UsageError(Exception):
@@ -756,18 +770,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="continue an interrupted sweep in --out, keeping finished chunks")
     sweep.add_argument("--yes", action="store_true",
                        help="run a sweep larger than its engine.max_runs")
-    sweep.add_argument("--devices", type=int, metavar="D",
-                       help="CPU devices to spread blocks over (default: one per core)")
     sweep.add_argument("--block-size", type=int, metavar="B",
                        help="runs integrated together (changes the numbers slightly)")
     sweep.add_argument("--chunk-size", type=int, metavar="C",
                        help="runs per stored chunk (a multiple of the block size)")
-    sweep.add_argument("--dask-local", type=int, metavar="N",
-                       help="run the chunks on a Dask LocalCluster of N worker processes "
-                            "(results in DIR/results.zarr)")
-    sweep.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run the chunks on an existing Dask cluster (e.g. "
-                            "tcp://host:8786); its workers must see --out")
+    _parallel_options(sweep, "the chunks", " (results in DIR/results.zarr)",
+                      " (e.g. tcp://host:8786); its workers must see --out")
     sweep.add_argument("--retries", type=int, default=2, metavar="R",
                        help="with Dask: extra tries of a chunk that raises (default 2)")
     sweep.add_argument("--confidence", type=float, metavar="LEVEL",
@@ -814,13 +822,7 @@ def build_parser() -> argparse.ArgumentParser:
                               "states and attack slopes (default: the spec's, 0)")
     falsify.add_argument("--resume", action="store_true",
                          help="continue an interrupted search in --out")
-    falsify.add_argument("--devices", type=int, metavar="D",
-                         help="CPU devices to spread blocks over (default: one per core)")
-    falsify.add_argument("--dask-local", type=int, metavar="N",
-                         help="run each generation's blocks on a Dask LocalCluster of N "
-                              "worker processes")
-    falsify.add_argument("--scheduler", metavar="ADDRESS",
-                         help="run each generation's blocks on an existing Dask cluster")
+    _parallel_options(falsify, "each generation's blocks")
     falsify.set_defaults(func=_cmd_falsify)
 
     compare = command("compare", "the twin-layer scheme against a single-layer baseline "

@@ -8,9 +8,28 @@ not exceptions. Each member is also the string stored in datasets and JSON (a
 from __future__ import annotations
 
 import enum
+import functools
 
 
-class Status(enum.StrEnum):
+class _Coded(enum.StrEnum):
+    """A string enumeration whose members also have integer codes: their positions."""
+
+    @property
+    def code(self) -> int:
+        """The member's integer code (what jitted code and run tables hold)."""
+        return _members(type(self)).index(self)
+
+    @classmethod
+    def from_code(cls, code: int):
+        return _members(cls)[int(code)]
+
+
+@functools.cache
+def _members(cls) -> tuple:
+    return tuple(cls)
+
+
+class Status(_Coded):
     """How a run ended (or, in a sweep's store, why it has no result yet)."""
 
     OK = "ok"
@@ -27,17 +46,6 @@ class Status(enum.StrEnum):
     def description(self) -> str:
         return _DESCRIPTIONS[self]
 
-    @property
-    def code(self) -> int:
-        """The integer the jitted block solve uses for this status."""
-        return _ORDER.index(self)
-
-    @classmethod
-    def from_code(cls, code: int) -> Status:
-        return _ORDER[int(code)]
-
-
-_ORDER = tuple(Status)
 
 _DESCRIPTIONS = {
     Status.OK: "the solve finished with finite values; the run's metrics are measured",
@@ -53,7 +61,7 @@ _DESCRIPTIONS = {
                         "than simulation.verify_tolerance: the numbers are not converged",
 }
 
-class Layer(enum.StrEnum):
+class Layer(_Coded):
     """Which scheme a run integrates; its position is the code a sweep's run table's
     `layer` column holds.
 
@@ -64,14 +72,6 @@ class Layer(enum.StrEnum):
 
     TWIN = "twin"
     SINGLE = "single"
-
-    @property
-    def code(self) -> int:
-        return LAYERS.index(self)
-
-    @classmethod
-    def from_code(cls, code: int) -> Layer:
-        return LAYERS[int(code)]
 
 
 #: Every layer, in code order (the members are strings: ``"twin" in LAYERS``).

@@ -43,7 +43,7 @@ import numpy as np
 
 from .._custom_types import Array, Float, Int
 from ._dos import under_attack
-from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroupState
+from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroup, FollowerGroupState
 from ._single_layer import CPLAttackParams
 from ._vector_field import adaptive_gain_rate, attack_waveform, neighbour_disagreement
 
@@ -51,34 +51,17 @@ from ._vector_field import adaptive_gain_rate, attack_waveform, neighbour_disagr
 SHARING_MODES = ("broadcast", "gather", "identity")
 
 
-class LaneGroup(eqx.Module):
-    """A follower group's parameters: shared plant matrices, per-run attack (g, m, B).
+class LaneGroup(FollowerGroup):
+    """A follower group's parameters in a block: the plant matrices shared by the block,
+    the attack's slope and offset per run (g, m, B).
 
     The attack's waveform (sinusoid and knot values) is shared by the block in a sweep,
     and per run (a trailing lane axis) when every run brings its own attack, as
     falsification candidates do (`per_run_waveform`); the knot times are always shared.
+    `M` is the regulator equations' matrix [A B; C 0] of EQ48, built once.
     """
 
-    index: tuple[int, ...] = eqx.field(static=True)
-    has_sine: bool = eqx.field(static=True)
-    A: Float[Array, "g n n"]
-    B: Float[Array, "g n m"]
-    C: Float[Array, "g p n"]
     M: Float[Array, "g n+p n+m"]
-    K: Float[Array, "g m n"]
-    PB: Float[Array, "g n m"]
-    attack_slope: Float[Array, "g m B"]
-    attack_offset: Float[Array, "g m B"]
-    attack_amplitude: Float[Array, "g m"] | Float[Array, "g m B"]
-    attack_frequency: Float[Array, "g m"] | Float[Array, "g m B"]
-    attack_phase: Float[Array, "g m"] | Float[Array, "g m B"]
-    attack_knot_times: Float[Array, "g K"]
-    attack_knot_values: Float[Array, "g K m"] | Float[Array, "g K m B"]
-    regulator_solution: Float[Array, "g n+m q"]
-
-    @property
-    def state_size(self) -> int:
-        return self.A.shape[-1]
 
 
 class LaneCPLAttacks(eqx.Module):
@@ -106,8 +89,8 @@ class LaneCPLAttacks(eqx.Module):
     camouflage_model: Float[Array, "N p+q q S"]
 
 
-class LaneParams(eqx.Module):
-    """:class:`ClosedLoopParams` for a block.
+class LaneParams(ClosedLoopParams):
+    """:class:`ClosedLoopParams` for a block (`groups` are :class:`LaneGroup`).
 
     - Per shared lane (S): `mu1`, `mu3`, `dos_switch_times` (switches, S).
     - Per run lane (B): `mu2`, `omega`, `dbar`, `G` (q, q, B), the groups' attack
@@ -120,25 +103,9 @@ class LaneParams(eqx.Module):
     - `cpl_attacks`: the CPL attacks on single-layer runs, or None (every run twin layer).
     """
 
-    S: Float[Array, "q q"]
-    R: Float[Array, "p q"]
-    adjacency: Float[Array, "N N"]
-    pinning: Float[Array, "N M"]
-    mu1: Float[Array, " S"]
-    mu3: Float[Array, " S"]
-    dos_switch_times: Float[Array, "switches S"]
-    mu2: Float[Array, " B"]
-    omega: Float[Array, " B"]
-    dbar: Float[Array, " B"]
-    G: Float[Array, "q q B"]
-    configuration: Int[Array, " B"]
-    containment_weights: Float[Array, "N M"]
-    groups: tuple[LaneGroup, ...]
-    dos_adjacency_mask: Float[Array, "N N"]
-    dos_pinning_mask: Float[Array, "N M"]
-    dos_cuts_every_link: bool = eqx.field(static=True, default=True)
-    sharing: str = eqx.field(static=True, default="identity")
-    cpl_attacks: LaneCPLAttacks | None = None
+    configuration: Int[Array, " B"] = eqx.field(kw_only=True)
+    sharing: str = eqx.field(static=True, default="identity", kw_only=True)
+    cpl_attacks: LaneCPLAttacks | None = eqx.field(default=None, kw_only=True)
 
     @property
     def batch_size(self) -> int:

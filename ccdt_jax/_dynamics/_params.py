@@ -12,7 +12,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import Array, Float, Scalar
+from .._custom_types import Array, Float
 from .._design import Design
 from .._scenario import Scenario
 
@@ -31,6 +31,10 @@ class FollowerGroup(eqx.Module):
     - `attack_knot_times` (g, K), `attack_knot_values` (g, K, m): its piecewise-linear
       part (K = 0 when no member has one). See :func:`ccdt_jax.ActuationAttack`.
     - `regulator_solution`: the exact [Π_i; Γ_i] of EQ10, for outputs only.
+
+    The attack's leaves end in ``*lanes``: nothing in a single run, and a trailing lane
+    axis (B) in a block's :class:`ccdt_jax._dynamics._lanes.LaneGroup` (the slope and
+    offset always, the waveform when runs bring their own).
     """
 
     index: tuple[int, ...] = eqx.field(static=True)
@@ -40,13 +44,13 @@ class FollowerGroup(eqx.Module):
     C: Float[Array, "g p n"]
     K: Float[Array, "g m n"]
     PB: Float[Array, "g n m"]
-    attack_slope: Float[Array, "g m"]
-    attack_offset: Float[Array, "g m"]
-    attack_amplitude: Float[Array, "g m"]
-    attack_frequency: Float[Array, "g m"]
-    attack_phase: Float[Array, "g m"]
+    attack_slope: Float[Array, "g m *lanes"]
+    attack_offset: Float[Array, "g m *lanes"]
+    attack_amplitude: Float[Array, "g m *lanes"]
+    attack_frequency: Float[Array, "g m *lanes"]
+    attack_phase: Float[Array, "g m *lanes"]
     attack_knot_times: Float[Array, "g K"]
-    attack_knot_values: Float[Array, "g K m"]
+    attack_knot_values: Float[Array, "g K m *lanes"]
     regulator_solution: Float[Array, "g n+m q"]
 
     @property
@@ -90,19 +94,24 @@ class ClosedLoopParams(eqx.Module):
       says statically that both are all ones.
     - `containment_weights`: W = Ψ̄_L⁻¹[g_ik], for the containment error (EQ13).
     - `groups`: one :class:`FollowerGroup` per follower shape.
+
+    In a run every gain is a scalar. In a block's
+    :class:`ccdt_jax._dynamics._lanes.LaneParams` the twin layer's (μ1, μ3, the DoS
+    switch times) end in a shared-lane axis (``*shared``) and the others in a run-lane
+    axis (``*runs``).
     """
 
     S: Float[Array, "q q"]
     R: Float[Array, "p q"]
     adjacency: Float[Array, "N N"]
     pinning: Float[Array, "N M"]
-    mu1: Scalar
-    mu2: Scalar
-    mu3: Scalar
-    omega: Scalar
-    dbar: Scalar
-    G: Float[Array, "q q"]
-    dos_switch_times: Float[Array, " switches"]
+    mu1: Float[Array, "*shared"]
+    mu2: Float[Array, "*runs"]
+    mu3: Float[Array, "*shared"]
+    omega: Float[Array, "*runs"]
+    dbar: Float[Array, "*runs"]
+    G: Float[Array, "q q *runs"]
+    dos_switch_times: Float[Array, " switches *shared"]
     containment_weights: Float[Array, "N M"]
     groups: tuple[FollowerGroup, ...]
     dos_adjacency_mask: Float[Array, "N N"]
@@ -114,19 +123,22 @@ class ClosedLoopParams(eqx.Module):
         return self.adjacency.shape[-1]
 
 
-class FollowerGroupState(eqx.Module):
-    """CPL state of one follower group.
+class CompensatorState(eqx.Module):
+    """The part of a follower group's CPL state that is the same in every coordinates:
+    `adaptive_gain` ρ̂_i (EQ65) and `control_energy` ∫‖u_i‖² dt, integrated with the
+    loop. Keyword-only, after the coordinates' own fields."""
 
-    - `plant_state`: x_i (EQ2).
-    - `regulator_solution_estimate`: Ŷ_i = [Π̂_i; Γ̂_i], Δ̂_i = vec(Ŷ_i) (EQ48).
-    - `adaptive_gain`: ρ̂_i (EQ65).
-    - `control_energy`: ∫‖u_i‖² dt, integrated with the loop.
-    """
+    adaptive_gain: Float[Array, " g"] = eqx.field(kw_only=True)
+    control_energy: Float[Array, " g"] = eqx.field(kw_only=True)
+
+
+class FollowerGroupState(CompensatorState):
+    """CPL state of one follower group: `plant_state` x_i (EQ2) and
+    `regulator_solution_estimate` Ŷ_i = [Π̂_i; Γ̂_i], Δ̂_i = vec(Ŷ_i) (EQ48), with the
+    :class:`CompensatorState`."""
 
     plant_state: Float[Array, "g n"]
     regulator_solution_estimate: Float[Array, "g n+m q"]
-    adaptive_gain: Float[Array, " g"]
-    control_energy: Float[Array, " g"]
 
 
 class ClosedLoopState(eqx.Module):

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import ATTACKS, BUILTIN_SCENARIOS, read_toml_file, spec_header
+from .._scenario import ATTACKS, load_spec_file, spec_header
 from .._status import LAYERS
 
 #: What the search maximizes (see :func:`ccdt_jax._falsify._space.objective_of`).
@@ -247,13 +247,5 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> FalsifySpec:
 def load_falsify_spec(source: str | Path) -> FalsifySpec:
     """A falsification spec from a TOML file, or the defaults for a scenario (a built-in
     name or a scenario file)."""
-    text = str(source)
-    path = Path(text)
-    if text in BUILTIN_SCENARIOS:
-        return FalsifySpec(scenario=text)
-    if not path.exists():
-        raise ScenarioError(f"no falsification spec or scenario named {text!r}")
-    data = read_toml_file(path, "falsification spec")
-    if "scenario" not in data:
-        return FalsifySpec(scenario=text)  # a scenario file: the defaults
-    return spec_from_dict(data, base_dir=path.parent)
+    return load_spec_file(source, "falsification", lambda s: FalsifySpec(scenario=s),
+                          spec_from_dict)

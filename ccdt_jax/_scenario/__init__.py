@@ -34,6 +34,7 @@ from ._toml import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
     apply_overrides as apply_overrides,
     load_scenario as load_scenario,
+    load_spec_file as load_spec_file,
     override_path as override_path,
     override_scenario as override_scenario,
     parse_overrides as parse_overrides,

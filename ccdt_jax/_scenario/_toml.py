@@ -463,6 +463,23 @@ def spec_header(data: dict, known_keys: set[str], kind: str,
     return scenario, tuple(overrides)
 
 
+def load_spec_file(source: str | Path, kind: str, defaults, from_dict, *,
+                   is_spec=lambda data: "scenario" in data):
+    """A tuning or falsification spec (`kind`) from a TOML file, or `defaults(source)`
+    when `source` is a scenario: a built-in name, or a file that `is_spec` says is not
+    a spec. `from_dict(data, base_dir=...)` builds the spec from its tables."""
+    text = str(source)
+    path = Path(text)
+    if text in BUILTIN_SCENARIOS:
+        return defaults(text)
+    if not path.exists():
+        raise ScenarioError(f"no {kind} spec or scenario named {text!r}")
+    data = read_toml_file(path, f"{kind} spec")
+    if not is_spec(data):
+        return defaults(text)  # a scenario file: the defaults
+    return from_dict(data, base_dir=path.parent)
+
+
 def load_scenario(source: str | Path, overrides: dict | list[str] | tuple[str, ...] = (),
                   *, seed: int | None = None) -> Scenario:
     """Load a built-in scenario (``"example1"``, ``"example2"``) or a TOML file.

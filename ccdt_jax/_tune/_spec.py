@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import BUILTIN_SCENARIOS, read_toml_file, spec_header
+from .._scenario import load_spec_file, spec_header
 
 _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 
@@ -189,14 +189,5 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
 
 def load_tune_spec(source: str | Path) -> TuneSpec:
     """A tuning spec from a TOML file, or the defaults for a scenario (name or file)."""
-    text = str(source)
-    path = Path(text)
-    if text in BUILTIN_SCENARIOS:
-        return TuneSpec(scenario=text)
-    if not path.exists():
-        raise ScenarioError(f"no tuning spec or scenario named {text!r}")
-    data = read_toml_file(path, "tuning spec")
-    if "scenario" not in data and not {"tune", "optimizer"} & data.keys():
-        # A scenario file: tune it with the defaults.
-        return TuneSpec(scenario=text)
-    return spec_from_dict(data, base_dir=path.parent)
+    return load_spec_file(source, "tuning", lambda s: TuneSpec(scenario=s), spec_from_dict,
+                          is_spec=lambda d: "scenario" in d or {"tune", "optimizer"} & d.keys())
