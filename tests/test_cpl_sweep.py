@@ -225,3 +225,34 @@ def test_the_single_layer_unattacked_is_the_twin_layer(tmp_path):
     layer = ds["layer"].values.astype(str)
     bound = ds["measured_ultimate_bound"].values
     np.testing.assert_allclose(bound[layer == "single"], bound[layer == "twin"], rtol=1e-6)
+
+
+def test_twin_layer_blocks_repeated_across_cpl_strengths_are_integrated_once(
+        tmp_path, monkeypatch):
+    """Twin-layer runs differ only in the FDI slope, which cannot reach them: a block that
+    repeats an earlier one takes its result, and every stored number is what the
+    block's own solve gives (the same sweep with the reuse switched off)."""
+    from ccdt_jax._batch import _engine
+
+    spec = _spec(attack="fdi", overrides=SHORT + ("fdi.*.bias=0.0",), block_size=2,
+                 chunk_size=4, grid={"fdi.*.slope": (0.01, 0.1, 1.0), "seed": (0, 1)})
+    reused = run_sweep(spec, tmp_path / "reused", progress=False)
+    # Twin runs 0-5 are three blocks of seeds (0, 1); blocks 1 and 2 repeat block 0.
+    assert reused.stats["reused_runs"] == 4
+    original = _engine.BlockEngine.__init__
+
+    def without_reuse(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self._reuse = False
+
+    monkeypatch.setattr(_engine.BlockEngine, "__init__", without_reuse)
+    solved = run_sweep(spec, tmp_path / "solved", progress=False)
+    assert solved.stats["reused_runs"] == 0
+    for name in ("measured_ultimate_bound", "epsilon_measured_bound", "control_effort",
+                 "leader_model_settling_time", "num_steps"):
+        np.testing.assert_array_equal(reused.dataset[name].values, solved.dataset[name].values,
+                                      err_msg=name)
+    assert list(reused.dataset["status"].values) == list(solved.dataset["status"].values)
+    twin = reused.dataset["layer"].values == "twin"
+    bound = reused.dataset["measured_ultimate_bound"].values[twin]
+    np.testing.assert_array_equal(bound[0::2], np.repeat(bound[:1], 3, axis=0))

@@ -19,6 +19,7 @@ still reaches `max_steps`, the runs that force its steps are found, flagged
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import diffrax
@@ -33,10 +34,11 @@ from .._metrics import settling_time, tail_max
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes, solve_status
 from .._solvers import DEFAULT_SOLVER, solver_named
-from .._status import RUN_STATUSES
+from .._status import RUN_STATUSES, Layer
 from .._verdict import converged, convergence_gaps
 from ._blocks import BlockInputs, block_inputs
 from ._context import SweepContext, run_values, theoretical_bounds
+from ._spec import is_cpl_axis
 
 #: The integer codes of the run statuses, as the jitted solve returns them.
 OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF, UNCONVERGED = (s.code for s in RUN_STATUSES)
@@ -146,6 +148,32 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     return metrics, status, sol.stats["num_steps"], probe
 
 
+def block_identity(ctx: SweepContext, members: np.ndarray) -> tuple | None:
+    """What a block integrates, run by run (its padded lanes in order): every
+    :class:`RunValues` field, without a twin-layer run's CPL-axis values (no CPL attack
+    reaches the twin layer, so they change nothing it integrates). Two blocks with one
+    identity have the same inputs, and so the same result. None when a run brings a
+    scenario of its own."""
+    runs = []
+    for i in padded_block(members, ctx.block_size):
+        v = run_values(ctx, int(i))
+        if v.scenario is not None:
+            return None
+        swept = tuple(sorted((k, x) for k, x in v.swept.items()
+                             if not (v.layer == Layer.TWIN and is_cpl_axis(k))))
+        runs.append(tuple(getattr(v, f.name) for f in dataclasses.fields(v)
+                          if f.name not in ("swept", "scenario")) + (swept,))
+    return len(members), tuple(runs)
+
+
+@dataclass(frozen=True)
+class _Reused:
+    """A dispatched block that takes the result of an earlier one with its identity."""
+
+    members: np.ndarray
+    key: tuple
+
+
 @dataclass
 class BlockResult:
     """The outcome of one block's runs (only the block's real runs, not its padding)."""
@@ -188,6 +216,13 @@ class BlockEngine:
         self.compiled, self.compile_s = self.pool.compile(
             solve_block, (sample,) + self.tail,
             {"max_steps": self.max_steps, "solver": solver_named(sim.solver)})
+        # Blocks that repeat an earlier one (see dispatch): only in sweeps whose twin-layer
+        # runs repeat across the values of CPL axes.
+        self._reuse = ctx.runs is None and Layer.TWIN in ctx.spec.layers and any(
+            is_cpl_axis(k) for k in ctx.table)
+        self._by_identity: dict = {}  # identity → pending block, then its result
+        self._key_of: dict[int, tuple] = {}  # id of a pending block → its identity
+        self.reused_runs = 0
 
     @property
     def solve_s(self) -> float:
@@ -230,14 +265,27 @@ class BlockEngine:
 
     def dispatch(self, members: np.ndarray):
         """Start the solve of the block of runs `members`, and its verification solve
-        (both queued on the block's device thread)."""
+        (both queued on the block's device thread).
+
+        A block that integrates what an earlier block of this engine integrated, run by
+        run (:func:`block_identity`: twin-layer runs that differ only in the CPL axes,
+        which cannot reach them), is not solved again: it takes that block's result,
+        which is exactly what its own solve would give."""
+        key = block_identity(self.ctx, members) if self._reuse else None
+        if key is not None and key in self._by_identity:
+            self.reused_runs += len(members)
+            return _Reused(members, key)
         inputs, stiff = block_inputs(self.ctx, members)
         device = self.device_of(members)
         launched = verifying = None
         if not np.all(stiff):
             launched = self._launch(inputs, device)
             verifying = self._launch(inputs, device, verify=True)
-        return members, inputs, stiff, device, (launched, verifying)
+        pending = (members, inputs, stiff, device, (launched, verifying))
+        if key is not None:
+            self._by_identity[key] = pending
+            self._key_of[id(pending)] = key
+        return pending
 
     def _verdict(self, members, inputs, device, status, metrics, verifying):
         """Resolve the "ok" runs against their verification solve: unconverged where the
@@ -298,6 +346,18 @@ class BlockEngine:
 
     def collect(self, pending) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""
+        if isinstance(pending, _Reused):
+            source = self._by_identity[pending.key]
+            if not isinstance(source, BlockResult):  # collect the source first
+                self.collect(source)
+            return self._by_identity[pending.key]
+        result = self._collect(pending)
+        key = self._key_of.pop(id(pending), None)
+        if key is not None:
+            self._by_identity[key] = result  # the inputs are dropped
+        return result
+
+    def _collect(self, pending) -> BlockResult:
         members, inputs, stiff, device, (launched, verifying) = pending
         n = len(members)
         B = self.ctx.block_size

@@ -125,7 +125,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     todo = [c for c in range(n_chunks) if c not in done]
     # No more devices than blocks: a device that gets no block is not compiled for.
     devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
-    compile_s, computed, verification = 0.0, 0, None
+    compile_s, computed, verification, reused = 0.0, 0, None, 0
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name}", dynamic_ncols=True)
     bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
@@ -161,6 +161,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
             engine.close()
         steady_s = time.perf_counter() - steady_start
         verification = verification_cost(engine)
+        reused = engine.reused_runs
     else:
         steady_s = 0.0
     bar.close()
@@ -180,6 +181,8 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                         chunks=n_chunks, resumed_chunks=len(done),
                         recomputed_chunks=recomputed, trajectories=trajectories,
                         verification=verification, confidence=spec.confidence)
+    # Twin-layer runs that took an identical earlier block's result (BlockEngine.dispatch).
+    stats["reused_runs"] = reused
     return SweepResult(dataset=dataset, out=out, stats=stats)
 
 
