@@ -13,6 +13,7 @@ from ccdt_jax import (
     load_sweep_spec,
     prepare_sweep as prepare,
     run_sweep,
+    run_values,
     scenario_for_run,
     to_grid,
 )
@@ -232,8 +233,9 @@ def test_a_block_with_no_dos_switch_in_its_horizon_runs(tmp_path, overrides, gri
                                single.metrics.measured_ultimate_bound, rtol=1e-4)
 
 
-def test_a_scenario_field_axis_runs_one_variant_per_value_and_matches_single_runs(tmp_path):
+def test_an_attack_field_axis_runs_per_run_and_matches_single_runs(tmp_path):
     # The attack library as a sweep axis: the amplitude of a ramp-plus-sinusoid attack.
+    # It enters only the runs' own attacks, so it varies per run in one run table.
     overrides = SHORT + ('followers.0.attack.kind="ramp_sine"',
                          "followers.0.attack.frequency=0.5")
     spec = _spec(overrides=overrides, grid={"followers.0.attack.amplitude": (0.0, 2.0),
@@ -241,8 +243,10 @@ def test_a_scenario_field_axis_runs_one_variant_per_value_and_matches_single_run
                  block_size=4, chunk_size=4)
     result = run_sweep(spec, tmp_path / "v", progress=False)
     ds = result.dataset
-    assert result.stats["variants"] == 2 and ds.sizes["run"] == 8
-    np.testing.assert_array_equal(ds["followers.0.attack.amplitude"].values, [0.0] * 4 + [2.0] * 4)
+    assert "variants" not in result.stats and ds.sizes["run"] == 8
+    # mu1 (a twin-layer axis) varies slowest, then the amplitude, then the seed.
+    np.testing.assert_array_equal(ds["followers.0.attack.amplitude"].values,
+                                  [0.0, 0.0, 2.0, 2.0] * 2)
     ctx = prepare(spec)
     for index in (1, 6):
         scenario, _ = scenario_for_run(ctx, index)
@@ -252,7 +256,63 @@ def test_a_scenario_field_axis_runs_one_variant_per_value_and_matches_single_run
         np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=index),
                                    single.metrics.measured_ultimate_bound, rtol=1e-4)
     bounds = ds["measured_ultimate_bound"].max("follower").values
-    assert not np.allclose(bounds[:4], bounds[4:])  # the amplitude matters
+    assert not np.allclose(bounds[[0, 1, 4, 5]], bounds[[2, 3, 6, 7]])  # the amplitude matters
+
+
+def test_per_run_fields_scale_with_the_attack_and_reach_the_initial_draw(tmp_path):
+    """An initial-state field and an attack offset per run, with an attack scale on the
+    slopes: every run equals its single run, and d̄ (so ē_i) follows its own attack."""
+    spec = _spec(grid={"initial.high": (0.5, 2.0), "followers.*.attack.slope": (0.02, 0.2),
+                       "attack_scale": (1.0, 3.0), "seed": (3,)}, block_size=4,
+                 chunk_size=8)
+    ds = run_sweep(spec, tmp_path / "p", progress=False).dataset
+    ctx = prepare(spec)
+    for index in range(ctx.n_runs):
+        scenario, _ = scenario_for_run(ctx, index)
+        values = run_values(ctx, index)
+        assert scenario.initial.high == values.swept["initial.high"]
+        np.testing.assert_allclose(scenario.followers[2].attack.slope,
+                                   values.attack_scale * values.swept[
+                                       "followers.*.attack.slope"])
+        single = cj.run(scenario)
+        np.testing.assert_allclose(ds["theoretical_bound"].values[index],
+                                   single.design.error_bounds, rtol=1e-12)
+        np.testing.assert_allclose(ds["max_containment_error"].values[index],
+                                   single.metrics.max_containment_error, rtol=1e-4)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].values[index],
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+
+
+def test_a_design_field_axis_runs_one_variant_per_value_and_matches_single_runs(tmp_path):
+    # α̃1 changes Theorem 2's G, the design: each value is a scenario of its own.
+    spec = _spec(grid={"gains.alpha1_tilde": (1.0, 2.0), "seed": (0, 1)}, block_size=2,
+                 chunk_size=2)
+    result = run_sweep(spec, tmp_path / "v", progress=False)
+    ds = result.dataset
+    assert result.stats["variants"] == 2 and ds.sizes["run"] == 4
+    np.testing.assert_array_equal(ds["gains.alpha1_tilde"].values, [1.0, 1.0, 2.0, 2.0])
+    ctx = prepare(spec)
+    for index in (1, 2):
+        scenario, _ = scenario_for_run(ctx, index)
+        assert scenario.gains.alpha1_tilde == float(ds["gains.alpha1_tilde"][index])
+        single = cj.run(scenario)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=index),
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+
+
+def test_the_dbar_axis_sets_the_adaptive_law_and_the_bounds_per_run(tmp_path):
+    spec = _spec(grid={"dbar": (0.05, 0.5), "seed": (0,)}, block_size=2, chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "d", progress=False).dataset
+    ctx = prepare(spec)
+    for index, dbar in enumerate((0.05, 0.5)):
+        scenario, overrides = scenario_for_run(ctx, index)
+        assert scenario.gains.dbar == dbar and f"gains.dbar={dbar!r}" in overrides
+        single = cj.run(scenario)
+        np.testing.assert_allclose(ds["theoretical_bound"].values[index],
+                                   single.design.error_bounds, rtol=1e-12)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].values[index],
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+    assert not np.allclose(ds["control_effort"].values[0], ds["control_effort"].values[1])
 
 
 @pytest.mark.parametrize("grid, message", [
@@ -304,7 +364,7 @@ def test_without_a_seed_axis_every_run_uses_the_scenario_seed(tmp_path):
     single = cj.run(cj.load_scenario("example1", list(SHORT) + ["seed=5", "mu2=1.0"]))
     np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=1),
                                single.metrics.measured_ultimate_bound, rtol=1e-4)
-    # A scenario-field axis (one sub-sweep per value) follows the same rule.
+    # A per-run scenario field follows the same rule.
     variants = run_sweep(_spec(grid={"followers.0.attack.offset": (0.0, 0.1)},
                                overrides=SHORT + ("seed=5",), block_size=1, chunk_size=1),
                          tmp_path / "v", progress=False).dataset

@@ -123,7 +123,7 @@ def _block_attacks(ctx: SweepContext, rows) -> tuple:
     """The groups of a block's params with per-run actuation attacks (EQ9): each slope
     and offset with a leading batch axis (the scenario's slope times the run's
     `attack_scale`); when runs bring scenarios of their own, their whole attacks, the
-    waveform included, per run."""
+    waveform included, per run (the slopes times `attack_scale` too)."""
     base = ctx.params
     if all(r.scenario is None for r in rows):
         scales = np.array([r.attack_scale for r in rows])
@@ -139,6 +139,8 @@ def _block_attacks(ctx: SweepContext, rows) -> tuple:
     for g in base.groups:
         arrays = [group_attack_arrays(ctx.scenario if r.scenario is None else r.scenario,
                                       g.index) for r in rows]
+        for a, r in zip(arrays, rows):
+            a["attack_slope"] = r.attack_scale * a["attack_slope"]
         if any(a["attack_knot_times"].shape != g.attack_knot_times.shape
                or not np.array_equal(a["attack_knot_times"], g.attack_knot_times)
                for a in arrays):

@@ -20,7 +20,15 @@ from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
 from .._solvers import SOLVERS
 from .._status import Layer
-from ._spec import AXES, DOS_AXES, LANE_AXES, TWIN_LAYER_AXES, SweepSpec, is_cpl_axis
+from ._spec import (
+    AXES,
+    DOS_AXES,
+    LANE_AXES,
+    TWIN_LAYER_AXES,
+    SweepSpec,
+    is_cpl_axis,
+    is_run_field_axis,
+)
 
 #: A run is flagged `too_stiff` (not integrated) only when that bound exceeds max_steps
 #: by this factor; closer calls are integrated, and a block they stall is split.
@@ -43,6 +51,10 @@ class SweepContext:
     - `runs`: the runs' :class:`RunValues` given one by one instead of derived from
       `table` (falsification candidates, each with a scenario of its own); None in a
       sweep.
+    - `run_scenarios`: when the sweep varies per-run scenario fields (:data:`RUN_FIELDS`:
+      actuation attacks, the initial-state draw), the scenario of each combination of
+      their values (keyed by :func:`run_field_key`), built and validated in
+      :func:`prepare`; None otherwise.
     """
 
     spec: SweepSpec
@@ -57,6 +69,7 @@ class SweepContext:
     rate_factors: tuple[float, float, float] = (0.0, 0.0, 0.0)
     cpl_attacks: dict | None = None
     runs: tuple[RunValues, ...] | None = None
+    run_scenarios: dict | None = None
 
     @property
     def n_runs(self) -> int:
@@ -179,7 +192,30 @@ def prepare(spec: SweepSpec, *, force: bool = False,
     rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
     return SweepContext(spec, scenario, design, build_params(scenario, design), table,
                         scenario.simulation.output_times, jump_count, configuration, shared,
-                        rate_factors, _cpl_attacks(spec, scenario, table))
+                        rate_factors, _cpl_attacks(spec, scenario, table),
+                        run_scenarios=_run_scenarios(scenario, table))
+
+
+def run_field_key(values: dict) -> tuple:
+    """The key of a run's per-run scenario fields in `SweepContext.run_scenarios`."""
+    return tuple(sorted((k, v) for k, v in values.items() if is_run_field_axis(k)))
+
+
+def _run_scenarios(scenario: Scenario, table: dict) -> dict | None:
+    """The scenario of every combination of per-run field values in the run table, each
+    built (and so validated) once, before any compute starts; None without such axes."""
+    keys = [k for k in table if is_run_field_axis(k)]
+    if not keys:
+        return None
+    out = {}
+    for combo in sorted({tuple(float(table[k][r]) for k in keys)
+                         for r in range(table["seed"].shape[0])}):
+        values = dict(zip(keys, combo))
+        try:
+            out[run_field_key(values)] = override_scenario(scenario, values)
+        except ScenarioError as exc:
+            raise ScenarioError(f"sweep axes {values}: {exc}") from None
+    return out
 
 
 def cpl_key(values: dict) -> tuple:
@@ -231,7 +267,7 @@ def run_cpl_attacks(ctx: SweepContext, run: RunValues) -> tuple[CPLAttackParams,
     """A run's CPL attacks and its attackers' initial states (zero attacks for a
     twin-layer run, which they cannot reach; a single-layer run with a scenario of its
     own brings its own)."""
-    if run.scenario is not None and run.layer == "single":
+    if ctx.runs is not None and run.scenario is not None and run.layer == "single":
         params, x0 = build_cpl_attacks(run.scenario)
         return jax.tree_util.tree_map(np.asarray, params), x0
     return ctx.cpl_attacks[cpl_key(run.swept) if run.layer == "single" else _TWIN]
@@ -258,10 +294,11 @@ class RunValues:
     - `layer`: "twin" or "single".
     - `swept`: the swept axes' values of this run, by axis name (CPL axes included;
       not `layer`).
-    - `scenario`: the run's own scenario, when it differs from the sweep's in more than
-      the swept axes (a falsification candidate); its actuation attacks, initial
-      states and CPL attacks are then read from it (`dos` is its schedule), and
-      `attack_scale` is 1.
+    - `scenario`: the run's own scenario: in a sweep of per-run fields, the swept
+      scenario with the run's values of them (its actuation attacks and initial states
+      are read from it, the attack slopes times `attack_scale`); for a falsification
+      candidate, which differs from the sweep's in more than the swept axes, also its
+      CPL attacks (`dos` is its schedule, and `attack_scale` is 1).
     """
 
     mu1: float
@@ -295,12 +332,15 @@ def run_values(ctx: SweepContext, index: int) -> RunValues:
     layer = (Layer.from_code(ctx.table["layer"][index]) if "layer" in ctx.table
              else Layer.TWIN)
     scale = swept.get("attack_scale", 1.0)
+    own = None if ctx.run_scenarios is None else ctx.run_scenarios[run_field_key(swept)]
     lanes = {AXES[k].lane: swept[k] if k in swept else lane_default(ctx, AXES[k].lane, scale)
              for k in LANE_AXES}
+    if own is not None and "dbar" not in swept and own.gains.dbar is None:
+        lanes["dbar"] = own.dbar * scale  # d̄ of the run's own attacks
     return RunValues(
         **lanes, attack_scale=scale, seed=int(ctx.table["seed"][index]),
         dos=schedule_of(ctx.scenario, swept), configuration=int(ctx.configuration[index]),
-        swept=swept, layer=layer)
+        swept=swept, layer=layer, scenario=own)
 
 
 def theoretical_bounds(ctx: SweepContext, values: list[RunValues]):

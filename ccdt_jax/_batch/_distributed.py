@@ -111,9 +111,11 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
     **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
     """
     if scenario_axes(spec):
-        raise ScenarioError("scenario-field sweep axes (dotted paths) run in-process only for "
-                            "now; drop --dask-local/--scheduler or the axis "
-                            f"{sorted(scenario_axes(spec))[0]!r}")
+        raise ScenarioError("sweep axes on scenario fields that change the design or the twin "
+                            "layer (one sub-sweep per value) run in-process only for now; drop "
+                            "--dask-local/--scheduler or the axis "
+                            f"{sorted(scenario_axes(spec))[0]!r} (attack and initial-state "
+                            "fields, which vary per run, run on Dask)")
     if spec.stop is not None:
         raise ScenarioError("a sequential sweep ([stop] or --until) runs in one process for "
                             "now (it decides after each check where to go on); drop "

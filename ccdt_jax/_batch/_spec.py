@@ -172,14 +172,14 @@ class SweepSpec:
         if self.stop is not None:
             self._sequential_grid()
         for key in self.random:
-            if is_scenario_axis(key) or is_cpl_axis(key):
+            if "." in key:
                 raise ScenarioError(f"random axis '{key}': a scenario-field axis must be a grid "
                                     "axis ([axes])")
         for key in list(self.grid) + list(self.random):
             if is_cpl_axis(key):
                 _check_cpl_axis(key, self.layers)
                 continue
-            if is_scenario_axis(key):
+            if is_scenario_axis(key) or is_run_field_axis(key):
                 continue
             if key not in AXES:
                 hint = difflib.get_close_matches(key, sorted(AXES), n=1)
@@ -383,10 +383,32 @@ def is_cpl_axis(key: str) -> bool:
     return key.split(".")[0] in CPL_AXIS_FIELDS
 
 
+#: The scenario fields that a sweep varies per run, in the engine's lanes: what enters
+#: only a run's own inputs (its actuation attack, EQ9, and its initial-state draw), not
+#: the design or the twin layer, and keeps every shape. ``followers.K.attack.FIELD``
+#: (K an index or ``*``) and ``initial.FIELD``.
+RUN_FIELDS = {"followers": ("attack", ("slope", "offset", "amplitude", "frequency", "phase")),
+              "initial": (None, ("low", "high", "scale"))}
+
+
+def is_run_field_axis(key: str) -> bool:
+    """A scenario field that runs per run (:data:`RUN_FIELDS`): each run's scenario has
+    its value, and the sweep stays one run table (on Dask too)."""
+    parts = key.split(".")
+    if parts[0] not in RUN_FIELDS:
+        return False
+    table, fields = RUN_FIELDS[parts[0]]
+    if table is None:
+        return len(parts) == 2 and parts[1] in fields
+    return (len(parts) == 4 and (parts[1] == "*" or parts[1].isdigit())
+            and parts[2] == table and parts[3] in fields)
+
+
 def is_scenario_axis(key: str) -> bool:
-    """A dotted path into the scenario (``followers.0.attack.amplitude``, ``dos.random.seed``)
-    that is not a CPL-attack axis: each of its values is a separate scenario (a variant)."""
-    return "." in key and not is_cpl_axis(key)
+    """A dotted path into the scenario (``followers.0.A``, ``dos.random.seed``) that is
+    neither a CPL-attack axis nor a per-run field: it changes the design or the twin
+    layer, so each of its values is a separate scenario (a variant)."""
+    return "." in key and not is_cpl_axis(key) and not is_run_field_axis(key)
 
 
 def _check_cpl_axis(key: str, layers: tuple[str, ...]) -> None:

@@ -60,8 +60,8 @@ def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
     if p is not None and any(key in ctx.table for key in DOS_AXES):
         changes |= {AXES[key].field: getattr(p, AXES[key].field.split(".")[-1])
                     for key in DOS_AXES}
-    if "attack_scale" in ctx.table:
-        for i, f in enumerate(ctx.scenario.followers):
+    if "attack_scale" in ctx.table:  # on the run's own slopes, when it sweeps them
+        for i, f in enumerate((values.scenario or ctx.scenario).followers):
             changes[f"followers.{i}.attack.slope"] = (values.attack_scale
                                                       * f.attack.slope).tolist()
     changes["initial.seed"] = values.seed
