@@ -405,3 +405,19 @@ def test_ctrl_c_prints_one_line_keeps_the_chunks_and_resume_finishes(tmp_path, c
                  "--resume"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["resumed_chunks"] == 1 and report["status_counts"] == {"ok": 8}
+
+
+def test_a_resume_in_another_layout_names_the_setting_and_the_cli_adds_its_flag(tmp_path):
+    from ccdt_jax._cli import _with_flags
+
+    spec = _spec(grid={"seed": (0, 1, 2, 3)}, block_size=2, chunk_size=2)
+    run_sweep(spec, tmp_path / "r", progress=False)
+    with pytest.raises(cj.ScenarioError, match="set engine.block_size to the value it was "
+                                               "started with") as caught:
+        run_sweep(spec.with_engine(block_size=1), tmp_path / "r", resume=True,
+                  progress=False)
+    assert "--block-size" not in str(caught.value)  # the lower layer knows no flag
+    assert "engine.block_size (--block-size)" in _with_flags(str(caught.value))
+    # The chunk rule: a chunk size not given is the spec's, in whole blocks of the new size.
+    assert spec.with_engine(block_size=1).chunk_size == 2
+    assert _spec(block_size=4, chunk_size=8).with_engine(block_size=3).chunk_size == 9

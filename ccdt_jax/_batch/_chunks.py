@@ -69,7 +69,8 @@ def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Data
     }
     coords = {"run": ("run", np.asarray(indices)), "follower": ("follower", followers)}
     for key in ctx.table:
-        coords[key] = ("run", np.asarray(ctx.table[key])[np.asarray(indices)])
+        if key not in data:  # a swept d̄ is each run's d̄: stored once, as the variable
+            coords[key] = ("run", np.asarray(ctx.table[key])[np.asarray(indices)])
     if "layer" in coords:
         coords["layer"] = ("run", np.array([v.layer for v in values], dtype=object))
     return xr.Dataset(data, coords=coords)

@@ -152,7 +152,7 @@ def prepare(spec: SweepSpec, *, force: bool = False,
     check_run_budget(spec, force=force)
     if scenario is None:
         scenario = spec.load_scenario()
-    elif spec.overrides:
+    elif spec.overrides or spec.values:
         raise ScenarioError("prepare(scenario=...) takes the scenario as it is; apply the "
                             "spec's overrides to it first")
     elif spec.attack not in (None, "scenario"):

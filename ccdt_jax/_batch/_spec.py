@@ -29,6 +29,7 @@ from .._scenario import (
     Scenario,
     check_gain,
     load_attacked_scenario,
+    parse_overrides,
     read_toml_file,
     spec_header,
 )
@@ -118,7 +119,9 @@ class SweepSpec:
 
     **Arguments:**
 
-    - `scenario`: a built-in name or a TOML path; `overrides`: ``key=value`` strings.
+    - `scenario`: a built-in name or a TOML path; `overrides`: ``key=value`` strings (as
+      a spec file's ``set`` gives them); `values`: overrides as values, ``{path:
+      value}``, applied after them (a variant's scenario fields).
     - `grid`: axis name → values; the runs are their Cartesian product.
     - `random_runs`, `random`: that many extra random draws per grid point, each axis
       in `random` drawn as ("uniform" | "loguniform", low, high).
@@ -149,6 +152,7 @@ class SweepSpec:
 
     scenario: str
     overrides: tuple[str, ...] = ()
+    values: dict = field(default_factory=dict)
     grid: dict[str, tuple[float, ...]] = field(default_factory=dict)
     random_runs: int = 0
     random: dict[str, tuple[str, float, float]] = field(default_factory=dict)
@@ -275,8 +279,9 @@ class SweepSpec:
                                 "the seed stream; [random] axes cannot be combined with it")
         if scenario_axes(self):
             raise ScenarioError(
-                f"a sequential sweep ([stop] or --until) cannot vary scenario fields "
-                f"({', '.join(scenario_axes(self))}): run one sequential sweep per value")
+                f"a sequential sweep ([stop] or --until) cannot vary scenario fields that "
+                f"change the design or the twin layer ({', '.join(scenario_axes(self))}): "
+                "run one sequential sweep per value")
         block = self.block_size or min(DEFAULT_BLOCK_SIZE, self.stop.max_runs)
         object.__setattr__(self, "block_size", block)
         seeds = self.grid.get("seed", (0,))
@@ -303,7 +308,8 @@ class SweepSpec:
 
     def load_scenario(self) -> Scenario:
         """The swept scenario: the spec's overrides applied, and its `attack` preset."""
-        return load_attacked_scenario(self.scenario, list(self.overrides), attack=self.attack)
+        values = parse_overrides(list(self.overrides)) | self.values
+        return load_attacked_scenario(self.scenario, values, attack=self.attack)
 
     @property
     def single_layer(self) -> bool:
@@ -314,6 +320,7 @@ class SweepSpec:
         """A hash of everything that changes the numbers (used to guard --resume)."""
         text = json.dumps({
             "scenario": _scenario_identity(self.scenario), "overrides": list(self.overrides),
+            **({"values": self.values} if self.values else {}),
             "grid": self.grid, "random_runs": self.random_runs, "random": self.random,
             "random_seed": self.random_seed, "block_size": self.block_size,
             "share_twin_layer": self.share_twin_layer, "layout": _LAYOUT_VERSION,
@@ -387,7 +394,8 @@ def is_cpl_axis(key: str) -> bool:
 #: only a run's own inputs (its actuation attack, EQ9, and its initial-state draw), not
 #: the design or the twin layer, and keeps every shape. ``followers.K.attack.FIELD``
 #: (K an index or ``*``) and ``initial.FIELD``.
-RUN_FIELDS = {"followers": ("attack", ("slope", "offset", "amplitude", "frequency", "phase")),
+RUN_FIELDS = {"followers": ("attack", ("slope", "offset", "amplitude", "frequency", "phase",
+                                       "max_slope")),
               "initial": (None, ("low", "high", "scale"))}
 
 

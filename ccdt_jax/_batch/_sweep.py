@@ -43,8 +43,9 @@ def scenario_for_run(ctx: SweepContext, index: int):
     values = run_values(ctx, index)
     changes = run_overrides(ctx, values)
     scenario = override_scenario(ctx.scenario, changes)
+    given = {**ctx.spec.values, **changes}  # a variant's fields, then the run's
     return scenario, list(ctx.spec.overrides) + [f"{key}={value!r}"
-                                                 for key, value in changes.items()]
+                                                 for key, value in given.items()]
 
 
 def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
@@ -220,10 +221,9 @@ def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:
     size = spec.n_runs // int(np.prod([len(v) for v in axes.values()]))
     for k, combo in enumerate(itertools.product(*axes.values())):
         values = dict(zip(axes, combo))
-        overrides = spec.overrides + tuple(f"{key}={value!r}" for key, value in values.items())
         saved = tuple(i - k * size for i in spec.save_trajectories
                       if k * size <= i < (k + 1) * size)
-        sub = dataclasses.replace(spec, overrides=overrides, grid=dict(rest),
+        sub = dataclasses.replace(spec, values={**spec.values, **values}, grid=dict(rest),
                                   name=f"{spec.name}-variant{k:03d}", save_trajectories=saved,
                                   max_runs=max(spec.max_runs, spec.n_runs))
         try:  # a bad value is an error before anything is computed

@@ -36,7 +36,7 @@ import numpy as np
 from .._custom_types import Array, Float, Scalar
 from .._scenario import Scenario
 from ._dos import under_attack
-from ._params import ClosedLoopParams, ClosedLoopState, CompensatorState
+from ._params import ClosedLoopParams, ClosedLoopState
 from ._vector_field import (
     adaptive_gain_rate,
     attack_signal,
@@ -62,13 +62,18 @@ class ErrorCoordinatesParams(eqx.Module):
         return self.loop.dos_switch_times
 
 
-class ErrorGroupState(CompensatorState):
-    """CPL state of one follower group in error coordinates: `tracking_error`
-    ε_i = x_i − Π̂_iζ_i (EQ58) and `regulator_error` Ỹ_i = Ŷ_i − Y_i (EQ48 against
-    EQ10), with the :class:`CompensatorState` (ρ̂_i and the control energy)."""
+class ErrorGroupState(eqx.Module):
+    """CPL state of one follower group in error coordinates.
+
+    - `tracking_error`: ε_i = x_i − Π̂_iζ_i (EQ58).
+    - `regulator_error`: Ỹ_i = Ŷ_i − Y_i (EQ48 against EQ10).
+    - `adaptive_gain`: ρ̂_i (EQ65); `control_energy`: ∫‖u_i‖² dt.
+    """
 
     tracking_error: Float[Array, "g n"]
     regulator_error: Float[Array, "g n+m q"]
+    adaptive_gain: Float[Array, " g"]
+    control_energy: Float[Array, " g"]
 
 
 class ErrorCoordinatesState(eqx.Module):

@@ -123,22 +123,19 @@ class ClosedLoopParams(eqx.Module):
         return self.adjacency.shape[-1]
 
 
-class CompensatorState(eqx.Module):
-    """The part of a follower group's CPL state that is the same in every coordinates:
-    `adaptive_gain` ρ̂_i (EQ65) and `control_energy` ∫‖u_i‖² dt, integrated with the
-    loop. Keyword-only, after the coordinates' own fields."""
+class FollowerGroupState(eqx.Module):
+    """CPL state of one follower group.
 
-    adaptive_gain: Float[Array, " g"] = eqx.field(kw_only=True)
-    control_energy: Float[Array, " g"] = eqx.field(kw_only=True)
-
-
-class FollowerGroupState(CompensatorState):
-    """CPL state of one follower group: `plant_state` x_i (EQ2) and
-    `regulator_solution_estimate` Ŷ_i = [Π̂_i; Γ̂_i], Δ̂_i = vec(Ŷ_i) (EQ48), with the
-    :class:`CompensatorState`."""
+    - `plant_state`: x_i (EQ2).
+    - `regulator_solution_estimate`: Ŷ_i = [Π̂_i; Γ̂_i], Δ̂_i = vec(Ŷ_i) (EQ48).
+    - `adaptive_gain`: ρ̂_i (EQ65).
+    - `control_energy`: ∫‖u_i‖² dt, integrated with the loop.
+    """
 
     plant_state: Float[Array, "g n"]
     regulator_solution_estimate: Float[Array, "g n+m q"]
+    adaptive_gain: Float[Array, " g"]
+    control_energy: Float[Array, " g"]
 
 
 class ClosedLoopState(eqx.Module):
