@@ -63,12 +63,9 @@ class ErrorCoordinatesParams(eqx.Module):
 
 
 class ErrorGroupState(eqx.Module):
-    """CPL state of one follower group in error coordinates.
-
-    - `tracking_error`: ε_i = x_i − Π̂_iζ_i (EQ58).
-    - `regulator_error`: Ỹ_i = Ŷ_i − Y_i (EQ48 against EQ10).
-    - `adaptive_gain`: ρ̂_i (EQ65); `control_energy`: ∫‖u_i‖² dt.
-    """
+    """:class:`FollowerGroupState` after the change of variables: the plant state x_i
+    becomes the tracking error ε_i = x_i − Π̂_iζ_i (EQ58), the estimate Ŷ_i the regulator
+    error Ỹ_i = Ŷ_i − Y_i (EQ48 against EQ10); ρ̂_i (EQ65) and ∫‖u_i‖² dt stay."""
 
     tracking_error: Float[Array, "g n"]
     regulator_error: Float[Array, "g n+m q"]
@@ -77,13 +74,10 @@ class ErrorGroupState(eqx.Module):
 
 
 class ErrorCoordinatesState(eqx.Module):
-    """The double-layer state in error coordinates.
-
-    - `leader_states`: x_k (EQ1).
-    - `leader_model_error`: Υ̃_i = Υ̂_i − Υ (EQ15).
-    - `state_estimation_error`: ζ̃_i = ζ_i − Σ_k W_ik x_k (EQ200, EQ13).
-    - `groups`: one :class:`ErrorGroupState` per follower group.
-    """
+    """:class:`ClosedLoopState` after the change of variables: the leaders' states x_k
+    (EQ1) stay, the twin layer's Υ̂_i becomes Υ̃_i = Υ̂_i − Υ (EQ15) and its ζ_i becomes
+    ζ̃_i = ζ_i − Σ_k W_ik x_k (EQ200, EQ13); each follower group's state is an
+    :class:`ErrorGroupState`."""
 
     leader_states: Float[Array, "M q"]
     leader_model_error: Float[Array, "N p+q q"]

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import ATTACKS, load_spec_file, spec_header
+from .._scenario import ATTACKS, check_keys, load_spec_file, spec_header
 from .._status import LAYERS
 
 #: What the search maximizes (see :func:`ccdt_jax._falsify._space.objective_of`).
@@ -229,14 +229,7 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> FalsifySpec:
         raise ScenarioError("a falsification spec must be a table")
     scenario, overrides = spec_header(data, _TOP_KEYS, "falsification", base_dir)
     search = data.get("search", {})
-    if not isinstance(search, dict):
-        raise ScenarioError(f"[search] must be a table, got {search!r}")
-    for key in search:
-        if key not in _SEARCH_KEYS:
-            hint = difflib.get_close_matches(key, sorted(_SEARCH_KEYS), n=1)
-            raise ScenarioError(f"unknown key '{key}' in [search]"
-                                + (f" (did you mean '{hint[0]}'?)" if hint else "")
-                                + "; known keys: " + ", ".join(sorted(_SEARCH_KEYS)))
+    check_keys(search, _SEARCH_KEYS, "search")
     top = {k: data[k] for k in ("objective", "budget", "seed") if k in data}
     return FalsifySpec(scenario=scenario, overrides=overrides,
                        name=str(data.get("name", "")), layers=data.get("layer", "twin"),

@@ -64,7 +64,9 @@ _SHORTHANDS = {
 BUILTIN_SCENARIOS = ("example1", "example2")
 
 
-def _check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, ...] = ()):
+def check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, ...] = ()):
+    """`table` is a table whose keys are among `allowed` (an unknown key is named, with
+    the closest known one) and include `required`; `where` names it in the messages."""
     if not isinstance(table, dict):
         raise ScenarioError(f"[{where}] must be a table, got {type(table).__name__}")
     for key in table:
@@ -97,10 +99,10 @@ def scenario_from_dict(data: dict) -> Scenario:
 
 
 def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
-    _check_keys(data, _TOP_KEYS, "top level", ("leaders", "followers", "graph", "gains"))
+    check_keys(data, _TOP_KEYS, "top level", ("leaders", "followers", "graph", "gains"))
     where_now[0] = "leaders"
     leaders = data["leaders"]
-    _check_keys(leaders, _LEADER_KEYS, "leaders", ("S", "R", "initial_states"))
+    check_keys(leaders, _LEADER_KEYS, "leaders", ("S", "R", "initial_states"))
     followers_data = data["followers"]
     if not isinstance(followers_data, list):
         raise ScenarioError("[[followers]] must be an array of tables")
@@ -108,11 +110,11 @@ def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
     for i, fdata in enumerate(followers_data):
         where = f"followers.{i}"
         where_now[0] = where
-        _check_keys(fdata, _FOLLOWER_KEYS, where, ("A", "B", "C"))
+        check_keys(fdata, _FOLLOWER_KEYS, where, ("A", "B", "C"))
         attack = None
         if "attack" in fdata:
             adata = fdata["attack"]
-            _check_keys(adata, _ATTACK_KEYS, f"{where}.attack")
+            check_keys(adata, _ATTACK_KEYS, f"{where}.attack")
             try:
                 attack = ActuationAttack(**adata)
             except ScenarioError as exc:
@@ -128,14 +130,14 @@ def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
         )
     where_now[0] = "graph"
     graph = data["graph"]
-    _check_keys(graph, _GRAPH_KEYS, "graph", ("adjacency", "pinning"))
+    check_keys(graph, _GRAPH_KEYS, "graph", ("adjacency", "pinning"))
     where_now[0] = "dos"
     dos = data.get("dos", {})
-    _check_keys(dos, _DOS_KEYS, "dos")
+    check_keys(dos, _DOS_KEYS, "dos")
     periodic = None
     if "periodic" in dos:
         pdata = dos["periodic"]
-        _check_keys(pdata, _PERIODIC_KEYS, "dos.periodic", ("period", "duration"))
+        check_keys(pdata, _PERIODIC_KEYS, "dos.periodic", ("period", "duration"))
         periodic = PeriodicDoS(pdata.get("start", 0.0), pdata["period"], pdata["duration"])
     intervals = dos.get("intervals", [])
     if not isinstance(intervals, list):
@@ -143,18 +145,18 @@ def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
     random_dos = None
     if "random" in dos:
         rdata = dos["random"]
-        _check_keys(rdata, _RANDOM_DOS_KEYS, "dos.random", ("rate", "mean_duration"))
+        check_keys(rdata, _RANDOM_DOS_KEYS, "dos.random", ("rate", "mean_duration"))
         random_dos = RandomDoS(**rdata)
     edges = dos.get("edges", [])
     if not isinstance(edges, list):
         raise ScenarioError("dos.edges must be a list of [sender, receiver] pairs")
     where_now[0] = "gains"
     gains = data["gains"]
-    _check_keys(gains, _GAIN_KEYS, "gains", ("mu1", "mu2", "mu3"))
+    check_keys(gains, _GAIN_KEYS, "gains", ("mu1", "mu2", "mu3"))
     initial = data.get("initial", {})
-    _check_keys(initial, _INITIAL_KEYS, "initial")
+    check_keys(initial, _INITIAL_KEYS, "initial")
     simulation = data.get("simulation", {})
-    _check_keys(simulation, _SIMULATION_KEYS, "simulation")
+    check_keys(simulation, _SIMULATION_KEYS, "simulation")
     fdi, camouflage = [], []
     where_now[0] = "fdi / camouflage"
     for key, keys, required, cls, out in (
@@ -166,7 +168,7 @@ def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
         if not isinstance(tables, list):
             raise ScenarioError(f"[[{key}]] must be an array of tables")
         for k, table in enumerate(tables):
-            _check_keys(table, keys, f"{key}.{k}", required)
+            check_keys(table, keys, f"{key}.{k}", required)
             table = dict(table)
             if "targets" in table:
                 if isinstance(table["targets"], str):

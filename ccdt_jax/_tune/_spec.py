@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import load_spec_file, spec_header
+from .._scenario import check_keys, load_spec_file, spec_header
 
 _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 
@@ -72,10 +72,10 @@ class TuneSpec:
     tune_lqr_weights: bool = False
     enforce_theorem_bounds: bool = False
     batch_size: int = 4
-    block_size: int = 2
     train_seed: int = 1000
     attack_scale: tuple[float, float] = (0.5, 1.5)
     heldout_seeds: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7)
+    block_size: int = 2
     sharpness: float = 10.0
     effort_weight: float = 0.5
     effort_budget: float = 0.05
@@ -162,13 +162,8 @@ _TUNE_KEYS = {f.name for f in fields(TuneSpec)} - {
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
     """A :class:`TuneSpec` from the tables of a tuning TOML file."""
     scenario, overrides = spec_header(data, _SPEC_KEYS, "tuning", base_dir)
+    check_keys(data.get("tune", {}), _TUNE_KEYS, "tune")
     tune = dict(data.get("tune", {}))
-    for key in tune:
-        if key not in _TUNE_KEYS:
-            hint = difflib.get_close_matches(key, sorted(_TUNE_KEYS), n=1)
-            raise ScenarioError(f"unknown key '{key}' in [tune]"
-                                + (f" (did you mean '{hint[0]}'?)" if hint else "")
-                                + "; known keys: " + ", ".join(sorted(_TUNE_KEYS)))
     if "heldout_seeds" in tune and isinstance(tune["heldout_seeds"], int):
         tune["heldout_seeds"] = tuple(range(tune["heldout_seeds"]))
     optimizer = dict(data.get("optimizer", {}))
