@@ -189,8 +189,9 @@ class BlockEngine:
     **Arguments:**
 
     - `ctx`: the prepared sweep.
-    - `devices`: the JAX devices to use; block k goes to device k mod len(devices)
-      (by its position in the sweep, so the device never depends on the chunking).
+    - `devices`: the JAX devices to use; the k-th block this engine solves goes to
+      device k mod len(devices) (CPU devices are alike: a run's numbers do not depend
+      on its device, tested).
     """
 
     def __init__(self, ctx: SweepContext, devices):
@@ -223,6 +224,7 @@ class BlockEngine:
         self._by_identity: dict = {}  # identity → pending block, then its result
         self._key_of: dict[int, tuple] = {}  # id of a pending block → its identity
         self.reused_runs = 0
+        self._solved = 0
 
     @property
     def solve_s(self) -> float:
@@ -242,8 +244,6 @@ class BlockEngine:
         """Start the device threads again after :meth:`close` (the programs are kept)."""
         self.pool.reopen()
 
-    def device_of(self, members: np.ndarray) -> int:
-        return self.pool.device_of(members[0] // self.ctx.block_size)
 
     def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False):
         """Run the block's solve on `device`, in that device's own thread (`verify`: at
@@ -276,7 +276,10 @@ class BlockEngine:
             self.reused_runs += len(members)
             return _Reused(members, key)
         inputs, stiff = block_inputs(self.ctx, members)
-        device = self.device_of(members)
+        # The blocks this engine solves, in turn over the devices (a reused block takes
+        # no device's turn; the devices are alike, so the numbers do not depend on it).
+        device = self.pool.device_of(self._solved)
+        self._solved += 1
         launched = verifying = None
         if not np.all(stiff):
             launched = self._launch(inputs, device)
