@@ -12,7 +12,6 @@ import cloudpickle
 import numpy as np
 import pytest
 
-import ccdt_jax as cj
 from ccdt_jax import SweepSpec, run_sweep
 from ccdt_jax._batch._distributed import chunk_task, run_sweep_dask
 from ccdt_jax._batch._zarr_store import done_chunks
@@ -213,9 +212,9 @@ def test_ctrl_c_to_the_process_group_of_a_dask_sweep_is_one_line_and_counts_righ
     assert error.startswith(f"interrupted: {len(done_chunks(out))} of 12 chunks are safe")
 
 
-def test_a_per_run_scenario_field_sweep_runs_on_dask_as_in_process(tmp_path, client):
-    """An attack field and an initial-state field vary per run (one run table), so Dask
-    runs them; a design field (one variant per value) is still refused there."""
+def test_scenario_field_sweeps_run_on_dask_as_in_process(tmp_path, client):
+    """An attack field and an initial-state field vary per run (one run table); a design
+    field makes one variant per value, each a Dask sweep of its own, then combined."""
     spec = _spec(grid={"followers.*.attack.offset": (0.0, 0.3), "initial.high": (0.5, 1.0),
                        "seed": (0, 1)})
     local = run_sweep(spec, tmp_path / "local", progress=False)
@@ -224,6 +223,12 @@ def test_a_per_run_scenario_field_sweep_runs_on_dask_as_in_process(tmp_path, cli
         np.testing.assert_array_equal(local.dataset[key].values, remote.dataset[key].values)
     np.testing.assert_array_equal(remote.dataset["initial.high"].values,
                                   local.dataset["initial.high"].values)
-    with pytest.raises(cj.ScenarioError, match="gains.alpha1_tilde"):
-        run_sweep_dask(_spec(grid={"gains.alpha1_tilde": (1.0, 2.0)}), tmp_path / "refused",
-                       client=client, progress=False)
+    spec = _spec(grid={"gains.alpha1_tilde": (1.0, 2.0), "seed": (0, 1)})
+    local = run_sweep(spec, tmp_path / "local-variants", progress=False)
+    remote = run_sweep_dask(spec, tmp_path / "dask-variants", client=client, progress=False)
+    assert remote.stats["variants"] == 2
+    assert (tmp_path / "dask-variants" / "variants" / "001" / "results.zarr").is_dir()
+    for key in KEYS:
+        np.testing.assert_array_equal(local.dataset[key].values, remote.dataset[key].values)
+    np.testing.assert_array_equal(remote.dataset["gains.alpha1_tilde"].values,
+                                  [1.0, 1.0, 2.0, 2.0])

@@ -110,18 +110,18 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
 
     **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
     """
-    if scenario_axes(spec):
-        raise ScenarioError("sweep axes on scenario fields that change the design or the twin "
-                            "layer (one sub-sweep per value) run in-process only for now; drop "
-                            "--dask-local/--scheduler or the axis "
-                            f"{sorted(scenario_axes(spec))[0]!r} (attack and initial-state "
-                            "fields, which vary per run, run on Dask)")
     if spec.stop is not None:
         raise ScenarioError("a sequential sweep ([stop] or --until) runs in one process for "
                             "now (it decides after each check where to go on); drop "
                             "--dask-local/--scheduler, or the stop rule")
     if retries < 0:
         raise ScenarioError(f"--retries must be >= 0, got {retries}")
+    if scenario_axes(spec):  # design fields: one Dask sweep per variant, then combined
+        from ._sweep import run_variants
+
+        return run_variants(spec, Path(out), lambda sub, path: run_sweep_dask(
+            sub, path, client=client, resume=resume, force=force, progress=progress,
+            retries=retries, task=task), force=force)
     # Every bad input fails here, before any task.
     ctx = context if context is not None else prepare(spec, force=force)
     out = Path(out)

@@ -88,7 +88,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
 
     A grid axis that is a dotted scenario field (``followers.0.attack.amplitude``,
     ``dos.random.seed``) changes the scenario itself: each of its values is a separate
-    sub-sweep in ``variants/``, combined at the end (see :func:`_run_variants`).
+    sub-sweep in ``variants/``, combined at the end (see :func:`run_variants`).
 
     **Returns:** a :class:`SweepResult`.
 
@@ -97,8 +97,9 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
     which ``resume=True`` continues from the chunks already written.
     """
     if scenario_axes(spec):
-        return _run_variants(spec, Path(out), resume=resume, force=force, progress=progress,
-                             devices=devices, on_chunk=on_chunk)
+        return run_variants(spec, Path(out), lambda sub, path: run_sweep(
+            sub, path, resume=resume, force=force, progress=progress, devices=devices,
+            on_chunk=on_chunk), force=force)
     ctx = prepare(spec, force=force)  # every bad input fails here, before anything is written
     out = Path(out)
     if spec.stop is not None:
@@ -234,19 +235,20 @@ def _variant_specs(spec: SweepSpec) -> list[tuple[dict, SweepSpec]]:
     return variants
 
 
-def _run_variants(spec: SweepSpec, out: Path, **kwargs) -> SweepResult:
-    """Run each scenario variant as its own sweep, then combine them along `run`."""
-    check_run_budget(spec, force=kwargs.get("force", False))
+def run_variants(spec: SweepSpec, out: Path, run, *, force: bool = False) -> SweepResult:
+    """Run each scenario variant as its own sweep, ``run(sub_spec, out/variants/NNN)``
+    (in-process, or on Dask), then combine them along `run`."""
+    check_run_budget(spec, force=force)
     start = time.perf_counter()
     variants = _variant_specs(spec)  # every variant is validated before anything is written
     with output_lock(out, "sweep"):
-        return _combine_variants(spec, out, variants, start, **kwargs)
+        return _combine_variants(spec, out, variants, start, run)
 
 
-def _combine_variants(spec: SweepSpec, out: Path, variants, start, **kwargs) -> SweepResult:
+def _combine_variants(spec: SweepSpec, out: Path, variants, start, run) -> SweepResult:
     datasets, stats, offset = [], [], 0
     for k, (values, sub) in enumerate(variants):
-        result = run_sweep(sub, out / "variants" / f"{k:03d}", **kwargs)
+        result = run(sub, out / "variants" / f"{k:03d}")
         ds = result.dataset
         n = ds.sizes["run"]
         ds = ds.assign_coords(run=np.arange(offset, offset + n),
