@@ -52,7 +52,9 @@ from ._design import (
     FollowerDesign as FollowerDesign,
     StableLeaderWarning as StableLeaderWarning,
     check_assumptions as check_assumptions,
+    psi_bar as psi_bar,
     synthesize as synthesize,
+    theta_omega as theta_omega,
 )
 
 # The closed loop: params and state as equinox Modules, the pure vector field
@@ -126,5 +128,6 @@ from ._check import (
     check_scenario as check_scenario,
     least_T0 as least_T0,
     schedule_measures as schedule_measures,
+    theorem2_search as theorem2_search,
     theorem_tau_a as theorem_tau_a,
 )

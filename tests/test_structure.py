@@ -4,6 +4,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import ccdt_jax as cj
 from ccdt_jax._simulate import step_size_controller
@@ -223,3 +224,22 @@ def test_a_python_caller_writes_the_same_run_directory_as_the_cli(tmp_path, caps
     assert summary["measured_ultimate_bound"] == cli["measured_ultimate_bound"]
     assert ((tmp_path / "py" / "scenario.toml").read_text()
             == (tmp_path / "cli" / "scenario.toml").read_text())
+
+
+def test_no_tracked_file_outside_docs_is_a_binary_over_1_mb():
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True)
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout")
+    large = []
+    for name in filter(None, listed.stdout.decode().split("\0")):
+        path = root / name
+        if name.startswith("docs/") or not path.is_file() or path.stat().st_size <= 1 << 20:
+            continue
+        with path.open("rb") as handle:
+            if b"\0" in handle.read(8192):
+                large.append(f"{name} ({path.stat().st_size / 2**20:.1f} MiB)")
+    assert not large, f"binaries over 1 MB tracked outside docs/: {large}"
