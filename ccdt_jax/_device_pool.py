@@ -2,8 +2,8 @@
 
 Both the sweep engine (:class:`ccdt_jax._batch._engine.BlockEngine`) and the tuner
 (:class:`ccdt_jax._tune._tuner.ShardedBatch`) cut their runs into fixed blocks, pad a
-short last block with copies of its first run (:func:`padded_block`), send block k to
-device k mod D, compile each program once per device (traced once, or loaded from the
+short last block with copies of its first run (:func:`padded_block`), send their k-th
+block to device k mod D, compile each program once per device (traced once, or loaded from the
 program cache) and run each device's blocks in a thread of its own
 (:class:`DevicePool`).
 
@@ -35,8 +35,8 @@ class DevicePool:
 
     **Arguments:**
 
-    - `devices`: the JAX devices; block k runs on device ``k mod len(devices)``, by its
-      position, so a run's device never depends on how the work is grouped.
+    - `devices`: the JAX devices; block number k runs on device ``k mod len(devices)``
+      (:meth:`device_of`).
     """
 
     def __init__(self, devices):
@@ -60,8 +60,10 @@ class DevicePool:
     def each_block(self, count: int, work: Callable[[int, object], object]) -> list:
         """``work(k, device)`` for blocks k = 0 .. count-1, each on its device's thread,
         all devices at once; the results in block order."""
-        futures = [self.submit(self.device_of(k), lambda k=k: work(k, self.devices[
-            self.device_of(k)])) for k in range(count)]
+        futures = []
+        for k in range(count):
+            d = self.device_of(k)
+            futures.append(self.submit(d, lambda k=k, d=d: work(k, self.devices[d])))
         return [f.result() for f in futures]
 
     def close(self) -> None:

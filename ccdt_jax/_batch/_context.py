@@ -208,9 +208,8 @@ def _run_scenarios(scenario: Scenario, table: dict) -> dict | None:
     if not keys:
         return None
     out = {}
-    for combo in sorted({tuple(float(table[k][r]) for k in keys)
-                         for r in range(table["seed"].shape[0])}):
-        values = dict(zip(keys, combo))
+    for combo in np.unique(np.stack([table[k] for k in keys], axis=1), axis=0):
+        values = {k: float(v) for k, v in zip(keys, combo)}
         try:
             out[run_field_key(values)] = override_scenario(scenario, values)
         except ScenarioError as exc:
@@ -315,13 +314,15 @@ class RunValues:
     scenario: Scenario | None = None
 
 
-def lane_default(ctx: SweepContext, lane: str, attack_scale: float = 1.0) -> float:
-    """A per-run parameter's value in a run that does not sweep it: the scenario's (its
-    params'), and for d̄ derived from the attacks, that times the run's attack scale."""
-    value = float(np.asarray(getattr(ctx.params, lane)))
-    if lane == "dbar" and ctx.scenario.gains.dbar is None:
-        value *= attack_scale
-    return value
+def lane_default(ctx: SweepContext, lane: str, attack_scale: float = 1.0,
+                 scenario: Scenario | None = None) -> float:
+    """A per-run parameter's value in a run that does not sweep it: the sweep's (its
+    params'). d̄ is that of the run's scenario (`scenario`, a run's own, or the sweep's),
+    times the run's attack scale when it is derived from the attacks."""
+    if lane == "dbar":
+        run = scenario or ctx.scenario
+        return run.dbar * (attack_scale if run.gains.dbar is None else 1.0)
+    return float(np.asarray(getattr(ctx.params, lane)))
 
 
 def run_values(ctx: SweepContext, index: int) -> RunValues:
@@ -333,10 +334,8 @@ def run_values(ctx: SweepContext, index: int) -> RunValues:
              else Layer.TWIN)
     scale = swept.get("attack_scale", 1.0)
     own = None if ctx.run_scenarios is None else ctx.run_scenarios[run_field_key(swept)]
-    lanes = {AXES[k].lane: swept[k] if k in swept else lane_default(ctx, AXES[k].lane, scale)
-             for k in LANE_AXES}
-    if own is not None and "dbar" not in swept and own.gains.dbar is None:
-        lanes["dbar"] = own.dbar * scale  # d̄ of the run's own attacks
+    lanes = {AXES[k].lane: swept[k] if k in swept
+             else lane_default(ctx, AXES[k].lane, scale, own) for k in LANE_AXES}
     return RunValues(
         **lanes, attack_scale=scale, seed=int(ctx.table["seed"][index]),
         dos=schedule_of(ctx.scenario, swept), configuration=int(ctx.configuration[index]),

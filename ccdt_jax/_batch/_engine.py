@@ -170,7 +170,6 @@ def block_identity(ctx: SweepContext, members: np.ndarray) -> tuple | None:
 class _Reused:
     """A dispatched block that takes the result of an earlier one with its identity."""
 
-    members: np.ndarray
     key: tuple
 
 
@@ -222,7 +221,6 @@ class BlockEngine:
         self._reuse = ctx.runs is None and Layer.TWIN in ctx.spec.layers and any(
             is_cpl_axis(k) for k in ctx.table)
         self._by_identity: dict = {}  # identity → pending block, then its result
-        self._key_of: dict[int, tuple] = {}  # id of a pending block → its identity
         self.reused_runs = 0
         self._solved = 0
 
@@ -274,7 +272,7 @@ class BlockEngine:
         key = block_identity(self.ctx, members) if self._reuse else None
         if key is not None and key in self._by_identity:
             self.reused_runs += len(members)
-            return _Reused(members, key)
+            return _Reused(key)
         inputs, stiff = block_inputs(self.ctx, members)
         # The blocks this engine solves, in turn over the devices (a reused block takes
         # no device's turn; the devices are alike, so the numbers do not depend on it).
@@ -284,10 +282,9 @@ class BlockEngine:
         if not np.all(stiff):
             launched = self._launch(inputs, device)
             verifying = self._launch(inputs, device, verify=True)
-        pending = (members, inputs, stiff, device, (launched, verifying))
+        pending = (members, inputs, stiff, device, (launched, verifying), key)
         if key is not None:
             self._by_identity[key] = pending
-            self._key_of[id(pending)] = key
         return pending
 
     def _verdict(self, members, inputs, device, status, metrics, verifying):
@@ -349,19 +346,19 @@ class BlockEngine:
 
     def collect(self, pending) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""
-        if isinstance(pending, _Reused):
-            source = self._by_identity[pending.key]
-            if not isinstance(source, BlockResult):  # collect the source first
-                self.collect(source)
-            return self._by_identity[pending.key]
-        result = self._collect(pending)
-        key = self._key_of.pop(id(pending), None)
+        key = pending.key if isinstance(pending, _Reused) else pending[-1]
+        known = self._by_identity.get(key) if key is not None else None
+        if isinstance(known, BlockResult):  # collected already (as itself or a repeat)
+            return known
+        if isinstance(pending, _Reused):  # its source first
+            return self.collect(known)
+        result = self._collect(*pending[:-1])
         if key is not None:
             self._by_identity[key] = result  # the inputs are dropped
         return result
 
-    def _collect(self, pending) -> BlockResult:
-        members, inputs, stiff, device, (launched, verifying) = pending
+    def _collect(self, members, inputs, stiff, device, futures) -> BlockResult:
+        launched, verifying = futures
         n = len(members)
         B = self.ctx.block_size
         N = self.ctx.scenario.n_followers
