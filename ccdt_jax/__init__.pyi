@@ -39,6 +39,7 @@ from ._scenario import (
     apply_overrides as apply_overrides,
     load_attacked_scenario as load_attacked_scenario,
     load_scenario as load_scenario,
+    override_scenario as override_scenario,
     random_scenario as random_scenario,
     scenario_from_dict as scenario_from_dict,
     scenario_to_dict as scenario_to_dict,
