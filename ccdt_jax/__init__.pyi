@@ -10,6 +10,8 @@ ccdt_jax`` and the command line's help cost no JAX import; type checkers read th
 names from here.
 """
 
+__version__: str  # from the package metadata (__init__.py)
+
 # Errors, and how a run ended (a value, not an exception)
 from ._errors import ScenarioError as ScenarioError, SolveError as SolveError
 from ._status import LAYERS as LAYERS, Layer as Layer, Status as Status

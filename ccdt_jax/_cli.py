@@ -8,6 +8,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from ._status import LAYERS, Status
 
@@ -44,13 +45,13 @@ def _enable_compilation_cache() -> None:
         pass
 
 
-#: The output locks the running command holds; :func:`main` releases them when it returns.
+#: The output locks the running command holds; `main` releases them when it returns.
 _HELD = contextlib.ExitStack()
 
 
 def _output_dir(args, default: Path, command: str | None = None) -> Path:
     """The command's output directory (--out, or `default`), checked before any compute;
-    a :class:`ScenarioError` says what is wrong with it.
+    a [`ScenarioError`][ccdt_jax.ScenarioError] says what is wrong with it.
 
     With `command`, the directory's lock is taken now and held until the command
     returns (a sweep's driver takes its own): a second writer, or a directory holding
@@ -283,7 +284,7 @@ _POINT_LINES = 8
 def _print_bound_ratios(dataset, statistics: dict) -> None:
     """The sweep's closing lines: per grid point and layer, P(bound > ē_i) with its exact
     interval and the median and p99 ratio with theirs, over the `ok` runs, saying what
-    it left out (see :func:`ccdt_jax._statistics.group_line`)."""
+    it left out (see `ccdt_jax._statistics.group_line`)."""
     from ._batch import left_out
     from ._statistics import group_line
 
@@ -418,8 +419,8 @@ def _cmd_falsify(args) -> int:
                     f"({spec.schedules} DoS schedules x {spec.variants} variants a "
                     f"generation), admissible: {spec.admissible}")
     try:
-        kwargs = dict(out=out, resume=args.resume, progress=not quiet,
-                      figures=not args.no_figures)
+        kwargs: dict[str, Any] = dict(out=out, resume=args.resume, progress=not quiet,
+                                      figures=not args.no_figures)
         if args.dask_local or args.scheduler:
             result = _falsify_on_dask(args, spec, kwargs, quiet)
         else:
@@ -477,7 +478,7 @@ def _local_cluster(workers: int):
 
 def _scheduler_client(address: str):
     """A Dask client of the cluster at `address`; one that cannot be reached is a
-    :class:`ScenarioError` that names it (no traceback)."""
+    [`ScenarioError`][ccdt_jax.ScenarioError] that names it (no traceback)."""
     from distributed import Client
 
     from ._errors import ScenarioError
@@ -585,8 +586,8 @@ def _sweep_on_dask(args, spec, out, quiet):
     context = prepare(spec, force=args.yes)  # bad input fails before a cluster starts
     if quiet:
         logging.getLogger("distributed").setLevel(logging.ERROR)
-    kwargs = dict(resume=args.resume, force=args.yes, progress=not quiet, retries=args.retries,
-                  context=context)
+    kwargs: dict[str, Any] = dict(resume=args.resume, force=args.yes, progress=not quiet,
+                                  retries=args.retries, context=context)
     try:
         if args.scheduler:
             _log(not quiet, f"joining the Dask cluster at {args.scheduler}")
@@ -705,7 +706,7 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(f"{self.prog}: {message}", self.format_usage())
 
 
-def _common_options() -> dict[str, argparse.ArgumentParser]:
+def _common_options() -> dict[str, _Parser]:
     """The options several commands share, one parent parser each (same names, same help)."""
     def parent(*args, **kwargs):
         p = _Parser(add_help=False)
@@ -731,6 +732,7 @@ ATTACK_NAMES = ("none", "fdi", "camouflage", "composite", "scenario")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # __version__ is set in __init__.py; the __init__.pyi stub does not declare it.
     from . import __version__
 
     parser = _Parser(prog="ccdt", description=_DESCRIPTION,
@@ -910,7 +912,7 @@ def finish(code: int) -> None:
 
 
 def entry() -> None:
-    """The ``ccdt`` console script: :func:`main`, then :func:`finish`. An exception
+    """The ``ccdt`` console script: `main`, then `finish`. An exception
     (an interrupt included) leaves through the normal exit instead."""
     finish(main())
 

@@ -1,11 +1,11 @@
 """The block runner of sweeps and tuning: blocks of runs, spread over the local devices.
 
-Both the sweep engine (:class:`ccdt_jax._batch._engine.BlockEngine`) and the tuner
-(:class:`ccdt_jax._tune._tuner.ShardedBatch`) cut their runs into fixed blocks, pad a
-short last block with copies of its first run (:func:`padded_block`), send their k-th
+Both the sweep engine (`ccdt_jax._batch._engine.BlockEngine`) and the tuner
+(`ccdt_jax._tune._tuner.ShardedBatch`) cut their runs into fixed blocks, pad a
+short last block with copies of its first run (`padded_block`), send their k-th
 block to device k mod D, compile each program once per device (traced once, or loaded from the
 program cache) and run each device's blocks in a thread of its own
-(:class:`DevicePool`).
+(`DevicePool`).
 
 A call of a compiled program returns only when it is done on XLA's CPU client (the
 while loop of a solve runs in the calling thread), so each device gets a thread; XLA
@@ -36,7 +36,7 @@ class DevicePool:
     **Arguments:**
 
     - `devices`: the JAX devices; block number k runs on device ``k mod len(devices)``
-      (:meth:`device_of`).
+      (`device_of`).
     """
 
     def __init__(self, devices):
@@ -73,7 +73,7 @@ class DevicePool:
         self._threads = []
 
     def reopen(self) -> None:
-        """Start the threads again after :meth:`close` (compiled programs are kept by
+        """Start the threads again after `close` (compiled programs are kept by
         their owners)."""
         if not self._threads:
             self._threads = [ThreadPoolExecutor(max_workers=1) for _ in self.devices]

@@ -33,7 +33,7 @@ def window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"], start: Sca
 
 def previous_window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"],
                         tail_start: Scalar):
-    """:func:`window_max` over the window of the tail's length just before the tail;
+    """`window_max` over the window of the tail's length just before the tail;
     −inf where that window would begin before ts[0] (a shorter one would hold the
     transient, and compare like with unlike)."""
     start = 2 * tail_start - ts[-1]
@@ -59,13 +59,21 @@ def settling_time(norms: Float[Array, " T"], ts: Float[Array, " T"], tolerance: 
 class RunMetrics(eqx.Module):
     """Per-run summaries.
 
-    - `measured_ultimate_bound`: max_{t in tail} ‖e_i(t)‖, per follower.
-    - `epsilon_measured_bound`: max_{t in tail} ‖ε_i(t)‖, per follower.
-    - `previous_window_bound`: the same maximum over the window of the same length just
-      before the tail (−inf where there is none): whether the bound is still changing.
-    - `max_containment_error`: max over the whole horizon of ‖e_i(t)‖, per follower.
-    - `leader_model_settling_time`: when ‖Υ̃‖ (all followers) stays below the tolerance.
-    - `control_effort`: ∫‖u_i‖² dt over the horizon, per follower.
+    The tail is the saved times t ≥ `simulation.tail_start`; N is the number of
+    followers. The measured bounds are compared with ē_i and ε̄_i of `FollowerDesign`
+    (Theorem 4).
+
+    Attributes:
+        measured_ultimate_bound: (N,) max over the tail of ‖e_i(t)‖ (EQ13).
+        epsilon_measured_bound: (N,) max over the tail of ‖ε_i(t)‖ (EQ58).
+        previous_window_bound: (N,) max of ‖e_i(t)‖ over the window of the tail's length
+            just before the tail (−inf where that window would start before the first
+            saved time): whether the bound is still changing.
+        max_containment_error: (N,) max over all saved times of ‖e_i(t)‖.
+        leader_model_settling_time: () the first saved time after which ‖Υ̃‖ (all
+            followers, Frobenius) stays at or below the settling tolerance; the first
+            saved time if it never exceeds it, +inf if it is above it at the end.
+        control_effort: (N,) ∫‖u_i‖² dt over the horizon.
     """
 
     measured_ultimate_bound: Float[Array, " N"]
@@ -77,7 +85,21 @@ class RunMetrics(eqx.Module):
 
 
 def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetrics:
-    """:class:`RunMetrics` of one trajectory of observations (time on axis 0)."""
+    """[`RunMetrics`][ccdt_jax.RunMetrics] of one trajectory of observations (time on axis 0).
+
+    jax.numpy only: it runs under jit and vmap.
+
+    Args:
+        ts (Array): (T,) the saved times, increasing.
+        obs: the `Observation` stacked over `ts` (time on axis 0).
+        tail_start (float): the start of the tail window (`simulation.tail_start`); the
+            tail is t ≥ tail_start.
+        settling_tolerance (float): the tolerance on ‖Υ̃‖ of the leader model's settling
+            time (`simulation.settling_tolerance`).
+
+    Returns:
+        The run's `RunMetrics`, as jax arrays.
+    """
     e_norm = nan_norm(obs.containment_error)
     eps_norm = nan_norm(obs.tracking_error)
     upsilon_norm = jnp.sqrt(jnp.sum(obs.leader_model_error**2, axis=(1, 2, 3)))

@@ -42,7 +42,7 @@ def results_command(out: Path) -> str | None:
 @contextlib.contextmanager
 def output_lock(out: Path, command: str):
     """Hold `out`'s lock while `command` writes it; refuse a second writer, or a
-    directory holding another command's results (a :class:`ScenarioError`).
+    directory holding another command's results (a [`ScenarioError`][ccdt_jax.ScenarioError]).
 
     The lock is an ``flock`` on ``out/.lock``: the operating system releases it when
     its holder exits, however it exits, so a killed command never leaves a stale lock.

@@ -29,21 +29,35 @@ from ._dynamics import (
 class Observation(eqx.Module):
     """What the paper plots, for every follower, at one time (or stacked over time).
 
-    - `output`: y_i = C_i x_i; `leader_output`: y_k = R x_k.
-    - `containment_error`: e_i of EQ13.
-    - `tracking_error`: ε_i of EQ58 (padded to max n_i).
-    - `leader_model_error`: Υ̃_i = Υ̂_i − Υ (TL modelling error).
-    - `state_estimation_error`: ζ̃_i = ζ_i − Σ_k W_ik x_k (TL estimation error).
-    - `regulator_error`: Δ̃_i = Ŷ_i − Y_i against the exact solution of EQ10 (padded).
-    - `adaptive_gain` ρ̂_i, `compensation` χ̂_i, `control_input` u_i, `attack` χ_i.
-    - `plant_state`: x_i (padded); `control_energy`: ∫₀ᵗ‖u_i‖²; `under_attack`: the DoS mask.
+    The shapes are those at one time; stacked over time (`RunResult.observation`) every
+    field gains a leading time axis. Axes: N followers, M leaders, p outputs, q leader
+    states, n_max and m_max the largest n_i and m_i; a follower's entries beyond its own
+    n_i or m_i are NaN.
+
+    Attributes:
+        output: (N, p) y_i = C_i x_i.
+        leader_output: (M, p) y_k = R x_k.
+        containment_error: (N, p) e_i of EQ13: y_i − Σ_k W_ik y_k.
+        tracking_error: (N, n_max) ε_i = x_i − Π̂_iζ_i of EQ58 (padded).
+        leader_model_error: (N, p+q, q) Υ̃_i = Υ̂_i − Υ (TL modelling error, EQ15).
+        state_estimation_error: (N, q) ζ̃_i = ζ_i − Σ_k W_ik x_k (TL estimation error,
+            equation 200).
+        regulator_error: (N, n_max+m_max, q) Δ̃_i = Ŷ_i − Y_i against the exact
+            solution of EQ10 (EQ48); a follower's n_i + m_i rows first, then NaN.
+        adaptive_gain: (N,) ρ̂_i (EQ65).
+        compensation: (N, m_max) χ̂_i of EQ65 (padded).
+        control_input: (N, m_max) u_i = Γ̂_iζ_i + K_iε_i − χ̂_i (padded).
+        attack: (N, m_max) the actuation attack χ_i(t) (EQ9, padded).
+        plant_state: (N, n_max) x_i (padded).
+        control_energy: (N,) ∫‖u_i‖² dt from the start of the solve.
+        under_attack: () the DoS mask: 1.0 under DoS, 0.0 otherwise.
     """
 
     output: Float[Array, "N p"]
     leader_output: Float[Array, "M p"]
     containment_error: Float[Array, "N p"]
     tracking_error: Float[Array, "N n_max"]
-    leader_model_error: Float[Array, "N p+q q"]
+    leader_model_error: Float[Array, "N pq q"]
     state_estimation_error: Float[Array, "N q"]
     regulator_error: Float[Array, "N nm_max q"]
     adaptive_gain: Float[Array, " N"]
@@ -60,13 +74,13 @@ def _padded(N, width, dtype=None):
 
 
 class _GroupSignals(eqx.Module):
-    """One follower group's rows of an :class:`Observation` (unpadded)."""
+    """One follower group's rows of an [`Observation`][ccdt_jax.Observation] (unpadded)."""
 
     output: Float[Array, "g p"]
     containment_error: Float[Array, "g p"]
     tracking_error: Float[Array, "g n"]
     plant_state: Float[Array, "g n"]
-    regulator_error: Float[Array, "g n+m q"]
+    regulator_error: Float[Array, "g nm q"]
     compensation: Float[Array, "g m"]
     control_input: Float[Array, "g m"]
     attack: Float[Array, "g m"]
@@ -76,8 +90,8 @@ class _GroupSignals(eqx.Module):
 
 def _assemble(t, loop: ClosedLoopParams, rows: list[_GroupSignals], *, leader_states,
               leader_model_error, state_estimation_error) -> Observation:
-    """The :class:`Observation` of every follower from its group's rows, padded with NaN
-    to the largest n_i and m_i."""
+    """The [`Observation`][ccdt_jax.Observation] of every follower from its group's rows, padded
+    with NaN to the largest n_i and m_i."""
     N = loop.n_followers
     p, q = loop.R.shape
     n_max = max(g.state_size for g in loop.groups)
@@ -105,7 +119,17 @@ def _assemble(t, loop: ClosedLoopParams, rows: list[_GroupSignals], *, leader_st
 
 
 def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Observation:
-    """The :class:`Observation` at time t."""
+    """The [`Observation`][ccdt_jax.Observation] at time t.
+
+    Args:
+        t: the time.
+        state: the `ClosedLoopState` at `t` (twin layer, original coordinates; for the
+            single layer, its `loop` part).
+        params: the `ClosedLoopParams` the state was integrated with.
+
+    Returns:
+        The `Observation` of every follower at `t`, unstacked.
+    """
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
     target_output = params.containment_weights @ (state.leader_states @ params.R.T)
     rows = []
@@ -129,7 +153,7 @@ def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Obse
 
 @eqx.filter_jit
 def observe_trajectory(ts, states: ClosedLoopState, params: ClosedLoopParams) -> Observation:
-    """:func:`observe` at every saved time (the leading axis of `states`)."""
+    """[`observe`][ccdt_jax.observe] at every saved time (the leading axis of `states`)."""
     return jax.vmap(observe, in_axes=(0, 0, None))(ts, states, params)
 
 
@@ -149,7 +173,7 @@ class LaneObservation(eqx.Module):
 
 
 def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
-    """The :class:`LaneObservation` of a block state (the lane form of :func:`observe`)."""
+    """The `LaneObservation` of a block state (the lane form of [`observe`][ccdt_jax.observe])."""
     N, B = params.adjacency.shape[0], params.batch_size
     read = params.read_shared
     shared, runs = state.shared, state.runs
@@ -175,7 +199,7 @@ def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
 
 def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
                               params: ErrorCoordinatesParams) -> Observation:
-    """The :class:`Observation` at time t of a state in error coordinates.
+    """The [`Observation`][ccdt_jax.Observation] at time t of a state in error coordinates.
 
     The errors are read off the state, never formed as differences of large numbers:
     e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with C_iΠ_i = R), ε_i, Υ̃_i, ζ̃_i and Ỹ_i.
@@ -207,5 +231,5 @@ def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
 @eqx.filter_jit
 def observe_error_trajectory(ts, states: ErrorCoordinatesState,
                              params: ErrorCoordinatesParams) -> Observation:
-    """:func:`observe_error_coordinates` at every saved time."""
+    """`observe_error_coordinates` at every saved time."""
     return jax.vmap(observe_error_coordinates, in_axes=(0, 0, None))(ts, states, params)

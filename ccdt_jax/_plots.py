@@ -190,7 +190,21 @@ def _outputs_figure(result):
 
 
 def plot_run(result, out_dir: str | Path) -> list[Path]:
-    """Write the run's figures as PNG files into `out_dir`; returns their paths."""
+    """Write the run's figures as PNG files into `out_dir`; returns their paths.
+
+    The figures: ``leader_model_estimate`` (EQ15), ``state_estimation_error``
+    (equation 200), ``regulator_error`` (EQ48), ``containment_error`` (EQ13, against
+    ē_i), ``tracking_error`` (EQ58, against ε̄_i) and ``outputs`` (the followers'
+    outputs and the leaders' convex hull), each with the DoS intervals shaded.
+
+    Args:
+        result (RunResult): the run to draw (`run`).
+        out_dir: the folder to write into; created when missing, files of the same
+            names overwritten.
+
+    Returns:
+        The paths of the PNG files written, in the order above.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     obs, d = result.observation, result.design
@@ -229,12 +243,25 @@ def plot_sweep(dataset, out_dir: str | Path, statistics: dict | None = None) -> 
     point, and gain heatmaps.
 
     The histogram is of the worst follower's ratio per run, max_i measured/ē_i, over
-    the ok runs; with `statistics` (:func:`ccdt_jax._statistics.sweep_statistics`;
+    the ok runs; with `statistics` (`ccdt_jax._statistics.sweep_statistics`;
     computed here when not given) it marks the median and p99 with their intervals.
     A sweep with several grid points also gets ``intervals.png``: per point and layer,
     P(bound > ē_i) and the median and p99 ratio with their error bars. The heatmaps
     show, for every pair of swept axes other than the seed, the worst ratio over the
     other axes and the followers.
+
+    Args:
+        dataset (xarray.Dataset): a sweep's run table: its `status` and `bound_ratio`
+            variables, the swept axes, the `layer` coordinate of a two-layer sweep, and
+            the `sweep` and `grid_axes` attributes.
+        out_dir: the folder to write into; created when missing.
+        statistics: the sweep's statistics (`ccdt_jax._statistics.sweep_statistics`
+            of `dataset`); None: computed here.
+
+    Returns:
+        The paths of the PNG files written: ``ratio_histogram.png``, then
+        ``intervals.png`` (several grid points only), then one
+        ``heatmap_<a>_<b>.png`` per pair of grid axes.
     """
     from ._statistics import format_percent_interval, sweep_statistics
 

@@ -17,7 +17,7 @@ The key is a SHA-256 over everything that decides the program:
   diffrax, equinox, optax, lineax and optimistix (an upgrade or an edit never reuses a
   stale program), with the x64 flag, EQX_ON_ERROR and the platform.
 
-Off unless :func:`enable` named a directory (the CLI does, unless ``CCDT_NO_CACHE``).
+Off unless `enable` named a directory (the CLI does, unless ``CCDT_NO_CACHE``).
 An unwritable directory, a program that cannot be exported (one with host callbacks,
 as under ``EQX_ON_ERROR=raise``) or a damaged file only costs the trace: the program is
 then compiled as before. Results are bit-identical either way (tested).
@@ -77,7 +77,8 @@ def environment_fingerprint() -> str:
             digest.update(f"{name}={metadata.version(name)}".encode())
         except metadata.PackageNotFoundError:
             digest.update(f"{name}=absent".encode())
-    digest.update(f"x64={jax.config.jax_enable_x64}".encode())
+    # jax's Config defines its options at run time, where its stubs cannot see them.
+    digest.update(f"x64={jax.config.jax_enable_x64}".encode())  # pyright: ignore[reportAttributeAccessIssue]
     digest.update(f"EQX_ON_ERROR={os.environ.get('EQX_ON_ERROR', 'raise')}".encode())
     digest.update(f"platform={jax.default_backend()}".encode())
     return digest.hexdigest()
@@ -132,7 +133,7 @@ def compile_program(fn: Callable, *args, **static) -> tuple[CompiledProgram, flo
     this call spent building it (0 when this process had it already).
 
     Array leaves of `args` are the program's inputs; everything else in `args`, and
-    `static`, is baked in, as :func:`equinox.filter_jit` does.
+    `static`, is baked in, as `equinox.filter_jit` does.
     """
     programs, seconds = compile_programs(fn, args, static)
     return programs[0], seconds
@@ -140,7 +141,7 @@ def compile_program(fn: Callable, *args, **static) -> tuple[CompiledProgram, flo
 
 def compile_programs(fn: Callable, args: tuple, static: dict, devices=(None,)
                      ) -> tuple[list[CompiledProgram], float]:
-    """As :func:`compile_program`, for each of `devices` (None: the arguments' own):
+    """As `compile_program`, for each of `devices` (None: the arguments' own):
     traced (or loaded) once, compiled per device at once in threads."""
     start = time.perf_counter()
     signature, leaves = _Signature.of(args)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # imported where used: `ccdt check` and the JSON helpers need
 
 
 def run_dataset(result) -> xr.Dataset:
-    """The trajectories, metrics and bounds of one :class:`RunResult`.
+    """The trajectories, metrics and bounds of one [`RunResult`][ccdt_jax.RunResult].
 
     Dimensions: ``time``, ``follower``, ``leader``, ``output`` (p), ``leader_state`` (q),
     ``upsilon_row`` (p+q), ``state`` (max n_i), ``input`` (max m_i) and
@@ -107,7 +107,7 @@ def atomic_write(path: str | Path, write) -> Path:
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    """:func:`atomic_write` of a text file (JSON, TOML, markers)."""
+    """`atomic_write` of a text file (JSON, TOML, markers)."""
     return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
@@ -123,6 +123,10 @@ def load_run(path: str | Path) -> xr.Dataset:
     return xr.load_dataset(path, engine="netcdf4")
 
 
+@overload
+def finite_or_none(value: dict) -> dict: ...
+@overload
+def finite_or_none(value: object) -> Any: ...
 def finite_or_none(value):
     """JSON has no inf or NaN: map them to null, recursively."""
     if isinstance(value, dict):

@@ -46,14 +46,26 @@ from ._verdict import converged, convergence_gaps, worst_gap
 class RunResult:
     """Everything one run produced, on the host, as numpy.
 
-    - `status`: a :class:`Status` value ("ok", "max_steps_reached", "diverged" or
-      "solver_failed"; the solver's message is in `error`).
-    - `ts`, `observation`: the saved times and the :class:`Observation` stacked over them.
-    - `metrics`: :class:`RunMetrics` as numpy arrays.
-    - `solver_stats`: step counts, wall and compile time.
-    - `error`: why the run did not finish (None when `status` is "ok").
-    - `final_state`: the state at t_final, in the coordinates it was integrated in (an
-      `ErrorCoordinatesState` with ``simulation.coordinates = "error"``).
+    Attributes:
+        scenario: the `Scenario` that was run.
+        design: its `Design` (`synthesize`).
+        seed: the seed of the initial-state draw.
+        status: a `Status` value: "ok", "max_steps_reached", "diverged",
+            "solver_failed", or "unconverged" (a second solve at tighter tolerances
+            moved the metrics by more than ``simulation.verify_tolerance``); the reason
+            is in `error`.
+        ts: (T,) the saved times (``simulation.output_times``).
+        observation: the `Observation` stacked over `ts` (time on axis 0).
+        metrics: the `RunMetrics` as numpy arrays; NaN unless `status` is "ok".
+        solver_stats: step counts (`num_steps`, `num_accepted_steps`,
+            `num_rejected_steps`), the tolerances and `max_steps`, the solver, `layer`,
+            `coordinates`, `result`, `compile_s`, `solve_s`, `wall_s`, `program` and the
+            convergence check's record under `verification`.
+        final_state: the state at t_final, in the coordinates it was integrated in (an
+            `ErrorCoordinatesState` with ``simulation.coordinates = "error"``; the
+            loop's `ClosedLoopState` for the single layer, without the attackers').
+        layer: "twin", the double-layer scheme, or "single", the baseline.
+        error: why the run did not finish (None when `status` is "ok").
     """
 
     scenario: Scenario
@@ -77,7 +89,7 @@ class RunResult:
         return run_summary(self)
 
     def to_dataset(self):
-        """The trajectories and metrics as an :class:`xarray.Dataset`."""
+        """The trajectories and metrics as an `xarray.Dataset`."""
         from ._results import run_dataset
 
         return run_dataset(self)
@@ -134,7 +146,7 @@ def _compiled_solve(params, y0, ts, sim, field=vector_field):
 
 
 def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates: str):
-    """The observations of a solve and their :class:`RunMetrics`, as one program
+    """The observations of a solve and their [`RunMetrics`][ccdt_jax.RunMetrics], as one program
     (`coordinates`: "original" or "error", the coordinates `states` are in)."""
     observe = observe_trajectory if coordinates == "original" else observe_error_trajectory
     obs = observe(ts, states, params)
@@ -145,19 +157,31 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         check: bool = True, layer: str = "twin") -> RunResult:
     """Simulate one scenario and measure it.
 
-    **Arguments:**
+    The solve is repeated at tolerances times ``simulation.verify_rtol_factor`` (in a
+    second thread), and a run whose metrics move by more than
+    ``simulation.verify_tolerance`` is "unconverged".
 
-    - `scenario`: a validated :class:`Scenario`.
-    - `seed`: the seed of the initial-state draw (default: the scenario's).
-    - `design`: a precomputed :func:`synthesize` result (default: computed here).
-    - `check`: raise :class:`SolveError` if the solve did not finish cleanly. The error
-      carries the partial result as `error.result`, so nothing computed is lost; with
-      ``check=False`` the result comes back with its `status` and `error`.
-    - `layer`: "twin", the paper's double-layer scheme (the scenario's FDI and
-      camouflage attacks cannot reach it), or "single", the baseline whose observers and
-      estimators use CPL data, so those attacks do (see ``_dynamics/_single_layer.py``).
+    Args:
+        scenario: a validated `Scenario`.
+        seed: the seed of the initial-state draw (None: ``scenario.initial.seed``).
+        design: a precomputed `synthesize` result (None: computed here).
+        check: raise `SolveError` if the solve did not finish cleanly. The error
+            carries the partial result as `error.result`, so nothing computed is lost;
+            with ``check=False`` the result comes back with its `status` and `error`.
+        layer: "twin", the paper's double-layer scheme (the scenario's FDI and
+            camouflage attacks cannot reach it), or "single", the baseline whose
+            observers and estimators use CPL data, so those attacks do (see
+            ``_dynamics/_single_layer.py``).
 
-    **Returns:** a :class:`RunResult`.
+    Returns:
+        The run's `RunResult`.
+
+    Raises:
+        ValueError: `layer` is neither "twin" nor "single".
+        ScenarioError: the design fails (see `synthesize`), or
+            ``simulation.coordinates = "error"`` with the single layer or without an
+            exact solution of EQ10.
+        SolveError: with `check`, the run's status is not "ok".
     """
     if layer not in LAYERS:
         raise ValueError(f"layer must be one of {', '.join(LAYERS)}, got {layer!r}")

@@ -1,23 +1,24 @@
 """Solves of the closed loop: one run, or one block of runs; diffrax is configured here.
 
-- :func:`solve`: one run of the single-run vector field (``ccdt run``, held-out checks).
-- :func:`solve_lanes`: one block in lane layout with one shared adaptive step, whose
-  error norm is :class:`BlockNorm` (the sweep engine and the tuner).
+- [`solve`][ccdt_jax.solve]: one run of the single-run vector field (``ccdt run``, held-out checks).
+- `solve_lanes`: one block in lane layout with one shared adaptive step, whose
+  error norm is `BlockNorm` (the sweep engine and the tuner).
 
 Both take the scenario's solver (``simulation.solver``) and the one step control of
-:mod:`ccdt_jax._solvers`: a PID controller clipped at the DoS switch times.
+`ccdt_jax._solvers`: a PID controller clipped at the DoS switch times.
 """
 
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._custom_types import Array, Float, Int, ScalarLike
+from ._custom_types import Array, Float, Int, RealScalarLike, ScalarLike
 from ._dynamics import (
     BlockState,
     ClosedLoopParams,
@@ -31,7 +32,7 @@ from ._status import Status
 
 
 def solve_status(result, finite):
-    """The :attr:`Status.code` of a solve that ended with diffrax's `result`: ok,
+    """The [`Status.code`][ccdt_jax.Status] of a solve that ended with diffrax's `result`: ok,
     max_steps_reached or solver_failed, and diverged where it finished but `finite` is
     False. Elementwise, traced or not (the block solve's per-run codes, a run's one)."""
     ended = jnp.where(result == diffrax.RESULTS.successful, Status.OK.code,
@@ -42,7 +43,7 @@ def solve_status(result, finite):
 
 
 def step_size_controller(params, rtol: ScalarLike, atol: ScalarLike):
-    """A run's step control (:func:`ccdt_jax._solvers.adaptive_control`), clipped at its
+    """A run's step control (`ccdt_jax._solvers.adaptive_control`), clipped at its
     DoS switch times (none without DoS)."""
     jumps = params.dos_switch_times
     return adaptive_control(rtol, atol, jumps if jumps.shape[0] else None)
@@ -58,28 +59,39 @@ def solve(
     *,
     max_steps: int = 200_000,
     field=vector_field,
-    t0: ScalarLike | None = None,
+    t0: RealScalarLike | None = None,
     checkpoints: int | None = None,
     solver: diffrax.AbstractSolver | None = None,
 ) -> diffrax.Solution:
     """Integrate the closed loop from t0 (default ts[0]) to ts[-1], saving at every ts.
 
-    **Arguments:**
+    Jitted with `eqx.filter_jit`: array arguments are traced, the others static. The
+    steps adapt (a PID controller) and are clipped at the DoS switch times of
+    `params.dos_switch_times`, declared as jumps.
 
-    - `params`, `initial_state`: see :func:`build_params` and :func:`build_initial_state`.
-    - `ts`: the saved times (increasing).
-    - `rtol`, `atol`: tolerances of the adaptive steps (arrays or floats: no recompile).
-    - `max_steps`: the step budget (static).
-    - `field`: the vector field (static): :func:`vector_field`, the twin-layer scheme,
-      or :func:`single_layer_vector_field` with its own params and state.
-    - `t0`: the start time, when it is not the first saved time.
-    - `checkpoints`: of diffrax's RecursiveCheckpointAdjoint (static): the states a
-      backward pass keeps per solve (default: diffrax's choice from `max_steps`).
-    - `solver`: the diffrax solver (static; :func:`ccdt_jax._solvers.solver_named` of
-      ``simulation.solver``; None: the default, Tsit5).
+    Args:
+        params: the `ClosedLoopParams` of `build_params` (or the `args` that `field`
+            reads, e.g. `SingleLayerParams`).
+        initial_state: the `ClosedLoopState` of `build_initial_state` (or the state
+            `field` integrates, e.g. `SingleLayerState`).
+        ts: (times,) the saved times, increasing.
+        rtol: relative tolerance of the adaptive steps (an array or a float: no
+            recompile).
+        atol: absolute tolerance of the adaptive steps (likewise).
+        max_steps: the step budget (static); the solve ends with
+            `max_steps_reached` when it runs out.
+        field (Callable): the vector field `field(t, y, args)` (static): `vector_field`,
+            the twin-layer scheme, or `single_layer_vector_field` with its own params
+            and state.
+        t0: the start time, when it is not the first saved time; None: ts[0].
+        checkpoints: of diffrax's RecursiveCheckpointAdjoint (static): the states a
+            backward pass keeps per solve (None: diffrax's choice from `max_steps`).
+        solver: the diffrax solver (static; `ccdt_jax._solvers.solver_named` of
+            ``simulation.solver``; None: the default, Tsit5).
 
-    **Returns:** a `diffrax.Solution`; `result` and `stats` say how the solve ended.
-    It never throws under jit: read `sol.result`.
+    Returns:
+        A `diffrax.Solution` with `ys` at every `ts`; `result` and `stats` say how the
+        solve ended. It never throws under jit: read `sol.result`.
     """
     ts = jnp.asarray(ts)
     return diffrax.diffeqsolve(
@@ -98,9 +110,10 @@ def solve(
     )
 
 
-def _per_lane_sq(tree):
-    return sum(jnp.sum(jnp.reshape(x, (-1, x.shape[-1])) ** 2, axis=0)
-               for x in jax.tree_util.tree_leaves(tree))
+def _per_lane_sq(tree) -> Array:
+    # An array, not sum's 0: a block's state always has leaves.
+    return cast(Array, sum(jnp.sum(jnp.reshape(x, (-1, x.shape[-1])) ** 2, axis=0)
+                           for x in jax.tree_util.tree_leaves(tree)))
 
 
 def _lane_count(tree) -> int:
@@ -135,8 +148,8 @@ def solve_lanes(
     params: LaneParams,
     saveat: diffrax.SaveAt,
     *,
-    t0: ScalarLike,
-    t1: ScalarLike,
+    t0: RealScalarLike,
+    t1: RealScalarLike,
     rtol: ScalarLike,
     atol: ScalarLike,
     jump_ts: Float[Array, " jumps"] | None,
@@ -149,11 +162,11 @@ def solve_lanes(
     **Arguments:**
 
     - `field`: the block's vector field `field(t, y, args)`.
-    - `y0`: the block's :class:`BlockState`; `params`: its :class:`LaneParams` (for the
+    - `y0`: the block's `BlockState`; `params`: its `LaneParams` (for the
       error norm); `args`: what `field` reads.
     - `saveat`: what to save; `rtol`, `atol`: the tolerances of the per-run norm.
     - `jump_ts`: the DoS switch times of the block (None when there are none).
-    - `max_steps`, `checkpoints`, `solver`: as in :func:`solve` (static).
+    - `max_steps`, `checkpoints`, `solver`: as in [`solve`][ccdt_jax.solve] (static).
 
     **Returns:** a `diffrax.Solution`; it never throws: read `sol.result`.
     """

@@ -1,13 +1,13 @@
 """The ODE solvers a scenario may choose (``simulation.solver``) and their step control.
 
-One table, :data:`SOLVERS`, says what each choice is: the diffrax solver, its order and
-its stability interval on the negative real axis (what the sweep's `too_stiff` flag
-reads). :func:`adaptive_control` is the one place where the adaptive control is
+One table, [`SOLVERS`][ccdt_jax.SOLVERS], says what each choice is: the diffrax solver, its order
+and its stability interval on the negative real axis (what the sweep's `too_stiff` flag
+reads). `adaptive_control` is the one place where the adaptive control is
 set: a PID controller (diffrax's defaults: an integral controller) on the given error
 norm, clipped so that no step straddles a DoS switch time.
 
 Every solve of the package (``ccdt run``, sweeps, tuning, comparison, falsification)
-takes its solver from here, so adding one is a row of :data:`SOLVERS`. Importing this
+takes its solver from here, so adding one is a row of [`SOLVERS`][ccdt_jax.SOLVERS]. Importing this
 module does not import diffrax: the scenario's validation reads only the names.
 """
 
@@ -18,14 +18,15 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SolverChoice:
-    """One entry of :data:`SOLVERS`.
+    """One entry of [`SOLVERS`][ccdt_jax.SOLVERS].
 
-    - `diffrax_name`: the diffrax class (an explicit Runge-Kutta pair with an embedded
-      error estimate, so that the steps adapt).
-    - `order`: the order of the step that is kept.
-    - `stability_interval`: the length of its stability interval on the negative real
-      axis: a linear rate λ needs steps of at most about this / λ.
-    - `description`: for people.
+    Attributes:
+        diffrax_name: the name of the diffrax class (an explicit Runge-Kutta pair with
+            an embedded error estimate, so that the steps adapt), e.g. "Tsit5".
+        order: the order of the step that is kept.
+        stability_interval: the length of its stability interval on the negative real
+            axis: a linear rate λ needs steps of at most about this / λ.
+        description: one line for people; no code reads it.
     """
 
     diffrax_name: str
@@ -47,11 +48,14 @@ SOLVERS = {
     "dopri8": SolverChoice("Dopri8", 8, 6.0, "Dormand and Prince's 8(5,3) pair: fewer, "
                                              "costlier steps at tight tolerances"),
 }
+"""The solver choices by their ``simulation.solver`` name ("tsit5", the default,
+"dopri5", "dopri8"), each a `SolverChoice`: the diffrax class, its order and its
+stability interval."""
 DEFAULT_SOLVER = "tsit5"
 
 
 def solver_named(name: str):
-    """The diffrax solver of a ``simulation.solver`` name (see :data:`SOLVERS`)."""
+    """The diffrax solver of a ``simulation.solver`` name (see [`SOLVERS`][ccdt_jax.SOLVERS])."""
     return SOLVERS[name].build()
 
 

@@ -2,20 +2,20 @@
 confidence interval.
 
 - A probability (a bound exceeded, a run not `ok`) is a binomial proportion with its
-  exact Clopper–Pearson interval (:func:`proportion`: the beta quantiles of
+  exact Clopper–Pearson interval (`proportion`: the beta quantiles of
   ``scipy.stats.beta``, the interval of ``scipy.stats.binomtest(...).proportion_ci(
   method="exact")``, which the tests check, at a fraction of its cost per call): zero
   of N gives ``[0, upper]``, never a bare 0 %.
 - A quantile (median, p95, p99) has the distribution-free interval between two order
   statistics, ``x_(l) ≤ ξ_q ≤ x_(u)`` with ``P(l ≤ Binomial(N, q) < u) ≥ confidence``
-  and equal tails (:func:`quantile`: the ranks from ``scipy.stats.binom``, once per
+  and equal tails (`quantile`: the ranks from ``scipy.stats.binom``, once per
   N; the same interval as ``scipy.stats.quantile_test``, which the tests check, at a
   fraction of its cost per call). It needs no assumption on the
   distribution, which a bound ratio's long right tail would break; the bootstrap is not
   used because it cannot put a tail quantile's upper end above the largest draw, so its
   p99 interval undercovers at the sample sizes of a sweep. Where N is too small for an
   end (p99's upper end needs N ≥ 368 at 95 %), that end is None: unknown, not guessed.
-- A mean has Student's t interval (:func:`mean`): asymptotic, exact only for normal
+- A mean has Student's t interval (`mean`): asymptotic, exact only for normal
   draws; the quantiles are the distribution-free summaries.
 
 Everything here is numpy/scipy on the per-run values a sweep stores; nothing is solved.
@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any, overload
 
 import numpy as np
 
@@ -137,7 +138,7 @@ def _quantile_of_sorted(xs: np.ndarray, q: float, confidence: float) -> Estimate
 
 def quantile(values, q: float, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
     """The `q` quantile of `values` (linear interpolation) and its distribution-free
-    interval between order statistics (:func:`order_statistic_ranks`); an end the
+    interval between order statistics (`order_statistic_ranks`); an end the
     sample cannot give is None."""
     return _quantile_of_sorted(np.sort(np.asarray(values, dtype=float).ravel()), q,
                                confidence)
@@ -175,7 +176,7 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
     - `ok`: (runs,) which runs finished `ok`; only they carry numbers.
     - `followers`: their names (default F1, F2, ...).
 
-    **Returns:** a dict of :class:`Estimate` (JSON: :func:`to_json`): `runs`, `ok_runs`,
+    **Returns:** a dict of `Estimate` (JSON: `to_json`): `runs`, `ok_runs`,
     `p_not_ok` over every run; then for the worst follower (`worst`: a run exceeds when
     some follower's bound exceeds its own ē_i; the ratio is max_i measured/ē_i and the
     bound max_i measured) and for each follower (`followers`): `p_exceed` over the ok
@@ -208,8 +209,8 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
 
 def stop_estimates(names, measured, theory, ok,
                    confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Estimate]:
-    """The statistics `names` (of :data:`STOP_STATISTICS`, all for the worst follower) of
-    one group of runs, as :func:`outcome_statistics` would give them; only these are
+    """The statistics `names` (of `STOP_STATISTICS`, all for the worst follower) of
+    one group of runs, as `outcome_statistics` would give them; only these are
     computed (a sequential sweep asks at every check)."""
     m, th = measured[ok], theory[ok]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -229,6 +230,10 @@ def stop_estimates(names, measured, theory, ok,
     return out
 
 
+@overload
+def to_json(value: dict) -> dict: ...
+@overload
+def to_json(value: object) -> Any: ...
 def to_json(value):
     """Estimates (recursively) as JSON-ready dicts."""
     if isinstance(value, Estimate):
@@ -260,7 +265,7 @@ def sweep_statistics(dataset, confidence: float = DEFAULT_CONFIDENCE,
     (`point_axes`; default: the dataset's ``point_axes`` attribute); the seeds (and any
     random draws) of a point are its Monte Carlo sample. **Returns:** JSON-ready:
     `confidence`, `methods`, `point_axes`, and `groups`, one per grid point and layer,
-    each with its `point` (axis → value), `layer` and :func:`outcome_statistics`.
+    each with its `point` (axis → value), `layer` and `outcome_statistics`.
     """
     if point_axes is None:
         text = str(dataset.attrs.get("point_axes", ""))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import functools
+from typing import SupportsInt
 
 
 class _Coded(enum.StrEnum):
@@ -20,7 +21,7 @@ class _Coded(enum.StrEnum):
         return _members(type(self)).index(self)
 
     @classmethod
-    def from_code(cls, code: int):
+    def from_code(cls, code: SupportsInt):
         return _members(cls)[int(code)]
 
 
@@ -30,7 +31,23 @@ def _members(cls) -> tuple:
 
 
 class Status(_Coded):
-    """How a run ended (or, in a sweep's store, why it has no result yet)."""
+    """How a run ended (or, in a sweep's store, why it has no result yet).
+
+    A member is its string value (``Status.OK == "ok"``); `code` is its position and
+    `description` says in a sentence what it means.
+
+    Attributes:
+        OK: finished with finite values; the metrics are measured.
+        MAX_STEPS_REACHED: the solve used up ``simulation.max_steps``.
+        DIVERGED: the state became non-finite or exceeded 1e100; the run was frozen.
+        SOLVER_FAILED: the solver stopped for another reason.
+        TOO_STIFF: the gains imply a rate that ``max_steps`` explicit steps cannot
+            follow; the run was not integrated.
+        PENDING: not computed yet (a Dask store's template).
+        CHUNK_FAILED: the run's chunk failed on every try; ``--resume`` recomputes it.
+        UNCONVERGED: a second solve at a tighter tolerance gave metrics that differ by
+            more than ``simulation.verify_tolerance``.
+    """
 
     OK = "ok"
     MAX_STEPS_REACHED = "max_steps_reached"
@@ -44,6 +61,7 @@ class Status(_Coded):
 
     @property
     def description(self) -> str:
+        """What the status means, in one sentence."""
         return _DESCRIPTIONS[self]
 
 
@@ -65,9 +83,11 @@ class Layer(_Coded):
     """Which scheme a run integrates; its position is the code a sweep's run table's
     `layer` column holds.
 
-    - `TWIN`: the paper's double-layer scheme; FDI and camouflage cannot reach it.
-    - `SINGLE`: the single-layer baseline, whose observers and estimators use CPL data,
-      so those attacks do (``_dynamics/_single_layer.py``).
+    Attributes:
+        TWIN: the paper's double-layer scheme (twin layer EQ15, EQ200; CPL EQ48,
+            EQ58–EQ65); FDI and camouflage cannot reach it.
+        SINGLE: the single-layer baseline, whose observers and estimators use CPL data,
+            so those attacks do (``_dynamics/_single_layer.py``).
     """
 
     TWIN = "twin"
@@ -76,6 +96,8 @@ class Layer(_Coded):
 
 #: Every layer, in code order (the members are strings: ``"twin" in LAYERS``).
 LAYERS = tuple(Layer)
+"""Every `Layer`, in code order: ``(Layer.TWIN, Layer.SINGLE)``. The members are
+strings, so ``"twin" in LAYERS`` holds."""
 
 #: The statuses a run can end with (those a metric can be reported for, or not).
 RUN_STATUSES = (Status.OK, Status.MAX_STEPS_REACHED, Status.DIVERGED, Status.SOLVER_FAILED,

@@ -164,14 +164,17 @@ def test_the_public_map_names_every_user_facing_entry_point():
         assert hasattr(cj, name), name
 
 
-def test_the_readme_uses_public_names_only():
+def test_the_readme_and_the_docs_use_public_names_only():
     import re
     from pathlib import Path
 
     import ccdt_jax as cj
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    code = "\n".join(re.findall(r"```python\n(.*?)```", readme, flags=re.S))
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+    text = "\n".join(page.read_text() for page in pages)
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, flags=re.S))
+    assert "cj.run(" in code  # the pages were read
     assert "ccdt_jax._" not in code and "from ccdt_jax." not in code
     for name in set(re.findall(r"\bcj\.([A-Za-z_]\w*)", code)):
         assert hasattr(cj, name), name

@@ -1,7 +1,7 @@
 """A block's inputs, built on the host: its lane params, initial state, masks and jumps.
 
 A block is `block_size` consecutive runs. Its runs that share a twin-layer configuration
-(μ1, μ3, DoS schedule) share one shared lane (:mod:`ccdt_jax._dynamics._lanes`); every
+(μ1, μ3, DoS schedule) share one shared lane (`ccdt_jax._dynamics._lanes`); every
 block of a sweep has `ctx.shared_lanes` of them, so one compiled program serves all.
 """
 
@@ -31,7 +31,7 @@ from ._spec import AXES, LANE_AXES
 class BlockInputs(eqx.Module):
     """Everything one block's solve reads.
 
-    - `params`, `y0`: the block's :class:`LaneParams` and initial :class:`BlockState`.
+    - `params`, `y0`: the block's `LaneParams` and initial `BlockState`.
     - `run_active` (B,): runs to integrate; the others (flagged up front, or not part of
       this solve) are frozen at their initial state.
     - `shared_active` (S,): shared lanes that an active run reads.
@@ -73,10 +73,10 @@ def block_layout(ctx: SweepContext, padded: np.ndarray) -> np.ndarray:
 
 
 def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, np.ndarray]:
-    """The :class:`BlockInputs` of the runs `indices`, and which of them are flagged
+    """The `BlockInputs` of the runs `indices`, and which of them are flagged
     `too_stiff` (not integrated).
 
-    A short last block is padded with copies of its first run (:func:`padded_block`).
+    A short last block is padded with copies of its first run (`padded_block`).
     """
     indices = np.asarray(indices)
     padded = padded_block(indices, ctx.block_size)
@@ -110,6 +110,7 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     params = lane_params(batch, configuration, shared, cpl)
     states = [build_initial_state(ctx.scenario if r.scenario is None else r.scenario, base,
                                   r.seed) for r in rows]
+    # to_block_state takes attacker_states through jnp.asarray: numpy is fine there.
     y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
                         configuration, shared, attackers)
     stiff = np.array([too_stiff(ctx, r) for r in rows])

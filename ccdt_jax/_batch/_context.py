@@ -2,7 +2,7 @@
 
 Everything here is numpy/scipy and runs once per sweep (and once per Dask worker), before
 any block is integrated. It also fixes what blocks look like: which runs share a
-twin-layer configuration (:func:`twin_layer_configurations`) and how many shared lanes
+twin-layer configuration (`twin_layer_configurations`) and how many shared lanes
 a block needs, so that every block of a sweep runs the same compiled program.
 """
 
@@ -44,17 +44,17 @@ class SweepContext:
     - `shared_lanes`: the shared lanes of every block (the most configurations any block
       holds; the block size when sharing is off).
     - `jump_count`: the length of every block's padded list of DoS switch times.
-    - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for :func:`stiffness_estimate`.
+    - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for `stiffness_estimate`.
     - `cpl_attacks`: when the single layer runs, the CPL attacks (numpy
-      :class:`CPLAttackParams`) and the attackers' initial states of each combination
-      of the CPL axes' values (keyed by :func:`cpl_key`), all built in :func:`prepare`.
-    - `runs`: the runs' :class:`RunValues` given one by one instead of derived from
+      [`CPLAttackParams`][ccdt_jax.CPLAttackParams]) and the attackers' initial states of each
+      combination of the CPL axes' values (keyed by `cpl_key`), all built in `prepare`.
+    - `runs`: the runs' [`RunValues`][ccdt_jax.RunValues] given one by one instead of derived from
       `table` (falsification candidates, each with a scenario of its own); None in a
       sweep.
-    - `run_scenarios`: when the sweep varies per-run scenario fields (:data:`RUN_FIELDS`:
+    - `run_scenarios`: when the sweep varies per-run scenario fields (`RUN_FIELDS`:
       actuation attacks, the initial-state draw), the scenario of each combination of
-      their values (keyed by :func:`run_field_key`), built and validated in
-      :func:`prepare`; None otherwise.
+      their values (keyed by `run_field_key`), built and validated in
+      `prepare`; None otherwise.
     """
 
     spec: SweepSpec
@@ -79,6 +79,7 @@ class SweepContext:
 
     @property
     def block_size(self) -> int:
+        assert self.spec.block_size is not None  # set by SweepSpec.__post_init__
         return self.spec.block_size
 
 
@@ -140,20 +141,36 @@ def shared_lanes_per_block(configuration: np.ndarray, block: int) -> int:
     return max(np.unique(configuration[lo:lo + block]).shape[0] for lo in range(0, n, block))
 
 
-def prepare(spec: SweepSpec, *, force: bool = False,
-            scenario: Scenario | None = None) -> SweepContext:
+def prepare_sweep(spec: SweepSpec, *, force: bool = False,
+                  scenario: Scenario | None = None) -> SweepContext:
     """Validate the spec against its scenario and synthesize the base design.
 
     Every DoS schedule the sweep will use is built here, so a bad one (a duration not
     shorter than its period, say) is an error before any compute starts. `scenario`
     sweeps a scenario built in Python instead of loading `spec.scenario` (whose
     `overrides` must then be empty).
+
+    Args:
+        spec: The sweep to prepare.
+        force: Allow more runs than `spec.max_runs` (``--yes``).
+        scenario: The scenario to sweep as it is (the spec's `attack` preset is still
+            applied); None loads `spec.scenario` with its `overrides` and `values`.
+
+    Returns:
+        The `SweepContext`: the scenario, its design, the closed-loop params, the run
+            table and the block layout that every block of the sweep shares.
+
+    Raises:
+        ScenarioError: For a sweep over `engine.max_runs` without `force`, a `scenario`
+            given with overrides, ``simulation.coordinates`` other than "original", a
+            bad DoS schedule or CPL value, or a single-layer sweep without a CPL attack,
+            before any compute starts.
     """
     check_run_budget(spec, force=force)
     if scenario is None:
         scenario = spec.load_scenario()
     elif spec.overrides or spec.values:
-        raise ScenarioError("prepare(scenario=...) takes the scenario as it is; apply the "
+        raise ScenarioError("prepare_sweep(scenario=...) takes the scenario as it is; apply the "
                             "spec's overrides to it first")
     elif spec.attack not in (None, "scenario"):
         scenario, _ = with_attack(scenario, spec.attack)
@@ -180,6 +197,7 @@ def prepare(spec: SweepSpec, *, force: bool = False,
                 raise ScenarioError(f"sweep DoS axes {row}: {exc}") from None
         switches.append(by_row[key])
     block = spec.block_size
+    assert block is not None  # set by SweepSpec.__post_init__
     shared = shared_lanes_per_block(configuration, block) if spec.share_twin_layer else block
     # A block's solve declares the union of its configurations' switch times.
     jump_count = max(
@@ -269,11 +287,12 @@ def run_cpl_attacks(ctx: SweepContext, run: RunValues) -> tuple[CPLAttackParams,
     if ctx.runs is not None and run.scenario is not None and run.layer == "single":
         params, x0 = build_cpl_attacks(run.scenario)
         return jax.tree_util.tree_map(np.asarray, params), x0
+    assert ctx.cpl_attacks is not None  # the caller checks that the single layer runs
     return ctx.cpl_attacks[cpl_key(run.swept) if run.layer == "single" else _TWIN]
 
 
 def gain_G(ctx: SweepContext, mu2: float) -> np.ndarray:
-    """G at μ2: Theorem 2's G (:func:`ccdt_jax._design.theorem_G`), or the override."""
+    """G at μ2: Theorem 2's G (`ccdt_jax._design.theorem_G`), or the override."""
     d, g = ctx.design, ctx.scenario.gains
     if d.G_source == "override":
         return d.G
@@ -285,19 +304,32 @@ class RunValues:
     """What one run of a sweep integrates: its swept values, with the scenario's own
     values for the axes not swept.
 
-    - `mu1`, `mu2`, `mu3`, `omega`, `dbar`: its per-run parameters, one per `lane` of
-      :data:`AXES` (d̄ is the scenario's, or its design's times the scale);
-      `attack_scale`: the factor on every actuation-attack slope.
-    - `seed`: of its initial-state draw; `dos`: its DoS schedule.
-    - `configuration`: its twin-layer configuration (see `SweepContext`).
-    - `layer`: "twin" or "single".
-    - `swept`: the swept axes' values of this run, by axis name (CPL axes included;
-      not `layer`).
-    - `scenario`: the run's own scenario: in a sweep of per-run fields, the swept
-      scenario with the run's values of them (its actuation attacks and initial states
-      are read from it, the attack slopes times `attack_scale`); for a falsification
-      candidate, which differs from the sweep's in more than the swept axes, also its
-      CPL attacks (`dos` is its schedule, and `attack_scale` is 1).
+    The per-run parameters `mu1`, `mu2`, `mu3`, `omega` and `dbar` are one per `lane` of
+    `AXES`.
+
+    Attributes:
+        mu1: The observer gain μ1 (EQ15).
+        mu2: The estimator gain μ2 (EQ200).
+        mu3: The regulator-solver gain μ3 (EQ48).
+        omega: The compensator's smoothing constant ω (EQ65).
+        attack_scale: The factor on every actuation-attack slope (1 when not swept).
+        dbar: The bound d̄ of Assumption 5 in the adaptive law (EQ65) and the bounds:
+            the swept value, else the run's scenario's ``gains.dbar``, or the d̄ derived
+            from its attacks times `attack_scale`.
+        seed: The seed of its initial-state draw.
+        dos: Its DoS schedule.
+        configuration: The index of its twin-layer configuration (μ1, μ3, DoS; see
+            `SweepContext`).
+        swept: The swept axes' values of this run, by axis name (CPL axes included;
+            not `layer`).
+        layer: "twin" (the paper's scheme) or "single" (the baseline the CPL attacks
+            reach).
+        scenario: The run's own scenario: in a sweep of per-run fields, the swept
+            scenario with the run's values of them (its actuation attacks and initial
+            states are read from it, the attack slopes times `attack_scale`); for a
+            falsification candidate, which differs from the sweep's in more than the
+            swept axes, also its CPL attacks (`dos` is its schedule, and `attack_scale`
+            is 1). None: the sweep's scenario.
     """
 
     mu1: float
@@ -326,7 +358,17 @@ def lane_default(ctx: SweepContext, lane: str, attack_scale: float = 1.0,
 
 
 def run_values(ctx: SweepContext, index: int) -> RunValues:
-    """The :class:`RunValues` of run `index`, from the run table and :data:`AXES`."""
+    """The [`RunValues`][ccdt_jax.RunValues] of run `index`, from the run table and
+    [`AXES`][ccdt_jax.AXES].
+
+    Args:
+        ctx: The prepared sweep (`prepare_sweep`).
+        index: The run's index in the run table, 0 … ``ctx.n_runs`` − 1.
+
+    Returns:
+        The run's `RunValues`: its swept values, with the scenario's own for the axes
+            not swept (a falsification candidate's as given).
+    """
     if ctx.runs is not None:
         return ctx.runs[index]
     swept = {k: float(v[index]) for k, v in ctx.table.items() if k not in ("seed", "layer")}
@@ -353,7 +395,7 @@ def theoretical_bounds(ctx: SweepContext, values: list[RunValues]):
 
 def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
     """An estimate of the fastest rate of a run's linear parts, from its gains:
-    μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in :func:`prepare`)."""
+    μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in `prepare`)."""
     psi, phi, psi_g = ctx.rate_factors
     return max(run.mu1 * psi, run.mu3 * phi, run.mu2 * psi_g)
 
@@ -361,7 +403,7 @@ def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
 def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
     """True when the explicit solver could not follow the run's fastest rate within
     `max_steps` steps, by far: λ·T/L > 10·max_steps, L the solver's stability interval
-    on the negative real axis (3.5 for Tsit5; :data:`ccdt_jax.SOLVERS`). The run is
+    on the negative real axis (3.5 for Tsit5; [`SOLVERS`][ccdt_jax.SOLVERS]). The run is
     flagged, not integrated."""
     sim = ctx.scenario.simulation
     interval = SOLVERS[sim.solver].stability_interval
@@ -369,5 +411,4 @@ def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
     return not steps_needed <= _TOO_STIFF_MARGIN * sim.max_steps
 
 
-#: :func:`prepare` under the name the public map gives it.
-prepare_sweep = prepare
+prepare = prepare_sweep  # the name the package's own drivers use

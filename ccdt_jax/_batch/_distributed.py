@@ -1,7 +1,7 @@
 """Sweeps on Dask: each chunk is a task, every worker runs the same jitted engine.
 
-The driver (:func:`run_sweep_dask`) validates the spec and writes the zarr template
-before any task is submitted; a task (:func:`chunk_task`) prepares the sweep once per
+The driver ([`run_sweep_dask`][ccdt_jax.run_sweep_dask]) validates the spec and writes the zarr
+template before any task is submitted; a task (`chunk_task`) prepares the sweep once per
 worker process, compiles the engine for that worker's device, computes its chunk in the
 same blocks as an in-process sweep (so the numbers are bit-identical), writes its region
 of the store and marks it done. Dask retries a task that raises, and reschedules one
@@ -55,7 +55,7 @@ _WORKER_CACHE: dict = {}
 def template(ctx: SweepContext) -> xr.Dataset:
     """Every variable of the sweep's dataset for all runs: NaN, status "pending"."""
     n, N = ctx.n_runs, ctx.scenario.n_followers
-    metrics = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
+    metrics: dict[str, np.ndarray] = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
     metrics["leader_model_settling_time"] = np.full(n, np.nan)
     ds = chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
     return ds.assign(status=("run", np.full(n, Status.PENDING.value, dtype=object)))
@@ -79,6 +79,7 @@ def chunk_task(spec: SweepSpec, index: int, out: str) -> dict:
     start = time.perf_counter()
     (ctx, engine), compile_s = _worker_engine(spec)
     chunk = spec.chunk_size
+    assert chunk is not None  # set by SweepSpec.__post_init__
     indices = np.arange(index * chunk, min((index + 1) * chunk, ctx.n_runs))
     solve_before, verify_before = engine.solve_s, engine.verify_s
     dataset = compute_chunk(ctx, engine, indices)
@@ -95,20 +96,38 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
                    task=chunk_task, context: SweepContext | None = None):
     """Run (or resume) a sweep on a Dask cluster, into ``out/results.zarr``.
 
-    **Arguments:**
+    Each chunk is one task; every worker prepares the sweep once and computes its chunks
+    in the same blocks as an in-process sweep. A spec with scenario-field axes runs one
+    Dask sweep per variant, combined at the end.
 
-    - `client`: a ``distributed.Client`` (a ``LocalCluster``'s or a remote one's; the
-      workers must see `out`, so a remote cluster needs a shared filesystem).
-    - `resume`, `force`, `progress`: as for :func:`run_sweep`.
-    - `retries`: extra tries of a chunk that raises; a worker that dies is handled by
-      Dask's own rescheduling (``distributed.scheduler.allowed-failures``). A chunk that
-      still fails is written as failed rows and the sweep goes on. Dask's delivery is
-      at-least-once: a chunk whose failure report died with its worker runs once more.
-    - `task`: the chunk function (for tests of failure handling).
-    - `context`: the sweep already prepared (:func:`prepare`) by a caller that checked
-      the input before starting its cluster.
+    Args:
+        spec: The sweep (`SweepSpec`); a sequential one (with `stop`) is refused.
+        out: The output directory (``results.zarr``, ``done/``, ``failed/``).
+        client (distributed.Client): A ``LocalCluster``'s or a remote one's client; the
+            workers must see `out`, so a remote cluster needs a shared filesystem.
+        resume: Recompute only the chunks without a done marker (failed ones included).
+        force: Allow more runs than `spec.max_runs`.
+        progress: A progress bar with rate and ETA on stderr.
+        retries: Extra tries of a chunk that raises, >= 0; a worker that dies is handled
+            by Dask's own rescheduling (``distributed.scheduler.allowed-failures``). A
+            chunk that still fails is written as failed rows (status `chunk_failed`) and
+            the sweep goes on. Dask's delivery is at-least-once: a chunk whose failure
+            report died with its worker runs once more.
+        task (Callable): The chunk function, ``task(spec, index, out) -> dict`` (for
+            tests of failure handling; default `chunk_task`).
+        context: The sweep already prepared (`prepare`) by a caller that checked
+            the input before starting its cluster; None prepares it here.
 
-    **Returns:** a :class:`SweepResult`; its numbers equal an in-process sweep's.
+    Returns:
+        (SweepResult): The sweep, its dataset opened from ``out/results.zarr``; its
+            numbers equal an in-process sweep's. `stats` also holds `failed_chunks` and
+            `dask` (`scheduler`, `workers`).
+
+    Raises:
+        ScenarioError: For bad input, a sequential spec or `retries` < 0 (before any
+            task), and when another process is writing `out`.
+        SweepInterrupted: On Ctrl-C (queued chunks are cancelled; ``resume=True``
+            continues).
     """
     if spec.stop is not None:
         raise ScenarioError("a sequential sweep ([stop] or --until) runs in one process for "

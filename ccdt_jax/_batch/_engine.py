@@ -1,6 +1,6 @@
 """The batch engine: one diffrax solve per block, metrics reduced inside it.
 
-A *block* is `block_size` runs in lane layout (:mod:`ccdt_jax._dynamics._lanes`): the
+A *block* is `block_size` runs in lane layout (`ccdt_jax._dynamics._lanes`): the
 twin layer and the regulator solvers once per twin-layer configuration (shared lanes),
 the estimators, controllers and plants once per run (run lanes). One diffrax solve
 integrates the block with one adaptive step; its error norm is the largest per-run RMS
@@ -14,7 +14,7 @@ rate that an explicit solver cannot follow within `max_steps` is flagged `too_st
 front and frozen; a run that diverges is frozen and flagged `diverged`; and when a block
 still reaches `max_steps`, the runs that force its steps are found, flagged
 `max_steps_reached`, and the others are solved again without them
-(:class:`BlockEngine`).
+(`BlockEngine`).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def _freeze(tree, keep):
 
 
 def block_field(t, y: BlockState, args) -> BlockState:
-    """:func:`lane_vector_field` with frozen lanes: a lane that diverged, or that this
+    """`lane_vector_field` with frozen lanes: a lane that diverged, or that this
     solve does not integrate, has zero rates, so it cannot stall the others."""
     params = args[0]
     shared_ok, run_ok = alive(y, args)
@@ -108,7 +108,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
 
     **Returns:** `(metrics, status, num_steps, probe)`: the metrics of every run lane;
-    its status code (:attr:`Status.code`; lanes this solve did not integrate
+    its status code ([`Status.code`][ccdt_jax.Status]; lanes this solve did not integrate
     are meaningless); the block's step count; and, per run, the scaled error of a probe
     step from where the solve stopped, of the size that would cross the horizon in
     `max_steps / 10` steps (large for the runs that force the block's steps down).
@@ -124,6 +124,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     sol = solve_lanes(block_field, inputs.y0, args, params, saveat, t0=ts[0], t1=ts[-1],
                       rtol=rtol, atol=atol, jump_ts=inputs.jump_ts, max_steps=max_steps,
                       solver=solver)
+    assert sol.ys is not None and sol.ts is not None  # saveat saves both
     obs, final = sol.ys
     e = obs["e"]
     settle = jax.vmap(settling_time, in_axes=(1, None, None))(obs["upsilon"], ts,
@@ -150,8 +151,8 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
 
 def block_identity(ctx: SweepContext, members: np.ndarray) -> tuple | None:
     """What a block integrates, run by run (its padded lanes in order): every
-    :class:`RunValues` field, without a twin-layer run's CPL-axis values (no CPL attack
-    reaches the twin layer, so they change nothing it integrates). Two blocks with one
+    [`RunValues`][ccdt_jax.RunValues] field, without a twin-layer run's CPL-axis values (no CPL
+    attack reaches the twin layer, so they change nothing it integrates). Two blocks with one
     identity have the same inputs, and so the same result. None when a run brings a
     scenario of its own."""
     runs = []
@@ -239,13 +240,13 @@ class BlockEngine:
         self.pool.close()
 
     def reopen(self):
-        """Start the device threads again after :meth:`close` (the programs are kept)."""
+        """Start the device threads again after `close` (the programs are kept)."""
         self.pool.reopen()
 
 
     def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False):
         """Run the block's solve on `device`, in that device's own thread (`verify`: at
-        the verdict's tighter tolerances; see :class:`DevicePool`)."""
+        the verdict's tighter tolerances; see `DevicePool`)."""
         import time
 
         tail = self.verify_tail if verify else self.tail
@@ -266,7 +267,7 @@ class BlockEngine:
         (both queued on the block's device thread).
 
         A block that integrates what an earlier block of this engine integrated, run by
-        run (:func:`block_identity`: twin-layer runs that differ only in the CPL axes,
+        run (`block_identity`: twin-layer runs that differ only in the CPL axes,
         which cannot reach them), is not solved again: it takes that block's result,
         which is exactly what its own solve would give."""
         key = block_identity(self.ctx, members) if self._reuse else None
@@ -382,6 +383,6 @@ class BlockEngine:
 def _nan_metrics(N: int, B: int) -> dict[str, np.ndarray]:
     per_follower = ("measured_ultimate_bound", "epsilon_measured_bound",
                     "max_containment_error", "final_containment_error", "control_effort")
-    metrics = {k: np.full((N, B), np.nan) for k in per_follower}
+    metrics: dict[str, np.ndarray] = {k: np.full((N, B), np.nan) for k in per_follower}
     metrics["leader_model_settling_time"] = np.full(B, np.nan)
     return metrics

@@ -49,6 +49,7 @@ from ._sweep import write_trajectories
 def checkpoints(spec: SweepSpec) -> list[int]:
     """The run counts at which a grid point is checked: every `stop.every` runs (one
     block by default), and `stop.max_runs`."""
+    assert spec.stop is not None and spec.block_size is not None  # a sequential sweep
     every = spec.stop.every or spec.block_size
     points = list(range(every, spec.stop.max_runs, every))
     return points + [spec.stop.max_runs]
@@ -101,6 +102,7 @@ class _Cell:
 
     def check(self, spec: SweepSpec) -> None:
         """Run the checks the loaded runs reach; stop when the targets are met."""
+        assert spec.stop is not None  # a sequential sweep
         while self.running and self.checks[self.position] <= self.available():
             n = self.checks[self.position]
             estimates = stop_estimates([name for name, _ in spec.stop.targets],
@@ -128,6 +130,8 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     from tqdm import tqdm
 
     start = time.perf_counter()
+    assert spec.stop is not None  # a sequential sweep
+    assert spec.block_size is not None and spec.chunk_size is not None  # set by the spec
     stride, block, chunk = spec.cell_stride, spec.block_size, spec.chunk_size
     layout = layout_of(ctx.n_runs, chunk, block, cell_runs=spec.stop.max_runs,
                        cell_stride=stride)
@@ -165,8 +169,10 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
                 engine = BlockEngine(ctx, devices[: math.ceil(ctx.n_runs / block)])
                 compile_s = engine.compile_s
                 steady_start = time.perf_counter()
-            upcoming = dispatch_chunk(ctx, engine, chunk_runs(layout, todo[0])) if todo else None
+            upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[0]))
+                        if todo and engine is not None else None)  # todo: engine is built
             for k, c in enumerate(todo):
+                assert engine is not None and upcoming is not None  # built, dispatched
                 current = upcoming
                 upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[k + 1]))
                             if k + 1 < len(todo) else None)
@@ -219,6 +225,7 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
 def stop_summary(spec: SweepSpec, ctx: SweepContext, cells: list[_Cell]) -> dict:
     """Where each grid point stopped and why (``summary.json``'s `stop`), with the
     history of its checks for ``figures/convergence.png``."""
+    assert spec.stop is not None  # a sequential sweep
     rows = []
     for cell in cells:
         first = cell.index * spec.cell_stride

@@ -18,6 +18,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,13 +51,13 @@ class Axis:
     - `twin_layer`: it changes the twin layer and the regulator solvers (a block's
       configurations), so it varies slowest in the run order.
     - `lane`: the per-run parameter of the block's params it sets (a field of
-      :class:`ccdt_jax.ClosedLoopParams` that the engine gives one value per run), or
+      [`ClosedLoopParams`][ccdt_jax.ClosedLoopParams] that the engine gives one value per run), or
       "" when it enters another way (the DoS schedule, the initial-state draw, the
       attack slopes).
 
-    How an axis reaches a run follows from these: :func:`run_values` reads every
+    How an axis reaches a run follows from these: [`run_values`][ccdt_jax.run_values] reads every
     `lane` axis (the scenario's own value when it is not swept), the block inputs set
-    each `lane` per run, and :func:`scenario_for_run` sets its `field`.
+    each `lane` per run, and [`scenario_for_run`][ccdt_jax.scenario_for_run] sets its `field`.
     """
 
     description: str
@@ -67,8 +68,6 @@ class Axis:
     lane: str = ""
 
 
-#: The quantities a sweep can vary, in the run order of the twin-layer ones: the one
-#: table of what an axis means (checks, run order, configurations, ``ccdt run`` overrides).
 AXES = {
     "dos_period": Axis("period T of the periodic DoS", "dos.periodic.period", "positive",
                        twin_layer=True),
@@ -90,11 +89,22 @@ AXES = {
     "seed": Axis("seed of the initial-state draw", "initial.seed", "non-negative",
                  integer=True),
 }
-#: The CPL attacks' numeric fields that are sweep axes, by table: ``fdi.K.slope`` (K an
-#: index, or ``*`` for every entry), ``camouflage.K.weights``, ... Each is set as a
-#: number (every component, every target). They reach only the single layer; the
-#: camouflage fields change its observers, so they are part of a configuration.
+"""The named sweep axes, name → `Axis`: the one table of what an axis means (its checks,
+the run order, the twin-layer configurations, the ``ccdt run`` overrides), in the run
+order of the twin-layer ones.
+
+`dos_period`, `dos_duration`, `dos_start` (the periodic DoS pattern, Definitions 2 and
+3), `mu1` (EQ15), `mu3` (EQ48), `mu2` (EQ200), `omega` (EQ65), `dbar` (d̄ of Assumption 5
+in the adaptive law, EQ65, and the bounds), `attack_scale` (a factor on every
+actuation-attack slope, d̄ scaling with it) and `seed` (the initial-state draw). Any other
+axis is a CPL field (`CPL_AXIS_FIELDS`) or a dotted scenario field."""
 CPL_AXIS_FIELDS = {"fdi": ("bias", "slope"), "camouflage": ("weights", "initial_state")}
+"""The CPL attacks' numeric fields that are sweep axes, table → field names:
+``fdi.K.bias``, ``fdi.K.slope``, ``camouflage.K.weights`` and
+``camouflage.K.initial_state``, K an index or ``*`` (every entry). Each is set as a number
+(every component, every target). They reach only the single layer, so an axis on them
+needs "single" in `SweepSpec.layers`; the camouflage fields change its observers, so
+they are part of a twin-layer configuration."""
 DOS_AXES = tuple(k for k, a in AXES.items() if a.field.startswith("dos."))
 #: The axes that set a per-run parameter of the block (see `Axis.lane`).
 LANE_AXES = tuple(k for k, a in AXES.items() if a.lane)
@@ -117,37 +127,49 @@ DEFAULT_CHUNK_RUNS = 512
 class SweepSpec:
     """What to sweep.
 
-    **Arguments:**
+    Without a `seed` axis every run uses the scenario's own seed (`initial.seed`, or
+    ``set = ["seed=5"]``); a `seed` axis varies it. The spec is checked when it is built
+    (unknown axes, empty ranges, values outside an axis's range, two axes on one field).
 
-    - `scenario`: a built-in name or a TOML path; `overrides`: ``key=value`` strings (as
-      a spec file's ``set`` gives them); `values`: overrides as values, ``{path:
-      value}``, applied after them (a variant's scenario fields).
-    - `grid`: axis name → values; the runs are their Cartesian product.
-    - `random_runs`, `random`: that many extra random draws per grid point, each axis
-      in `random` drawn as ("uniform" | "loguniform", low, high).
-    - Without a `seed` axis every run uses the scenario's own seed (`initial.seed`, or
-      ``set = ["seed=5"]``); a `seed` axis varies it.
-    - `block_size`: runs integrated together with shared steps (fixed per spec, so
-      results do not depend on `chunk_size` or on the number of devices). Default:
-      128, or the number of runs when the sweep is smaller.
-    - `chunk_size`: runs per stored chunk (a multiple of `block_size`; default about 512).
-    - `share_twin_layer`: integrate the twin layer and the regulator solvers once per
-      twin-layer configuration (μ1, μ3, DoS) in a block rather than once per run. The
-      numbers agree to the solver tolerance; off is the all-lanes layout, kept to measure
-      against.
-    - `save_trajectories`: run indices whose full trajectories are also written.
-    - `max_runs`: refuse specs with more runs than this unless forced.
-    - `layers`: the layers to run, ("twin",) by default; ("twin", "single") runs both on
-      the same seeds (the run table's `layer` column varies slowest).
-    - `attack`: a named CPL attack (:data:`ccdt_jax.ATTACKS`) applied to the scenario
-      before its ``fdi.*`` and ``camouflage.*`` overrides and axes; None keeps the
-      scenario's own ``[[fdi]]`` and ``[[camouflage]]`` tables.
-    - `confidence`: the level of every interval in the summary (default 0.95).
-    - `stop`: a :class:`StopRule` makes the sweep sequential: each grid point (and
-      layer) takes runs from its seed stream (the `seed` axis's first value, then the
-      next ones; 0 without a seed axis) until its targets are met or it has
-      ``stop.max_runs`` runs. The run table then holds every run a point may take;
-      see :mod:`ccdt_jax._batch._sequential`.
+    Attributes:
+        scenario: A built-in scenario name or a scenario TOML path.
+        overrides: ``key=value`` strings applied to the scenario (as a spec file's
+            ``set`` gives them).
+        values: Overrides as values, ``{path: value}``, applied after `overrides` (a
+            variant's scenario fields).
+        grid: Axis name → values; the runs are their Cartesian product. A name is a key
+            of `AXES`, a CPL field (`CPL_AXIS_FIELDS`) or a dotted scenario field.
+        random_runs: Extra random draws per grid point (0: none).
+        random: Axis name → ``(kind, low, high)``, kind "uniform" or "loguniform"; each
+            such axis is drawn `random_runs` times per grid point.
+        random_seed: Seed of the random draws of `random`.
+        block_size: Runs integrated together with shared steps, fixed per spec so that
+            the results do not depend on `chunk_size` or on the number of devices. None:
+            128, or the number of runs when the sweep is smaller.
+        chunk_size: Runs per stored chunk, a multiple of `block_size`. None: about 512,
+            rounded to whole blocks.
+        save_trajectories: Run indices whose full trajectories are also written.
+        max_runs: The most runs the sweep may have unless forced (``--yes``).
+        name: The sweep's name (its default output directory, ``sweeps_out/NAME``).
+        share_twin_layer: Integrate the twin layer (EQ15) and the regulator solvers
+            (EQ48) once per twin-layer configuration (μ1, μ3, DoS) in a block rather than
+            once per run. The numbers agree to the solver tolerance; off is the
+            all-lanes layout, kept to measure against.
+        layers: The layers to run, ("twin",) by default; ("twin", "single") runs both on
+            the same seeds (the run table's `layer` column varies slowest).
+        attack: A named CPL attack (`ccdt_jax.ATTACKS`) applied to the scenario before
+            its ``fdi.*`` and ``camouflage.*`` overrides and axes; None keeps the
+            scenario's own ``[[fdi]]`` and ``[[camouflage]]`` tables.
+        confidence: The level of every interval in the summary, in (0, 1) (default
+            0.95).
+        stop: A `StopRule` makes the sweep sequential: each grid point (and layer) takes
+            runs from its seed stream (the `seed` axis's first value, then the next ones;
+            0 without a seed axis) until its targets are met or it has ``stop.max_runs``
+            runs. The run table then holds every run a point may take; see
+            `ccdt_jax._batch._sequential`. None: a fixed sweep.
+
+    Raises:
+        ScenarioError: When the spec is malformed, before anything runs.
     """
 
     scenario: str
@@ -240,6 +262,7 @@ class SweepSpec:
             object.__setattr__(self, "block_size", min(DEFAULT_BLOCK_SIZE, self.n_runs))
         if self.chunk_size is None:
             object.__setattr__(self, "chunk_size", self._whole_blocks(DEFAULT_CHUNK_RUNS))
+        assert self.block_size is not None and self.chunk_size is not None  # just set
         if self.block_size < 1 or self.chunk_size < 1:
             raise ScenarioError("engine.block_size and engine.chunk_size must be >= 1")
         if self.chunk_size % self.block_size:
@@ -259,6 +282,7 @@ class SweepSpec:
         at least one, and no more than the sweep needs (a sequential chunk fits in
         `stop.max_runs`)."""
         block = block or self.block_size
+        assert block is not None  # __post_init__ sets block_size before any chunk rule
         most = (self.stop.max_runs // block if self.stop is not None
                 else -(-self.n_runs // block))
         return block * max(1, min(round(runs / block), most))
@@ -266,8 +290,9 @@ class SweepSpec:
     def with_engine(self, *, block_size: int | None = None,
                     chunk_size: int | None = None) -> SweepSpec:
         """The spec with another block and/or chunk size. A chunk size not given is the
-        spec's own rounded to whole blocks of the new size (see :meth:`_whole_blocks`)."""
+        spec's own rounded to whole blocks of the new size (see `_whole_blocks`)."""
         block = block_size or self.block_size
+        assert self.chunk_size is not None  # set by __post_init__
         chunk = chunk_size if chunk_size is not None else self._whole_blocks(
             self.chunk_size, block)
         return dataclasses.replace(self, block_size=block, chunk_size=chunk)
@@ -282,6 +307,7 @@ class SweepSpec:
                 f"a sequential sweep ([stop] or --until) cannot vary scenario fields that "
                 f"change the design or the twin layer ({', '.join(scenario_axes(self))}): "
                 "run one sequential sweep per value")
+        assert self.stop is not None  # only called for a sequential sweep
         block = self.block_size or min(DEFAULT_BLOCK_SIZE, self.stop.max_runs)
         object.__setattr__(self, "block_size", block)
         seeds = self.grid.get("seed", (0,))
@@ -294,6 +320,7 @@ class SweepSpec:
     def cell_stride(self) -> int:
         """A sequential sweep's runs per grid point in the run table: `stop.max_runs`
         rounded up to whole blocks, so that every block holds runs of one point."""
+        assert self.stop is not None and self.block_size is not None  # a sequential sweep
         return -(-self.stop.max_runs // self.block_size) * self.block_size
 
     @property
@@ -340,7 +367,7 @@ class SweepSpec:
         (the scenario's `initial.seed`), so a grid's points differ only in the swept
         values.
 
-        The layer (the `layer` column, codes into :data:`LAYERS`, present when the
+        The layer (the `layer` column, codes into [`LAYERS`][ccdt_jax.LAYERS], present when the
         single layer runs) varies slowest, then the axes that change the twin layer
         (the DoS axes, then μ1 and μ3) and the camouflage axes, so that consecutive
         runs (one block) share few configurations; the other grid axes follow in the
@@ -400,7 +427,7 @@ RUN_FIELDS = {"followers": ("attack", ("slope", "offset", "amplitude", "frequenc
 
 
 def is_run_field_axis(key: str) -> bool:
-    """A scenario field that runs per run (:data:`RUN_FIELDS`): each run's scenario has
+    """A scenario field that runs per run (`RUN_FIELDS`): each run's scenario has
     its value, and the sweep stays one run table (on Dask too)."""
     parts = key.split(".")
     if parts[0] not in RUN_FIELDS:
@@ -543,7 +570,7 @@ _AXIS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.([A-Za-z_][A-Za-z0-9_]*|[0-9]
 def canonical_axis_name(key) -> str:
     """An axis name as the spec compares and stores it: indices without leading zeros
     (``fdi.00.slope`` is ``fdi.0.slope``). A name with spaces or other characters is a
-    :class:`ScenarioError`."""
+    [`ScenarioError`][ccdt_jax.ScenarioError]."""
     if not isinstance(key, str) or not _AXIS_NAME.fullmatch(key):
         raise ScenarioError(f"sweep axis {key!r} is not an axis name: a known axis or a "
                             "dotted scenario path of names, indices and '*' (no spaces)")
@@ -600,10 +627,10 @@ def _boolean(value, where: str) -> bool:
 
 
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> SweepSpec:
-    """Build a :class:`SweepSpec` from the tables of a sweep TOML file.
+    """Build a [`SweepSpec`][ccdt_jax.SweepSpec] from the tables of a sweep TOML file.
 
-    Every malformed input is a :class:`ScenarioError`; a value of the wrong type that no
-    specific check caught is reported as such.
+    Every malformed input is a [`ScenarioError`][ccdt_jax.ScenarioError]; a value of the wrong type
+    that no specific check caught is reported as such.
     """
     try:
         return _spec_from_dict(data, base_dir)
@@ -673,10 +700,29 @@ def load_sweep_spec(source: str | Path, *, runs: int | None = None,
     the built-in scenario (what ``ccdt sweep example2 --runs 1000`` runs). `stop`
     replaces the spec's ``[stop]`` table (``--until``) and `confidence` its confidence
     (``--confidence``).
+
+    Args:
+        source: A built-in scenario name, a scenario TOML file (a file without a
+            ``scenario`` key), or a sweep spec TOML file.
+        runs: For a scenario, the number of Monte Carlo seeds (0 … runs − 1; None: 100).
+            An error for a sweep spec file, which sets its own axes.
+        stop: A stop rule that makes the sweep sequential, in place of the spec's
+            ``[stop]`` table; for a scenario, runs are taken from seed 0 on (`runs` is
+            then ignored). None keeps the spec's.
+        confidence: The level of the summary's intervals, in place of the spec's; None
+            keeps the spec's (default 0.95).
+
+    Returns:
+        The checked `SweepSpec`, named ``NAME-mcN`` (``NAME-sequential`` with `stop`) for
+            a scenario.
+
+    Raises:
+        ScenarioError: When `source` names nothing, the spec is malformed, `runs` < 1,
+            or `runs` is given with a sweep spec file.
     """
     text = str(source)
     path = Path(text)
-    level = {} if confidence is None else {"confidence": confidence}
+    level: dict[str, Any] = {} if confidence is None else {"confidence": confidence}
     if text in BUILTIN_SCENARIOS or (path.suffix == ".toml" and path.exists()
                                      and "scenario" not in _peek(path)):
         name = text if text in BUILTIN_SCENARIOS else path.stem

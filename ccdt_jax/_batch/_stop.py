@@ -10,7 +10,7 @@ cares about, the half-width of its confidence interval that is tight enough, and
     max_runs = 20000     # per grid point (and layer)
     every = 128          # check after every 128 runs (default: one block)
 
-The statistics are those of :data:`ccdt_jax._statistics.STOP_STATISTICS`, for the
+The statistics are those of `ccdt_jax._statistics.STOP_STATISTICS`, for the
 worst follower. Checks happen after every `every` runs of a grid point, counted from
 its first run, so where a sweep stops does not depend on its chunk size or devices.
 """
@@ -30,7 +30,7 @@ class StopRule:
     """Stop a grid point once every target is met, or after `max_runs` runs.
 
     - `targets`: (statistic, half-width) pairs; the statistic is one of
-      :data:`STOP_STATISTICS` and the half-width > 0 (a probability's in absolute
+      `STOP_STATISTICS` and the half-width > 0 (a probability's in absolute
       terms: 0.005 is ±0.5 percentage points).
     - `max_runs`: the most runs of one grid point (and layer).
     - `every`: runs between two checks; None is one block.
@@ -78,7 +78,7 @@ DEFAULT_MAX_RUNS = 100_000
 
 
 def stop_rule(data: dict, where: str = "[stop]") -> StopRule:
-    """A :class:`StopRule` from a ``[stop]`` table (or the parsed ``--until`` pairs)."""
+    """A `StopRule` from a ``[stop]`` table (or the parsed ``--until`` pairs)."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{where} must be a table, got {data!r}")
     data = dict(data)

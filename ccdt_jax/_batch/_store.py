@@ -5,7 +5,7 @@ chunk file that exists is whole; the manifest records the spec's fingerprint and
 layout (chunk size, block size, runs), so that ``--resume`` never mixes results of two
 different specs or two layouts, and never writes a run twice. A resume verifies the
 chunks it trusts and recomputes any that does not open or does not hold its runs. A
-directory is written by one process at a time (:func:`ccdt_jax._output_lock.output_lock`).
+directory is written by one process at a time (`ccdt_jax._output_lock.output_lock`).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ def layout_of(n_runs: int, chunk_size: int, block_size: int, *,
     layout = {"runs": int(n_runs), "chunk_size": int(chunk_size),
               "block_size": int(block_size), "chunks": -(-int(n_runs) // int(chunk_size))}
     if cell_runs is not None:
+        assert cell_stride is not None  # a sequential sweep gives both
         cells = int(n_runs) // int(cell_stride)
         per_cell = -(-int(cell_runs) // int(chunk_size))
         layout.update(cell_runs=int(cell_runs), cell_stride=int(cell_stride),
@@ -48,7 +49,7 @@ def layout_of(n_runs: int, chunk_size: int, block_size: int, *,
 
 
 def chunk_runs(layout: dict, index: int) -> np.ndarray:
-    """The run indices chunk `index` holds (see :func:`layout_of`)."""
+    """The run indices chunk `index` holds (see `layout_of`)."""
     size = layout["chunk_size"]
     if "cell_runs" in layout:
         cell, j = divmod(index, layout["chunks_per_cell"])
@@ -193,7 +194,18 @@ def combine(out: Path, attrs: dict, layout: dict) -> xr.Dataset:
 
 @dataclass
 class SweepResult:
-    """A finished (or resumed) sweep: the dataset and how it was computed."""
+    """A finished (or resumed) sweep: the dataset and how it was computed.
+
+    Attributes:
+        dataset: Every run along the `run` dimension (swept values as `run`
+            coordinates; per run and follower the measured and theoretical bounds,
+            errors and effort; per run `status`, `bound_ratio`, `dbar`, `num_steps`, ...),
+            as written to ``results.nc`` (a Dask sweep's: opened from ``results.zarr``).
+        out: The output directory.
+        stats: The statistics of ``ccdt sweep --json`` (runs, timings, status counts,
+            chunks, ...); its `statistics` entry holds the Monte Carlo intervals.
+        figures: The figures written by `save` (empty until then).
+    """
 
     dataset: xr.Dataset
     out: Path
@@ -203,7 +215,7 @@ class SweepResult:
     @property
     def statistics(self) -> dict:
         """The Monte Carlo intervals, per grid point and layer (``summary.json``'s
-        `statistics`; see :func:`ccdt_jax._statistics.sweep_statistics`)."""
+        `statistics`; see `ccdt_jax._statistics.sweep_statistics`)."""
         return self.stats["statistics"]
 
     def save(self, *, figures: bool = True) -> dict:
@@ -239,7 +251,17 @@ class SweepResult:
 
 
 def to_grid(dataset: xr.Dataset, axes: list[str]) -> xr.Dataset:
-    """Reshape a grid sweep from the `run` dimension to one dimension per axis."""
+    """Reshape a grid sweep from the `run` dimension to one dimension per axis.
+
+    Args:
+        dataset: A sweep's dataset (`SweepResult.dataset`), one row per run.
+        axes: The `run` coordinates that become dimensions, e.g. ``["mu1", "seed"]``;
+            together they must tell every run apart. Empty: `dataset` as it is.
+
+    Returns:
+        The dataset with one dimension per axis in place of `run` (NaN where a
+            combination has no run).
+    """
     if not axes:
         return dataset
     indexed = dataset.set_index(run=axes)
@@ -275,7 +297,7 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
     """The statistics of a finished sweep (the JSON of ``ccdt sweep --json``), for every
     driver: `busy_s` is the steady compute time behind `computed_runs`, compile excluded.
     `statistics` holds the Monte Carlo intervals at `confidence`
-    (:func:`ccdt_jax._statistics.sweep_statistics`)."""
+    (`ccdt_jax._statistics.sweep_statistics`)."""
     from .._statistics import DEFAULT_CONFIDENCE, sweep_statistics
 
     statistics = sweep_statistics(dataset, confidence or DEFAULT_CONFIDENCE)

@@ -30,10 +30,27 @@ def strength_axis(dataset: xr.Dataset) -> str | None:
 
 def attack_strength_summary(dataset: xr.Dataset, axis: str,
                             confidence: float = 0.95) -> dict:
-    """:func:`strength_summary` over every run, and, when the sweep varies other axes
+    """`strength_summary` over every run, and, when the sweep varies other axes
     beside the strength (another CPL axis, a gain), the same per value of them under
     `by_other_axes` (a list of ``{"values": {axis: value}, **summary}``), so that a
-    pooled band is never read as one setting's."""
+    pooled band is never read as one setting's.
+
+    Args:
+        dataset: A sweep's dataset with a `layer` coordinate (both layers run), the
+            strength axis as a `run` coordinate and the `grid_axes` attribute.
+        axis: The CPL axis that is the attack strength, e.g. ``"fdi.*.slope"``.
+        confidence: The level of the median's distribution-free interval, in (0, 1).
+
+    Returns:
+        A JSON-ready dict (``summary.json``'s `attack_strength`) with `axis`,
+            `strengths`, `largest_theoretical_bound` (the largest ē_i of Theorem 3),
+            `left_out` (runs not ok), `pooled_axes`, `single_layer_leaves_bound_at` (the
+            first strength at which a single-layer follower's measured bound exceeds its
+            ē_i; None if none does) and, per layer under `layers`, the worst measured
+            bound's `median`, `low`, `high` over the seeds, `runs`, `median_low` and
+            `median_high` per strength (see `strength_summary`); `by_other_axes` when
+            `pooled_axes` is not empty.
+    """
     summary = strength_summary(dataset, axis, confidence)
     others = summary["pooled_axes"]
     if others:
@@ -55,7 +72,7 @@ def strength_summary(dataset: xr.Dataset, axis: str, confidence: float = 0.95) -
     **Returns:** a JSON-ready dict: `axis`, `strengths`, `largest_theoretical_bound`,
     per layer `median`, `low`, `high` and `runs` (ok runs per strength, None where none
     is ok), `median_low` and `median_high` (the median's distribution-free interval at
-    `confidence`, see :func:`ccdt_jax._statistics.quantile`; None where the seeds cannot
+    `confidence`, see `ccdt_jax._statistics.quantile`; None where the seeds cannot
     give it), `single_layer_leaves_bound_at` (None if it never does within the sweep),
     `left_out` (runs not ok) and `pooled_axes` (the other swept axes, whose values are
     pooled into each strength's runs).

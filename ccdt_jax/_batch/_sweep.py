@@ -8,6 +8,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import cast
 
 import jax
 import numpy as np
@@ -39,6 +40,16 @@ def scenario_for_run(ctx: SweepContext, index: int):
 
     ``run(scenario, layer=run_values(ctx, index).layer)`` reproduces the run; so does
     ``ccdt run SCENARIO --layer LAYER [--attack ATTACK] --set ...`` with the overrides.
+
+    Args:
+        ctx: The prepared sweep (`prepare_sweep`).
+        index: The run's index in the run table, 0 … ``ctx.n_runs`` − 1.
+
+    Returns:
+        (tuple[Scenario, list[str]]): The run's scenario (the swept scenario with the run's
+            axis values, DoS pattern, scaled attack slopes and seed), and the
+            ``key=value`` overrides (the spec's own, then the run's) that give it from
+            `spec.scenario`.
     """
     values = run_values(ctx, index)
     changes = run_overrides(ctx, values)
@@ -50,7 +61,7 @@ def scenario_for_run(ctx: SweepContext, index: int):
 
 def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
     """The fields (``{path: value}``) that turn the swept scenario into run `values`'s:
-    each swept axis's `field` (:data:`AXES`), the periodic DoS whole when a DoS axis is
+    each swept axis's `field` ([`AXES`][ccdt_jax.AXES]), the periodic DoS whole when a DoS axis is
     swept, the slopes an attack scale scales, and the scenario-field and CPL axes as
     they are. The seed is set too (the scenario's own when no seed axis is swept)."""
     changes = {key: value for key, value in values.swept.items()
@@ -63,8 +74,10 @@ def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
                     for key in DOS_AXES}
     if "attack_scale" in ctx.table:  # on the run's own slopes, when it sweeps them
         for i, f in enumerate((values.scenario or ctx.scenario).followers):
+            assert f.attack is not None  # a validated follower always has one
+            slope = cast(np.ndarray, f.attack.slope)  # validated: an (m,) array
             changes[f"followers.{i}.attack.slope"] = (values.attack_scale
-                                                      * f.attack.slope).tolist()
+                                                      * slope).tolist()
     changes["initial.seed"] = values.seed
     return changes
 
@@ -74,27 +87,32 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
               on_chunk=None) -> SweepResult:
     """Run (or resume) a sweep, writing each finished chunk to `out` as it completes.
 
-    **Arguments:**
-
-    - `spec`: a :class:`SweepSpec`.
-    - `out`: the output directory; it receives ``chunks/``, ``results.nc``,
-      ``figures/`` and, for `spec.save_trajectories`, ``trajectories/``.
-    - `resume`: continue an interrupted sweep in `out` (finished chunks are kept).
-    - `force`: allow more runs than `spec.max_runs`.
-    - `progress`: a progress bar with rate and ETA on stderr.
-    - `devices`: use only the first `devices` local devices (default: all). Blocks
-      are spread over them round-robin, each device running its own solve loop.
-    - `on_chunk`: called as ``on_chunk(chunk_index, path)`` after each chunk is on disk.
-
     A grid axis that is a dotted scenario field (``followers.0.attack.amplitude``,
     ``dos.random.seed``) changes the scenario itself: each of its values is a separate
-    sub-sweep in ``variants/``, combined at the end (see :func:`run_variants`).
+    sub-sweep in ``variants/``, combined at the end (see `run_variants`). A spec
+    with a `stop` rule runs sequentially (each grid point until its targets are met).
 
-    **Returns:** a :class:`SweepResult`.
+    Args:
+        spec: The sweep (`SweepSpec`).
+        out: The output directory; it receives ``chunks/``, ``results.nc``,
+            ``figures/`` and, for `spec.save_trajectories`, ``trajectories/``.
+        resume: Continue an interrupted sweep in `out` (finished chunks are kept).
+        force: Allow more runs than `spec.max_runs`.
+        progress: A progress bar with rate and ETA on stderr.
+        devices: Use only the first `devices` local devices (None: all). Blocks are
+            spread over them round-robin, each device running its own solve loop.
+        on_chunk (Callable | None): Called as ``on_chunk(chunk_index, path)`` after each
+            chunk is on disk; None: nothing is called.
 
-    **Raises:** :class:`ScenarioError` for bad input (before anything is written) and
-    when another process is writing `out`; :class:`SweepInterrupted` on Ctrl-C, after
-    which ``resume=True`` continues from the chunks already written.
+    Returns:
+        A `SweepResult`: the combined dataset (also in ``out/results.nc``) and the
+            sweep's statistics. Call its `save` for the figures and ``summary.json``.
+
+    Raises:
+        ScenarioError: For bad input (before anything is written) and when another
+            process is writing `out`.
+        SweepInterrupted: On Ctrl-C, after which ``resume=True`` continues from the
+            chunks already written.
     """
     if scenario_axes(spec):
         return run_variants(spec, Path(out), lambda sub, path: run_sweep(
@@ -118,6 +136,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     from tqdm import tqdm
 
     start = time.perf_counter()
+    assert spec.block_size is not None and spec.chunk_size is not None  # set by the spec
     n_runs, block, chunk = ctx.n_runs, spec.block_size, spec.chunk_size
     layout = layout_of(n_runs, chunk, block)
     n_chunks = layout["chunks"]
@@ -147,6 +166,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                 # The next chunk is queued on the devices before this one is written, so
                 # they never wait for the disk or for the host's set-up of a block.
                 current, upcoming = upcoming, dispatch(todo[k + 1]) if k + 1 < len(todo) else None
+                assert current is not None  # dispatched: k < len(todo)
                 path = write_chunk(out, c, finish_chunk(ctx, engine, current,
                                                         on_block=bar.update),
                                    spec.fingerprint())
@@ -189,8 +209,9 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
 
 
 def write_trajectories(ctx: SweepContext, out: Path, indices) -> list[str]:
-    """Run each sweep run of `indices` again on its own (:func:`scenario_for_run`) and
-    write its full trajectories to ``out/trajectories/run_NNNNNN.nc``; the paths."""
+    """Run each sweep run of `indices` again on its own
+    ([`scenario_for_run`][ccdt_jax.scenario_for_run]) and write its full trajectories to
+    ``out/trajectories/run_NNNNNN.nc``; the paths."""
     paths = []
     for index in indices:
         scenario, _ = scenario_for_run(ctx, index)
@@ -207,7 +228,7 @@ def verification_cost(engine) -> dict:
 
 
 def _collect(recomputed: list, progress: bool):
-    """A log for :func:`open_store` that also records which chunks it will recompute."""
+    """A log for `open_store` that also records which chunks it will recompute."""
     def log(message: str) -> None:
         recomputed.append(int(message.split()[1]))
         print(f"ccdt: {message}", file=sys.stderr, flush=True)
@@ -246,6 +267,7 @@ def run_variants(spec: SweepSpec, out: Path, run, *, force: bool = False) -> Swe
 
 
 def _combine_variants(spec: SweepSpec, out: Path, variants, start, run) -> SweepResult:
+    datasets: list[xr.Dataset]
     datasets, stats, offset = [], [], 0
     for k, (values, sub) in enumerate(variants):
         result = run(sub, out / "variants" / f"{k:03d}")
@@ -263,6 +285,7 @@ def _combine_variants(spec: SweepSpec, out: Path, variants, start, run) -> Sweep
                          grid_axes=",".join(spec.grid) if not spec.random_runs else "",
                          point_axes=",".join(spec.point_axes), variants=len(variants))
     write_netcdf(dataset, out / "results.nc")
+    assert spec.block_size is not None and spec.chunk_size is not None  # set by the spec
     computed = sum(s["computed_runs"] for s in stats)
     steady = sum(s["computed_runs"] / s["trajectories_per_s"] for s in stats
                  if s["trajectories_per_s"])

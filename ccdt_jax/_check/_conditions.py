@@ -8,6 +8,7 @@ violates an assumption: the checker reports it instead.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
@@ -25,7 +26,7 @@ from .._design import (
     uub_bounds,
 )
 from .._errors import ScenarioError
-from .._scenario import Scenario
+from .._scenario import AbstractActuationAttack, Scenario
 from ._dos_measures import schedule_measures
 
 
@@ -54,7 +55,17 @@ def theorem_tau_a(scenario: Scenario) -> dict:
     with c the bound as τ_a → ∞, and 1/τ_a < α̃1/(α̃1 + α̃2) for some α̃1 on the grid
     needs τ_a > min (α̃1 + α̃2)/α̃1. Both are strict, and inf when they cannot hold.
 
-    **Returns:** ``{"tau_a", "theorem1_tau_a", "theorem2_tau_a"}``.
+    Args:
+        scenario: the scenario whose S, graph and gains μ1, μ2 are used (its DoS
+            schedule is not read). Assumption 1 must hold (Ψ̄_L nonsingular).
+
+    Returns:
+        ``{"tau_a", "theorem1_tau_a", "theorem2_tau_a"}``: the bounds of Theorem 1 and
+        of Theorem 2 (EQ36), and `tau_a`, the larger of the two; each inf when it
+        cannot hold.
+
+    Raises:
+        numpy.linalg.LinAlgError: Ψ̄_L is singular (Assumption 1 fails).
     """
     S, g = scenario.leaders.S, scenario.gains
     theta, omega = theta_omega(psi_bar(scenario.graph.adjacency, scenario.graph.pinning))
@@ -73,6 +84,20 @@ def theorem2_search(S, mu2, theta, tau_a, alphas=None) -> dict:
     c = ‖Θ ⊗ P̄2‖, α1 + α2 = α̃1 + α̃2, so 1/τ_a < α1/(α1 + α2) holds for some k1 > 0 iff
     α̃1/(α̃1 + α̃2) > 1/τ_a; k1 is then chosen to use half of that slack. Returns the
     choice with the largest margin α1/(α1 + α2) − 1/τ_a.
+
+    Args:
+        S (numpy.ndarray): (q, q) the leaders' dynamics.
+        mu2 (float): the estimator gain μ2 of the Riccati equality.
+        theta (numpy.ndarray): (N, N) Θ (see `theta_omega`), for ‖Θ ⊗ P̄2‖.
+        tau_a (float): the DoS schedule's τ_a (Definition 3); inf reads as 1/τ_a = 0.
+        alphas (numpy.ndarray | None): the α̃1 to try; None: 121 values log-spaced from
+            1e-3 to 1e3. Values at which the Riccati equality has no positive definite
+            solution are skipped.
+
+    Returns:
+        The best choice: ``{"alpha1_tilde", "alpha2_tilde", "k1", "alpha1", "alpha2",
+        "margin", "feasible"}``, `feasible` True when EQ36 holds with k1 > 0; or
+        ``{"feasible": False, "margin": -inf}`` when no α̃1 gives a P̄2.
     """
     inv_tau = 0.0 if not math.isfinite(tau_a) else 1.0 / tau_a
     best = None
@@ -92,7 +117,20 @@ def theorem2_search(S, mu2, theta, tau_a, alphas=None) -> dict:
 def check_scenario(scenario: Scenario) -> dict:
     """Evaluate Assumptions 1–5 and Theorems 1–3 for a scenario.
 
-    **Returns:** ``{"dos": {...}, "conditions": [...]}`` as printed by ``ccdt check``.
+    Args:
+        scenario: the validated scenario; one that violates an assumption is reported,
+            not refused.
+
+    Returns:
+        The report printed by ``ccdt check``: ``{"scenario", "dos", "conditions",
+        "theoretical_bound"}``. `dos` is `schedule_measures` over
+        [0, ``simulation.t_final``]; `conditions` is a list of ``{"name", "value",
+        "bound", "holds", "note"}``, one per check: "assumption1" to "assumption5",
+        "theorem1_mu1" (at the schedule's τ_a), "theorem2" (also with the
+        `theorem2_search` result under "choice"), "omega_diagonal",
+        "omega_positive_definite" and "theorem3_mu3" (per follower);
+        `theoretical_bound` is ē_i per follower (Theorem 4), or None when a CARE
+        fails.
     """
     sim = scenario.simulation
     dos = schedule_measures(scenario.dos, sim.t_final)
@@ -121,7 +159,9 @@ def check_scenario(scenario: Scenario) -> dict:
     conditions.append(_condition(
         "assumption4", len(bad4), 0, not bad4,
         "followers failing the regulator rank condition: " + (", ".join(bad4) or "none")))
-    slope = max(f.attack.derivative_bound for f in scenario.followers)
+    # A validated follower always has an attack (a zero ramp where none was given).
+    slope = max(cast(AbstractActuationAttack, f.attack).derivative_bound
+                for f in scenario.followers)
     # An infinite d̄ bounds nothing (Assumption 5 asks for a finite one), nor does inf ≤ inf.
     conditions.append(_condition("assumption5", slope, scenario.dbar,
                                  bool(np.isfinite(scenario.dbar))

@@ -43,7 +43,17 @@ def attack_time(intervals: np.ndarray, t1: float, t2: float) -> float:
 
 
 def least_T0(intervals: np.ndarray, tau_a: float) -> float:
-    """The least T_0 of Definition 3 for this τ_a over the given intervals (0 if none)."""
+    """The least T_0 of Definition 3 for this τ_a over the given intervals (0 if none).
+
+    Args:
+        intervals: (K, 2) the attack intervals [t_l, T_l), one per row, sorted and
+            disjoint.
+        tau_a: τ_a of Definition 3 (> 1).
+
+    Returns:
+        max over l ≤ m of Σ_{k=l..m} (T_k − t_k) − (T_m − t_l)/τ_a, the least T_0 with
+        T_a(t1, t2) ≤ T_0 + (t2 − t1)/τ_a for every window; 0.0 without intervals.
+    """
     if intervals.shape[0] == 0:
         return 0.0
     starts, ends = intervals[:, 0], intervals[:, 1]
@@ -71,6 +81,20 @@ def schedule_measures(schedule: DoSSchedule, horizon: float, t0: float = 0.0,
     periodic pattern, unbounded for a finite list), `T0` the least T_0 at that τ_a
     over the horizon (at τ_a = 100 when unbounded), `frequency` the long-run attack
     frequency N_a(t0, horizon)/(horizon − t0) and `duty` the long-run attacked fraction.
+
+    Args:
+        schedule: the scenario's DoS schedule (``scenario.dos``).
+        horizon: the end of the window, in seconds (usually ``simulation.t_final``).
+        t0: the start of the window; intervals that end by `t0` are left out.
+        pareto_points: the number of (τ_a, T_0) points of the Pareto curve.
+
+    Returns:
+        ``{"tau_a", "T0", "frequency", "duty", "attacks", "horizon", "pareto"}``: the
+        measures above (Definitions 2 and 3; `T0` is inf when `tau_a` ≤ 1, and
+        `frequency` and `duty` are 1/P and d/P for a periodic pattern), `attacks` the
+        number of intervals in the window, `horizon` as given, and `pareto` the
+        ``[[τ_a, least T_0], ...]`` curve for τ_a from just above 1 up to `tau_a`
+        (capped at 100; empty when `tau_a` ≤ 1).
     """
     intervals = schedule.intervals_until(horizon)
     intervals = intervals[intervals[:, 1] > t0]

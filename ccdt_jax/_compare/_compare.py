@@ -19,9 +19,16 @@ from .._status import LAYERS
 class CompareResult:
     """Both layers' runs under one attack (same scenario, seed and design).
 
-    `per_seed`: with ``seeds > 1``, one row per seed (the first is `twin_layer`'s and
-    `single_layer`'s): each layer's status and measured bounds, for the intervals of
-    :meth:`monte_carlo`.
+    Attributes:
+        attack: the attack's JSON description: its `name`, a `description`, and the
+            `fdi` and `camouflage` entries of the attacked scenario.
+        twin_layer: the `RunResult` of the twin-layer scheme (layer "twin").
+        single_layer: the `RunResult` of the single-layer baseline (layer "single").
+        per_seed: with ``seeds > 1``, one row per seed (the first is `twin_layer`'s and
+            `single_layer`'s): ``{"seed", "twin", "single"}``, each layer's `status` and
+            `measured_ultimate_bound`, for the intervals of `monte_carlo`; empty for one
+            seed.
+        confidence: the confidence level of those intervals, in (0, 1).
     """
 
     attack: dict
@@ -34,7 +41,7 @@ class CompareResult:
         """With several seeds: per layer P(bound > ē_i) (exact interval) and the worst
         ratio's and bound's distributions (distribution-free intervals), and the per-seed
         ratio single/twin of the largest bound (median and mean with their intervals);
-        None for one seed. See :mod:`ccdt_jax._statistics`."""
+        None for one seed. See `ccdt_jax._statistics`."""
         if len(self.per_seed) < 2:
             return None
         from .._statistics import mean, outcome_statistics, quantile, to_json
@@ -111,9 +118,29 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
 
     A solve that fails (the baseline may diverge under a strong attack) is kept, with
     its status, rather than raised: the comparison is the point. `design` is the
-    scenario's :func:`synthesize` result when the caller has it (CPL attacks do not
+    scenario's [`synthesize`][ccdt_jax.synthesize] result when the caller has it (CPL attacks do not
     change the design). `seeds` > 1 also runs both layers on the next ``seeds - 1``
-    seeds, for the intervals of :meth:`CompareResult.monte_carlo` at `confidence`.
+    seeds, for the intervals of [`CompareResult.monte_carlo`][ccdt_jax.CompareResult] at
+    `confidence`.
+
+    Args:
+        scenario: the validated scenario; ``simulation.coordinates`` must be
+            "original".
+        attack: the CPL attack: "none", "fdi" (on every link), "camouflage" (an
+            attacker on every pinned follower), "composite" (both) or "scenario" (the
+            scenario's own `[[fdi]]` and `[[camouflage]]` tables).
+        seed: the seed of the first initial-state draw (None: ``scenario.initial.seed``).
+        design: the scenario's `synthesize` result (None: computed here).
+        seeds: the number of seeds, an integer ≥ 1: `seed`, `seed` + 1, ...
+        confidence: the confidence level of the Monte Carlo intervals, in (0, 1).
+
+    Returns:
+        The `CompareResult` of both layers.
+
+    Raises:
+        ScenarioError: `seeds` or `confidence` is out of range, the coordinates are
+            "error", `attack` is unknown, "scenario" names no FDI or camouflage table,
+            or the design fails (see `synthesize`).
     """
     from .._statistics import check_confidence
 

@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import warnings
+from typing import cast
 
 import numpy as np
 
 from .._errors import ScenarioError
-from .._scenario import Scenario
+from .._scenario import AbstractActuationAttack, Scenario
 from ._graph import unreachable_followers
 
 
 class StableLeaderWarning(UserWarning):
-    """Assumption 2 fails: every eigenvalue of S lies in the open left half-plane."""
+    """Assumption 2 fails: every eigenvalue of S lies in the open left half-plane.
+
+    Issued by `check_assumptions` (so by `synthesize` too): the leaders then decay to
+    zero and containment is trivial, but the run can go on.
+    """
 
 
 def _rank(matrix: np.ndarray) -> int:
@@ -45,9 +50,27 @@ def regulator_rank_deficient_eigenvalues(A, B, C, S) -> list[complex]:
 
 
 def check_assumptions(scenario: Scenario) -> None:
-    """Raise :class:`ScenarioError` if Assumption 1, 3 or 4 fails; warn if 2 fails.
+    """Raise [`ScenarioError`][ccdt_jax.ScenarioError] if Assumption 1, 3 or 4 fails; warn if 2
+    fails.
 
     Assumption 5 holds by construction for ramp attacks (d̄ ≥ max ‖slope‖ is checked).
+
+    Args:
+        scenario: the validated scenario; reads its graph (Assumption 1), `leaders.S`
+            (Assumptions 2 and 4), each follower's A_i, B_i, C_i (Assumptions 3 and 4),
+            its actuation attack and `gains.dbar` (Assumption 5).
+
+    Raises:
+        ScenarioError: Assumption 1 fails (a follower no leader reaches), Assumption 3
+            fails ((A_i, B_i) not stabilizable or (A_i, C_i) not detectable), Assumption 4
+            fails (rank [[A_i − λI, B_i], [C_i, 0]] < n_i + p at some λ of σ(S), so EQ10
+            has no solution), or Assumption 5 fails: a given `gains.dbar` is below some
+            attack's derivative bound ‖dχ_i/dt‖. Without `gains.dbar`, d̄ is that
+            largest bound and Assumption 5 holds.
+
+    Warns:
+        StableLeaderWarning: Assumption 2 fails (every eigenvalue of S has a negative
+            real part).
     """
     adj, pin = scenario.graph.adjacency, scenario.graph.pinning
     names = [f.name for f in scenario.followers]
@@ -81,9 +104,12 @@ def check_assumptions(scenario: Scenario) -> None:
                 f"at λ = {lams} of σ(S), so the regulator equations (EQ10) have no solution"
             )
     if scenario.gains.dbar is not None:
-        worst = max(scenario.followers, key=lambda f: f.attack.derivative_bound)
-        if worst.attack.derivative_bound > scenario.gains.dbar * (1 + 1e-12):
+        # A validated follower always has an attack (a zero ramp where none was given).
+        worst = max(scenario.followers,
+                    key=lambda f: cast(AbstractActuationAttack, f.attack).derivative_bound)
+        slope = cast(AbstractActuationAttack, worst.attack).derivative_bound
+        if slope > scenario.gains.dbar * (1 + 1e-12):
             raise ScenarioError(
                 f"Assumption 5 fails: the attack on follower {worst.name} has slope norm "
-                f"{worst.attack.derivative_bound:.6g} > gains.dbar = {scenario.gains.dbar:.6g}"
+                f"{slope:.6g} > gains.dbar = {scenario.gains.dbar:.6g}"
             )

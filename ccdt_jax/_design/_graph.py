@@ -23,12 +23,33 @@ def psi_matrices(adjacency: np.ndarray, pinning: np.ndarray) -> np.ndarray:
 
 
 def psi_bar(adjacency: np.ndarray, pinning: np.ndarray) -> np.ndarray:
-    """Ψ̄_L = Σ_k Ψ_k = L_f + Σ_k G_k (Lemma 3)."""
+    """Ψ̄_L = Σ_k Ψ_k = L_f + Σ_k G_k (Lemma 3).
+
+    Args:
+        adjacency: (N, N) follower weights a_ij, the weight of the edge j → i.
+        pinning: (N, M) leader weights g_ik, the weight of the edge leader k → follower i.
+
+    Returns:
+        (N, N) Ψ̄_L; nonsingular when Assumption 1 holds (Lemma 3).
+    """
     return laplacian(adjacency) + np.diag(pinning.sum(axis=1))
 
 
 def theta_omega(psi_bar_l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Θ = diag(Ψ̄_L⁻¹ 1_N) and Ω = ΘΨ̄_L + Ψ̄_Lᵀ Θ."""
+    """Θ = diag(Ψ̄_L⁻¹ 1_N) and Ω = ΘΨ̄_L + Ψ̄_Lᵀ Θ.
+
+    The lemma after EQ13 (it calls Ω diagonal; in general Ω is only symmetric).
+
+    Args:
+        psi_bar_l: (N, N) Ψ̄_L, as `psi_bar` returns it; must be nonsingular
+            (Assumption 1).
+
+    Returns:
+        The pair (Θ, Ω), each (N, N): Θ diagonal, Ω symmetric.
+
+    Raises:
+        numpy.linalg.LinAlgError: `psi_bar_l` is singular (Assumption 1 fails).
+    """
     v = np.linalg.solve(psi_bar_l, np.ones(psi_bar_l.shape[0]))
     theta = np.diag(v)
     return theta, theta @ psi_bar_l + psi_bar_l.T @ theta

@@ -22,13 +22,27 @@ from ._graph import containment_weights, laplacian, psi_bar, psi_matrices, theta
 class FollowerDesign:
     """Per-follower synthesis results.
 
-    - `P`, `K`: the CARE solution of EQ64 and K_i = −R_i⁻¹B_iᵀP_i (EQ0968), or the override.
-    - `M`, `N`: M_i = [[A_i, B_i], [C_i, 0]] and N_i = [[I, 0], [0, 0]] of EQ48.
-    - `Phi`: Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i (EQ52).
-    - `Pi`, `Gamma`: the exact solution of the regulator equations (EQ10).
-    - `error_bound`: ē_i = d̄‖C_i‖/σ_min(P_iB_i) (end of Theorem 4's proof).
-    - `epsilon_bound`: ε̄_i = d̄/σ_min(P_iB_i).
-    - `mu3_lower_bound`: σ_max(S)/λ_min(Φ_iᵀΦ_i) (Theorem 3).
+    Shapes are those of follower i: n = n_i states, m = m_i inputs, p outputs, and the
+    leaders' q states.
+
+    Attributes:
+        P: (n, n) P_i, the CARE solution of EQ 64 with Q_i, R_i the follower's
+            `state_weight`, `input_weight`; P_i enters the compensator (EQ65) and the
+            bounds even when `K` is overridden.
+        K: (m, n) K_i = −R_i⁻¹B_iᵀP_i (EQ0968), or the follower's given `K`.
+        K_source: "care" (K from P) or "override" (the follower's given `K`).
+        M: (n+p, n+m) M_i = [[A_i, B_i], [C_i, 0]] of EQ48.
+        N: (n+p, n+m) N_i = [[I, 0], [0, 0]] of EQ48.
+        Phi: (q(n+p), q(n+m)) Φ_i = I_q ⊗ M_i − Sᵀ ⊗ N_i (EQ52).
+        Pi: (n, q) Π_i of the regulator equations (EQ10), with `Gamma`: the
+            least-squares solution of Φ_i vec([Π_i; Γ_i]) = vec([0; R]), exact when
+            Assumption 4 holds.
+        Gamma: (m, q) Γ_i of EQ10 (see `Pi`).
+        error_bound: ē_i = d̄‖C_i‖/σ_min(P_iB_i) (end of Theorem 4's proof); inf when
+            P_iB_i is rank deficient.
+        epsilon_bound: ε̄_i = d̄/σ_min(P_iB_i), the bound on ‖ε_i‖ (EQ58).
+        mu3_lower_bound: σ_max(S)/λ_min(Φ_iᵀΦ_i) (Theorem 3): μ3 must exceed it; inf
+            when Φ_i is rank deficient.
     """
 
     P: np.ndarray
@@ -48,14 +62,30 @@ class FollowerDesign:
 class Design:
     """The synthesized design of one scenario.
 
-    - `laplacian`, `psi` (M, N, N), `psi_bar`, `theta`, `omega`: graph matrices.
-    - `containment_weights`: W = Ψ̄_L⁻¹ [g_ik]; follower i's target is Σ_k W_ik y_k.
-    - `P2_bar`: the solution of Theorem 2's Riccati equality for the chosen α̃1.
-    - `G_theorem`: μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2); `G` is the gain actually used
-      (`G_source` is "theorem" or "override").
-    - `mu1_lower_bound`: σ_max(S)/(λ_min(ΩΘ⁻¹)(1 − 1/τ_a)) (Theorem 1), with `tau_a`.
-    - `dbar`: d̄ of Assumption 5.
-    - `followers`: one :class:`FollowerDesign` per follower.
+    N followers, M leaders, q leader states.
+
+    Attributes:
+        laplacian: (N, N) the follower Laplacian L_f.
+        psi: (M, N, N) Ψ_k = L_f/M + G_k, one per leader.
+        psi_bar: (N, N) Ψ̄_L = Σ_k Ψ_k (Lemma 3).
+        theta: (N, N) Θ = diag(Ψ̄_L⁻¹ 1_N) (the lemma after EQ13).
+        omega: (N, N) Ω = ΘΨ̄_L + Ψ̄_Lᵀ Θ.
+        containment_weights: (N, M) W = Ψ̄_L⁻¹ `[g_ik]`; follower i's target is
+            Σ_k W_ik y_k (EQ13).
+        P2_bar: (q, q) P̄2, the solution of Theorem 2's Riccati equality at `gains.mu2`
+            and `gains.alpha1_tilde`; NaN when it has none and `gains.G` is given.
+        G_theorem: (q, q) μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2); NaN like `P2_bar`.
+        G: (q, q) the estimator coupling gain actually used (equation 200).
+        G_source: "theorem" (`G` is `G_theorem`) or "override" (`gains.G`).
+        lambda_min_omega_theta_inv: λ_min(ΩΘ⁻¹), the denominator of Theorem 1's bound.
+        lambda_max_omega_inv_theta: λ_max(Ω⁻¹Θ), the factor of Theorem 2's G.
+        tau_a: the DoS schedule's asymptotic τ_a (Definition 3): P/d for a periodic
+            pattern, inf for a finite list of intervals, the expected value for a
+            random one.
+        mu1_lower_bound: σ_max(S)/(λ_min(ΩΘ⁻¹)(1 − 1/τ_a)) at `tau_a` (Theorem 1): μ1
+            must exceed it; inf when undefined.
+        dbar: d̄ of Assumption 5: `gains.dbar`, else the largest ‖dχ_i/dt‖.
+        followers: one `FollowerDesign` per follower, in the scenario's order.
     """
 
     laplacian: np.ndarray
@@ -185,9 +215,19 @@ def _follower_design(f: Follower, S: np.ndarray, R: np.ndarray, dbar: float) -> 
 def synthesize(scenario: Scenario) -> Design:
     """Check the assumptions, then compute every set-up quantity of the paper's design.
 
-    **Returns:** a :class:`Design`.
+    Args:
+        scenario: the validated scenario (graph, leaders, followers, gains, DoS).
 
-    **Raises:** :class:`ScenarioError` naming the follower, leader or field at fault.
+    Returns:
+        The scenario's `Design`.
+
+    Raises:
+        ScenarioError: naming the follower, leader or field at fault: an assumption
+            fails (see `check_assumptions`), or Theorem 2's Riccati equality has no
+            positive definite solution at `gains.alpha1_tilde` and no `gains.G` is given.
+
+    Warns:
+        StableLeaderWarning: Assumption 2 fails (see `check_assumptions`).
     """
     check_assumptions(scenario)
     adj, pin = scenario.graph.adjacency, scenario.graph.pinning

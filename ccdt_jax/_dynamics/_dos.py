@@ -14,6 +14,15 @@ def under_attack(t: Scalar, switch_times: Float[Array, " switches"]) -> Scalar:
     half-open attack intervals [t_l, T_l): t is under attack when an odd number of
     switch times lie at or before it. Padding with pairs of +inf changes nothing, so
     schedules with different counts can share one array shape.
+
+    Args:
+        t: the time.
+        switch_times: (switches,) the sorted switch times (`ClosedLoopParams.dos_switch_times`;
+            an attack that starts at t = 0 is −inf).
+
+    Returns:
+        A scalar: 1.0 under DoS (every d_ij(t), d_ik(t) of the links it cuts is 0),
+        0.0 otherwise.
     """
     passed = jnp.searchsorted(switch_times, t, side="right")
     return (passed % 2).astype(jnp.result_type(float))

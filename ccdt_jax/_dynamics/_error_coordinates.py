@@ -49,7 +49,7 @@ from ._vector_field import (
 class ErrorCoordinatesParams(eqx.Module):
     """The closed loop's parameters and what the error coordinates add.
 
-    - `loop`: the :class:`ClosedLoopParams`.
+    - `loop`: the [`ClosedLoopParams`][ccdt_jax.ClosedLoopParams].
     - `target_coupling_under_attack` (N, M): c_i(ζ*) = Σ_k T_ik x_k while DoS is on
       (zero when DoS cuts every link; c_i(ζ*) is exactly zero while it is off).
     """
@@ -63,24 +63,24 @@ class ErrorCoordinatesParams(eqx.Module):
 
 
 class ErrorGroupState(eqx.Module):
-    """:class:`FollowerGroupState` after the change of variables: the plant state x_i
-    becomes the tracking error ε_i = x_i − Π̂_iζ_i (EQ58), the estimate Ŷ_i the regulator
+    """[`FollowerGroupState`][ccdt_jax.FollowerGroupState] after the change of variables: the plant
+    state x_i becomes the tracking error ε_i = x_i − Π̂_iζ_i (EQ58), the estimate Ŷ_i the regulator
     error Ỹ_i = Ŷ_i − Y_i (EQ48 against EQ10); ρ̂_i (EQ65) and ∫‖u_i‖² dt stay."""
 
     tracking_error: Float[Array, "g n"]
-    regulator_error: Float[Array, "g n+m q"]
+    regulator_error: Float[Array, "g nm q"]
     adaptive_gain: Float[Array, " g"]
     control_energy: Float[Array, " g"]
 
 
 class ErrorCoordinatesState(eqx.Module):
-    """:class:`ClosedLoopState` after the change of variables: the leaders' states x_k
-    (EQ1) stay, the twin layer's Υ̂_i becomes Υ̃_i = Υ̂_i − Υ (EQ15) and its ζ_i becomes
+    """[`ClosedLoopState`][ccdt_jax.ClosedLoopState] after the change of variables: the leaders'
+    states x_k (EQ1) stay, the twin layer's Υ̂_i becomes Υ̃_i = Υ̂_i − Υ (EQ15) and its ζ_i becomes
     ζ̃_i = ζ_i − Σ_k W_ik x_k (EQ200, EQ13); each follower group's state is an
-    :class:`ErrorGroupState`."""
+    `ErrorGroupState`."""
 
     leader_states: Float[Array, "M q"]
-    leader_model_error: Float[Array, "N p+q q"]
+    leader_model_error: Float[Array, "N pq q"]
     state_estimation_error: Float[Array, "N q"]
     groups: tuple[ErrorGroupState, ...]
 
@@ -102,7 +102,7 @@ def target_coupling_under_attack(scenario: Scenario, weights: np.ndarray) -> np.
 
 
 def build_error_params(scenario: Scenario, params: ClosedLoopParams) -> ErrorCoordinatesParams:
-    """The :class:`ErrorCoordinatesParams` of a scenario whose loop params are `params`."""
+    """The `ErrorCoordinatesParams` of a scenario whose loop params are `params`."""
     weights = np.asarray(params.containment_weights)
     return ErrorCoordinatesParams(
         loop=params,
@@ -163,8 +163,8 @@ def error_coordinates_vector_field(t: Scalar, state: ErrorCoordinatesState,
                                    params: ErrorCoordinatesParams) -> ErrorCoordinatesState:
     """d(state)/dt of the double-layer loop in error coordinates (see the module's text).
 
-    The same ODE as :func:`vector_field` (EQ1, EQ2/EQ9, EQ15, EQ200, EQ48, EQ58–EQ65)
-    after an exact change of variables; tested equal to it where both are accurate.
+    The same ODE as [`vector_field`][ccdt_jax.vector_field] (EQ1, EQ2/EQ9, EQ15, EQ200, EQ48,
+    EQ58–EQ65) after an exact change of variables; tested equal to it where both are accurate.
     """
     loop = params.loop
     q = loop.S.shape[0]

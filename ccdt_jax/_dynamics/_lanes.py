@@ -1,7 +1,7 @@
 """The closed loop for a block of runs, laid out in lanes, with the twin layer shared.
 
-**Lanes.** `jax.vmap` of :func:`vector_field` puts the batch first and turns every small
-matrix product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly.
+**Lanes.** `jax.vmap` of [`vector_field`][ccdt_jax.vector_field] puts the batch first and turns
+every small matrix product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly.
 Here the same equations are written for a whole block with the runs as the trailing
 ("lane") axis of every array: products with matrices the block shares (A_i, B_i, C_i,
 K_i, P_iB_i, the adjacency) are single dots whose long free axis is the lanes, and
@@ -14,21 +14,21 @@ that XLA fuses into loops along the contiguous lane axis.
 their own initial values: not on x_i, ζ_i, ρ̂_i, the actuation attack, μ2, ω, d̄ or G.
 So the block state has two lane counts:
 
-- :class:`SharedLaneState`, one *shared lane* per distinct twin-layer configuration
+- `SharedLaneState`, one *shared lane* per distinct twin-layer configuration
   (μ1, μ3, DoS schedule) in the block: one lane in a Monte Carlo sweep;
-- :class:`RunLaneState`, one *run lane* per run: ζ_i, x_i, ρ̂_i and the effort.
+- `RunLaneState`, one *run lane* per run: ζ_i, x_i, ρ̂_i and the effort.
 
 Run lane r reads shared lane `configuration[r]`. How it reads is static
-(:attr:`LaneParams.sharing`): a broadcast when there is one shared lane, the identity when
+(`LaneParams.sharing`): a broadcast when there is one shared lane, the identity when
 every run is its own configuration (the all-lanes layout, "sharing off"), a gather
 otherwise.
 
 **The single layer.** The baseline of ``ccdt compare`` runs the observers and estimators
-on CPL data (:func:`single_layer_vector_field`), and the same split holds:
-camouflage's c_il([S_l; R] − Υ̂_i) in the observers and the attackers' own states x_l
+on CPL data ([`single_layer_vector_field`][ccdt_jax.single_layer_vector_field]), and the same split
+holds: camouflage's c_il([S_l; R] − Υ̂_i) in the observers and the attackers' own states x_l
 read no per-run state, so they live on the shared lanes (camouflage is then part of a
 configuration); FDI on the estimators' data and camouflage's c_il(x_l − ζ_i) are per run.
-The twin layer is the single layer with no CPL attack (:class:`LaneCPLAttacks` absent).
+The twin layer is the single layer with no CPL attack (`LaneCPLAttacks` absent).
 
 The lane field is tested against the single-run fields (both layers) to 1e-12, with one
 and with several shared lanes.
@@ -36,12 +36,14 @@ and with several shared lanes.
 
 from __future__ import annotations
 
+from typing import cast
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import Array, Float, Int
+from .._custom_types import Array, ArrayLike, Float, Int, Shaped
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroup, FollowerGroupState
 from ._single_layer import CPLAttackParams
@@ -61,11 +63,12 @@ class LaneGroup(FollowerGroup):
     `M` is the regulator equations' matrix [A B; C 0] of EQ48, built once.
     """
 
-    M: Float[Array, "g n+p n+m"]
+    M: Float[Array, "g np nm"]
 
 
 class LaneCPLAttacks(eqx.Module):
-    """The CPL attacks of a block of single-layer runs (see :class:`CPLAttackParams`).
+    """The CPL attacks of a block of single-layer runs (see
+    [`CPLAttackParams`][ccdt_jax.CPLAttackParams]).
 
     - Per run lane (B), FDI as it enters ζ_i' (EQ200), already through μ2 G:
       `fdi_bias`, `fdi_slope` are μ2 G Σ_j d_ij bias_ij and μ2 G Σ_j d_ij slope_ij over
@@ -86,18 +89,18 @@ class LaneCPLAttacks(eqx.Module):
     camouflage_S: Float[Array, "C q q"]
     camouflage_weights: Float[Array, "N C S"]
     camouflage_total: Float[Array, "N S"]
-    camouflage_model: Float[Array, "N p+q q S"]
+    camouflage_model: Float[Array, "N pq q S"]
 
 
 class LaneParams(ClosedLoopParams):
-    """:class:`ClosedLoopParams` for a block (`groups` are :class:`LaneGroup`).
+    """[`ClosedLoopParams`][ccdt_jax.ClosedLoopParams] for a block (`groups` are `LaneGroup`).
 
     - Per shared lane (S): `mu1`, `mu3`, `dos_switch_times` (switches, S).
     - Per run lane (B): `mu2`, `omega`, `dbar`, `G` (q, q, B), the groups' attack
       slopes and offsets (g, m, B), and `configuration`, the shared lane each run reads.
     - Shared by the block: the leader model, the graph, the plant matrices, the DoS
       link masks and the containment weights.
-    - The groups' attack waveforms: shared, or per run (see :class:`LaneGroup`).
+    - The groups' attack waveforms: shared, or per run (see `LaneGroup`).
     - `sharing` (static): "broadcast" (S = 1), "identity" (S = B, run r reads lane r)
       or "gather".
     - `cpl_attacks`: the CPL attacks on single-layer runs, or None (every run twin layer).
@@ -115,7 +118,9 @@ class LaneParams(ClosedLoopParams):
     def shared_lanes(self) -> int:
         return self.mu1.shape[-1]
 
-    def read_shared(self, x: Float[Array, "... S"]) -> Float[Array, "... B"]:
+    def read_shared(
+        self, x: Shaped[Array, "... S"]
+    ) -> Shaped[Array, "... S"] | Shaped[Array, "... B"]:
         """The shared-lane array `x` as each run lane sees it (a trailing axis of 1 or B)."""
         return read_shared(x, self.configuration, self.sharing)
 
@@ -131,8 +136,8 @@ class SharedLaneState(eqx.Module):
     """
 
     leader_states: Float[Array, "M q S"]
-    leader_model_estimate: Float[Array, "N p+q q S"]
-    regulator_solution_estimate: tuple[Float[Array, "g n+m q S"], ...]
+    leader_model_estimate: Float[Array, "N pq q S"]
+    regulator_solution_estimate: tuple[Float[Array, "g nm q S"], ...]
     attacker_states: Float[Array, "C q S"] | None = None
 
 
@@ -158,10 +163,10 @@ class BlockState(eqx.Module):
     runs: RunLaneState
 
 
-def read_shared(x: Float[Array, "... S"], configuration: Int[Array, " B"],
-                sharing: str) -> Float[Array, "... B"]:
+def read_shared(x: Shaped[Array, "... S"], configuration: Int[Array, " B"],
+                sharing: str) -> Shaped[Array, "... S"] | Shaped[Array, "... B"]:
     """Shared lanes as the run lanes read them: a broadcast (x keeps its trailing axis
-    of 1), the identity, or a gather by `configuration`."""
+    of S = 1), the identity (S = B), or a gather by `configuration` (to B)."""
     if sharing in ("broadcast", "identity"):
         return x
     return jnp.take(x, configuration, axis=-1)
@@ -212,14 +217,16 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
 
     **Arguments:**
 
-    - `batch`: a :class:`ClosedLoopParams` whose gains (μ1, μ2, μ3, ω, d̄), G and group
+    - `batch`: a [`ClosedLoopParams`][ccdt_jax.ClosedLoopParams] whose gains (μ1, μ2, μ3, ω, d̄), G
+    and group
       attack leaves have a leading batch axis over the runs, and whose other leaves are
       shared; its DoS switch times are either shared (switches,) or per run
       (B, switches).
     - `configuration`: the shared lane of each run (host integers); runs on one lane
       must have the same μ1, μ3 and DoS schedule. Default: every run its own lane.
     - `shared_lanes`: the number of shared lanes (default: ``max(configuration) + 1``).
-    - `cpl_attacks`: for single-layer runs, a :class:`CPLAttackParams` whose FDI and
+    - `cpl_attacks`: for single-layer runs, a [`CPLAttackParams`][ccdt_jax.CPLAttackParams] whose
+    FDI and
       camouflage-weight leaves carry a leading batch axis (zero for twin-layer runs;
       runs on one lane must have the same camouflage weights) and whose `camouflage_S`
       is shared. Default: every run twin layer.
@@ -284,7 +291,7 @@ def _lane_cpl_attacks(cpl: CPLAttackParams, batch: ClosedLoopParams,
 
 def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = None,
                    shared_lanes: int | None = None,
-                   attacker_states: Float[Array, "B C q"] | None = None) -> BlockState:
+                   attacker_states: Float[ArrayLike, "B C q"] | None = None) -> BlockState:
     """A block state from single-run states stacked on a leading batch axis.
 
     Each shared lane takes the twin-layer and solver state of its first run (and its
@@ -348,9 +355,10 @@ def per_lane_matmul(X, Y):
     return sum(X[:, :, k, None, :] * Y[:, None, k, :, :] for k in range(X.shape[2]))
 
 
-def per_lane_matmul_transposed(X, Y):
+def per_lane_matmul_transposed(X, Y) -> Array:
     """Σ_k X[g, i, k, L] Y[g, l, k, L], i.e. X Yᵀ per lane."""
-    return sum(X[:, :, k, None, :] * Y[:, None, :, k, :] for k in range(X.shape[2]))
+    # An array, not sum's 0: the contracted axis is never empty.
+    return cast(Array, sum(X[:, :, k, None, :] * Y[:, None, :, k, :] for k in range(X.shape[2])))
 
 
 def per_lane_matvec(X, v):
@@ -401,7 +409,8 @@ def _coupling(params: LaneParams, link, values, pinned_of):
             + part(params.adjacency - cut_A, params.pinning - cut_P))
 
 
-def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneState:
+def shared_rates(t, shared: SharedLaneState,
+                 params: LaneParams) -> tuple[SharedLaneState, Array]:
     """d/dt of the shared lanes: leaders (EQ1), observers (EQ15), solvers (EQ48)."""
     q = params.S.shape[0]
     link = 1.0 - jax.vmap(under_attack, in_axes=(None, 1))(t, params.dos_switch_times)
@@ -422,7 +431,8 @@ def shared_rates(t, shared: SharedLaneState, params: LaneParams) -> SharedLaneSt
     dU = params.mu1[None, None, None, :] * coupling
     S_hat, R_hat = U[:, :q], U[:, q:]
     d_Y = []
-    for group, Y in zip(params.groups, shared.regulator_solution_estimate):
+    for group, Y in zip(cast(tuple[LaneGroup, ...], params.groups),
+                        shared.regulator_solution_estimate):
         members = np.asarray(group.index)
         n = group.state_size
         Sh, Rh = S_hat[members], R_hat[members]
@@ -463,7 +473,7 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
         if cpl.fdi_bias_uncut is not None:
             d_zeta = d_zeta + cpl.fdi_bias_uncut + cpl.fdi_slope_uncut * t
     d_groups = []
-    for group, gs, Y in zip(params.groups, state.runs.groups,
+    for group, gs, Y in zip(cast(tuple[LaneGroup, ...], params.groups), state.runs.groups,
                             shared.regulator_solution_estimate):
         members = np.asarray(group.index)
         eps, s_norm, chi_hat, u, attack = lane_control(
@@ -479,7 +489,7 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
 
 
 def lane_vector_field(t, state: BlockState, params: LaneParams) -> BlockState:
-    """:func:`vector_field` for a block of runs: the shared lanes once per configuration,
-    the run lanes once per run; t is the block's (scalar) time."""
+    """[`vector_field`][ccdt_jax.vector_field] for a block of runs: the shared lanes once per
+    configuration, the run lanes once per run; t is the block's (scalar) time."""
     d_shared, link = shared_rates(t, state.shared, params)
     return BlockState(d_shared, run_rates(t, state, params, link))

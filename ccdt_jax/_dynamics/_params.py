@@ -20,21 +20,38 @@ from .._scenario import Scenario
 class FollowerGroup(eqx.Module):
     """Parameters of the followers that share one shape (n, m), stacked on axis 0.
 
-    - `index`: the members' positions in the scenario's follower order (static
-      structure, not a leaf: it never varies across a batch).
-    - `A`, `B`, `C`: plant matrices (EQ2).
-    - `K`: feedback gains K_i (EQ0968).
-    - `PB`: P_i B_i, the only way P_i enters the compensator (EQ65).
-    - `attack_slope`, `attack_offset`: the ramp of χ_i(t) (EQ9).
-    - `attack_amplitude`, `attack_frequency`, `attack_phase`: its sinusoid (zeros for a
-      plain ramp; `has_sine` says statically whether any member has one).
-    - `attack_knot_times` (g, K), `attack_knot_values` (g, K, m): its piecewise-linear
-      part (K = 0 when no member has one). See :func:`ccdt_jax.ActuationAttack`.
-    - `regulator_solution`: the exact [Π_i; Γ_i] of EQ10, for outputs only.
-
     The attack's leaves end in ``*lanes``: nothing in a single run, and a trailing lane
-    axis (B) in a block's :class:`ccdt_jax._dynamics._lanes.LaneGroup` (the slope and
+    axis (B) in a block's `ccdt_jax._dynamics._lanes.LaneGroup` (the slope and
     offset always, the waveform when runs bring their own).
+
+    Axes: g members, n states, m inputs, p outputs, q leader states, K attack knots.
+
+    Attributes:
+        index: the members' positions in the scenario's follower order (static
+            structure, not a leaf: it never varies across a batch).
+        has_sine: (static) whether any member's attack has a sinusoid; when False the
+            sinusoid leaves are zeros and are not evaluated.
+        A: (g, n, n) plant matrices A_i (EQ2).
+        B: (g, n, m) input matrices B_i (EQ2).
+        C: (g, p, n) output matrices C_i (EQ2).
+        K: (g, m, n) feedback gains K_i (EQ0968).
+        PB: (g, n, m) P_i B_i, the only way P_i enters the compensator (EQ65).
+        attack_slope: (g, m, *lanes) the slope of the ramp of χ_i(t) (EQ9).
+        attack_offset: (g, m, *lanes) the ramp's value at t = 0.
+        attack_amplitude: (g, m, *waveform_lanes) the sinusoid's amplitude (zeros for
+            a plain ramp); ``*waveform_lanes`` is empty unless each run of a block
+            brings its own waveform.
+        attack_frequency: (g, m, *waveform_lanes) the sinusoid's frequency, in Hz (the
+            term is amplitude · sin(2π · frequency · t + phase)).
+        attack_phase: (g, m, *waveform_lanes) the sinusoid's phase, in radians.
+        attack_knot_times: (g, K) the increasing knot times of the piecewise-linear
+            part, shared by every lane (K = 0 when no member has one; a member without
+            knots holds zero).
+        attack_knot_values: (g, K, m, *waveform_lanes) the piecewise-linear part's
+            values at the knots (linear between knots, held outside them). See
+            `ccdt_jax.ActuationAttack`.
+        regulator_solution: (g, n+m, q) the exact `[Π_i; Γ_i]` of EQ10, for outputs
+            only (the regulator error of `Observation`).
     """
 
     index: tuple[int, ...] = eqx.field(static=True)
@@ -46,12 +63,12 @@ class FollowerGroup(eqx.Module):
     PB: Float[Array, "g n m"]
     attack_slope: Float[Array, "g m *lanes"]
     attack_offset: Float[Array, "g m *lanes"]
-    attack_amplitude: Float[Array, "g m *lanes"]
-    attack_frequency: Float[Array, "g m *lanes"]
-    attack_phase: Float[Array, "g m *lanes"]
+    attack_amplitude: Float[Array, "g m *waveform_lanes"]
+    attack_frequency: Float[Array, "g m *waveform_lanes"]
+    attack_phase: Float[Array, "g m *waveform_lanes"]
     attack_knot_times: Float[Array, "g K"]
-    attack_knot_values: Float[Array, "g K m *lanes"]
-    regulator_solution: Float[Array, "g n+m q"]
+    attack_knot_values: Float[Array, "g K m *waveform_lanes"]
+    regulator_solution: Float[Array, "g nm q"]
 
     @property
     def state_size(self) -> int:
@@ -83,22 +100,33 @@ def _stacked_knots(attacks, t_final: float, m: int):
 class ClosedLoopParams(eqx.Module):
     """Everything the double-layer closed loop needs, as arrays.
 
-    - `S`, `R`: leader dynamics (EQ1); Υ = [S; R].
-    - `adjacency`: a_ij (N, N); `pinning`: g_ik (N, M).
-    - `mu1`, `mu2`, `mu3`: gains of EQ15, EQ200 and EQ48.
-    - `omega`: ω of the smoothed compensator (EQ65); `dbar`: d̄ (Assumption 5).
-    - `G`: the estimator coupling gain (Theorem 2).
-    - `dos_switch_times`: sorted DoS switch times (see :func:`under_attack`).
-    - `dos_adjacency_mask` (N, N), `dos_pinning_mask` (N, M): 1 on the links DoS cuts
-      (every link unless the scenario's `dos.edges` names some); `dos_cuts_every_link`
-      says statically that both are all ones.
-    - `containment_weights`: W = Ψ̄_L⁻¹[g_ik], for the containment error (EQ13).
-    - `groups`: one :class:`FollowerGroup` per follower shape.
-
     In a run every gain is a scalar. In a block's
-    :class:`ccdt_jax._dynamics._lanes.LaneParams` the twin layer's (μ1, μ3, the DoS
+    `ccdt_jax._dynamics._lanes.LaneParams` the twin layer's (μ1, μ3, the DoS
     switch times) end in a shared-lane axis (``*shared``) and the others in a run-lane
     axis (``*runs``).
+
+    Axes: N followers, M leaders, q leader states, p outputs.
+
+    Attributes:
+        S: (q, q) the leaders' dynamics (EQ1); Υ = `[S; R]`.
+        R: (p, q) the leaders' output matrix (EQ1).
+        adjacency: (N, N) a_ij, the weight of the edge j → i.
+        pinning: (N, M) g_ik, the weight of the edge leader k → follower i.
+        mu1: (*shared) the observer gain μ1 of EQ15 (Theorem 1).
+        mu2: (*runs) the estimator gain μ2 of equation 200.
+        mu3: (*shared) the regulator-solver gain μ3 of EQ48 (Theorem 3).
+        omega: (*runs) ω of the smoothed compensator (EQ65).
+        dbar: (*runs) d̄ of Assumption 5, in the adaptive law (EQ65).
+        G: (q, q, *runs) the estimator coupling gain (equation 200, Theorem 2).
+        dos_switch_times: (switches, *shared) the sorted DoS switch times
+            t_1 < T_1 < t_2 < ... (see `under_attack`); a start at t = 0 is −inf.
+        containment_weights: (N, M) W = Ψ̄_L⁻¹ `[g_ik]`, for the containment error
+            (EQ13).
+        groups: one `FollowerGroup` per follower shape (n_i, m_i).
+        dos_adjacency_mask: (N, N) 1 on the follower links DoS cuts (every link unless
+            the scenario's `dos.edges` names some), 0 elsewhere.
+        dos_pinning_mask: (N, M) the same for the leader links.
+        dos_cuts_every_link: (static) both masks are all ones, so the field skips them.
     """
 
     S: Float[Array, "q q"]
@@ -126,14 +154,19 @@ class ClosedLoopParams(eqx.Module):
 class FollowerGroupState(eqx.Module):
     """CPL state of one follower group.
 
-    - `plant_state`: x_i (EQ2).
-    - `regulator_solution_estimate`: Ŷ_i = [Π̂_i; Γ̂_i], Δ̂_i = vec(Ŷ_i) (EQ48).
-    - `adaptive_gain`: ρ̂_i (EQ65).
-    - `control_energy`: ∫‖u_i‖² dt, integrated with the loop.
+    Axes: g members, n states, m inputs, q leader states.
+
+    Attributes:
+        plant_state: (g, n) the plant states x_i (EQ2).
+        regulator_solution_estimate: (g, n+m, q) Ŷ_i = `[Π̂_i; Γ̂_i]`, Δ̂_i = vec(Ŷ_i)
+            (EQ48).
+        adaptive_gain: (g,) ρ̂_i of the adaptive law (EQ65).
+        control_energy: (g,) ∫‖u_i‖² dt from the start of the solve, integrated with
+            the loop.
     """
 
     plant_state: Float[Array, "g n"]
-    regulator_solution_estimate: Float[Array, "g n+m q"]
+    regulator_solution_estimate: Float[Array, "g nm q"]  # nm = n + m
     adaptive_gain: Float[Array, " g"]
     control_energy: Float[Array, " g"]
 
@@ -141,14 +174,18 @@ class FollowerGroupState(eqx.Module):
 class ClosedLoopState(eqx.Module):
     """The full double-layer state.
 
-    - `leader_states`: x_k (EQ1).
-    - `leader_model_estimate`: Υ̂_i = [Ŝ_i; R̂_i] on the TL (EQ14, EQ15).
-    - `state_estimate`: ζ_i on the TL (EQ200).
-    - `groups`: the CPL state of each follower group.
+    Axes: M leaders, N followers, p outputs, q leader states.
+
+    Attributes:
+        leader_states: (M, q) the leaders' states x_k (EQ1).
+        leader_model_estimate: (N, p+q, q) Υ̂_i = `[Ŝ_i; R̂_i]` on the TL (EQ14, EQ15).
+        state_estimate: (N, q) ζ_i on the TL (equation 200).
+        groups: the CPL state (`FollowerGroupState`) of each follower group, in the
+            order of `ClosedLoopParams.groups`.
     """
 
     leader_states: Float[Array, "M q"]
-    leader_model_estimate: Float[Array, "N p+q q"]
+    leader_model_estimate: Float[Array, "N pq q"]  # pq = p + q
     state_estimate: Float[Array, "N q"]
     groups: tuple[FollowerGroupState, ...]
 
@@ -181,7 +218,18 @@ def group_attack_arrays(scenario: Scenario, members) -> dict[str, np.ndarray]:
 
 
 def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
-    """Assemble the arrays of the closed loop from a scenario and its design."""
+    """Assemble the arrays of the closed loop from a scenario and its design.
+
+    Args:
+        scenario: the validated scenario: its leaders, graph, followers' plants and
+            actuation attacks (EQ9), gains μ1, μ2, μ3, ω and DoS schedule (switch times
+            up to `simulation.t_final`, and `dos.edges`).
+        design: the scenario's `synthesize` result: K_i, P_iB_i, `[Π_i; Γ_i]`, G, d̄ and
+            the containment weights.
+
+    Returns:
+        The single-run `ClosedLoopParams`, every gain a scalar array.
+    """
     groups = []
     for members in group_followers(scenario):
         fs = [scenario.followers[i] for i in members]
@@ -249,7 +297,20 @@ def draw_initial_conditions(scenario: Scenario, seed: int | None = None):
 
 def build_initial_state(scenario: Scenario, params: ClosedLoopParams,
                         seed: int | None = None) -> ClosedLoopState:
-    """The initial state: drawn x_i(0), ζ_i(0); Υ̂_i(0) = 0, Δ̂_i(0) = 0, ρ̂_i(0) = 0."""
+    """The initial state: drawn x_i(0), ζ_i(0); Υ̂_i(0) = 0, Δ̂_i(0) = 0, ρ̂_i(0) = 0.
+
+    The leaders start at `leaders.initial_states`. A follower's `initial_state` or
+    `initial_estimate`, where given, replaces its draw; the draws follow the scenario's
+    `initial.distribution` (uniform on [low, high], or normal with `scale`).
+
+    Args:
+        scenario: the validated scenario.
+        params: its `build_params` result (the follower groups and their order).
+        seed: the seed of the numpy draw; None: `scenario.initial.seed`.
+
+    Returns:
+        The `ClosedLoopState` at the start time; the control energies start at 0.
+    """
     plant, estimate = draw_initial_conditions(scenario, seed)
     p, q = scenario.leaders.output_size, scenario.leaders.state_size
     N = scenario.n_followers

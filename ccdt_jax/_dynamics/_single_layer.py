@@ -11,7 +11,7 @@ unchanged. What each attack adds to follower i's couplings:
   Σ_l c_il([S_l; R] − Υ̂_i) in the observer (the paper's Σ_l c_il(y_l − ȳ_{i,i})); the
   attacker's own link is not cut by DoS.
 
-The twin-layer scheme is :func:`vector_field`, which reads none of this.
+The twin-layer scheme is [`vector_field`][ccdt_jax.vector_field], which reads none of this.
 """
 
 from __future__ import annotations
@@ -30,11 +30,21 @@ from ._vector_field import closed_loop_rates
 class CPLAttackParams(eqx.Module):
     """The CPL attacks, reduced to what they add per follower.
 
-    - `fdi_bias`, `fdi_slope`: Σ over follower i's FDI'd links that DoS cuts of
-      weight × bias and weight × slope (N, q); multiplied by the link state at each time.
-    - `fdi_bias_uncut`, `fdi_slope_uncut`: the same over links DoS leaves up.
-    - `camouflage_S`: each attacker's dynamics (C, q, q).
-    - `camouflage_weights`: c_il (N, C).
+    They enter the estimator coupling of equation 200 and the observer coupling of
+    EQ15 (the paper's EQ xi2). Axes: N followers, q leader states, C camouflage
+    attackers.
+
+    Attributes:
+        fdi_bias: (N, q) Σ over follower i's FDI'd links that DoS cuts of
+            weight × bias (a_ij or g_ik times the bias of δ_ij); multiplied by the link
+            state 1 − `under_attack` at each time.
+        fdi_slope: (N, q) the same sum of weight × slope (δ_ij(t) = bias + slope·t).
+        fdi_bias_uncut: (N, q) `fdi_bias` over the FDI'd links DoS leaves up (never
+            multiplied by the link state).
+        fdi_slope_uncut: (N, q) `fdi_slope` over the links DoS leaves up.
+        camouflage_S: (C, q, q) each attacker's dynamics S_l (ẋ_l = S_l x_l).
+        camouflage_weights: (N, C) c_il, the weight of attacker l's link to follower i
+            (not cut by DoS).
     """
 
     fdi_bias: Float[Array, "N q"]
@@ -46,7 +56,12 @@ class CPLAttackParams(eqx.Module):
 
 
 class SingleLayerParams(eqx.Module):
-    """The closed loop's parameters and the CPL attacks on the baseline."""
+    """The closed loop's parameters and the CPL attacks on the baseline.
+
+    Attributes:
+        loop: the twin-layer `ClosedLoopParams` (plants, gains, graph, DoS).
+        attacks: the `CPLAttackParams` the baseline's observers and estimators receive.
+    """
 
     loop: ClosedLoopParams
     attacks: CPLAttackParams
@@ -57,14 +72,33 @@ class SingleLayerParams(eqx.Module):
 
 
 class SingleLayerState(eqx.Module):
-    """The closed loop's state and the camouflage attackers' states x_l (C, q)."""
+    """The closed loop's state and the camouflage attackers' states x_l (C, q).
+
+    Attributes:
+        loop: the `ClosedLoopState` of the leaders, observers, estimators and followers.
+        attacker_states: (C, q) the camouflage attackers' states x_l.
+    """
 
     loop: ClosedLoopState
     attacker_states: Float[Array, "C q"]
 
 
 def build_cpl_attacks(scenario: Scenario) -> tuple[CPLAttackParams, np.ndarray]:
-    """The baseline's attack parameters and the attackers' initial states."""
+    """The baseline's attack parameters and the attackers' initial states.
+
+    Args:
+        scenario: the validated scenario; reads its `[[fdi]]` and `[[camouflage]]`
+            tables, the graph's weights and the DoS link masks (`dos.edges`).
+
+    Returns:
+        The pair (`CPLAttackParams`, x_l(0)): the attacks as arrays and the attackers'
+        initial states, a (C, q) numpy array (C = 0 without camouflage).
+
+    Raises:
+        ScenarioError: an FDI or camouflage table does not resolve (an unknown sender,
+            receiver or target, a non-positive weight, an S_l of the wrong size); a
+            validated scenario has passed these checks already.
+    """
     followers = [f.name for f in scenario.followers]
     leaders = list(scenario.leaders.names)
     N, q = scenario.n_followers, scenario.leaders.state_size
@@ -84,14 +118,25 @@ def build_cpl_attacks(scenario: Scenario) -> tuple[CPLAttackParams, np.ndarray]:
         targets, weights, x0[c], S_c[c] = attacker.resolve(followers, scenario.leaders.S,
                                                           f"camouflage.{c}")
         W[targets, c] = weights
-    params = CPLAttackParams(*(jnp.asarray(a) for a in (bias[0], slope[0], bias[1], slope[1])),
-                             jnp.asarray(S_c), jnp.asarray(W))
+    params = CPLAttackParams(jnp.asarray(bias[0]), jnp.asarray(slope[0]), jnp.asarray(bias[1]),
+                             jnp.asarray(slope[1]), jnp.asarray(S_c), jnp.asarray(W))
     return params, x0
 
 
 def single_layer_vector_field(t, state: SingleLayerState,
                               params: SingleLayerParams) -> SingleLayerState:
-    """d(state)/dt of the baseline: :func:`closed_loop_rates` with the CPL attacks added."""
+    """d(state)/dt of the baseline: `closed_loop_rates` with the CPL attacks added.
+
+    Args:
+        t (float): the time (a scalar array under jit).
+        state: the `SingleLayerState` at `t`.
+        params: the `SingleLayerParams` (diffrax's `args`).
+
+    Returns:
+        The time derivative, a `SingleLayerState`: the loop's rates with the FDI and
+        camouflage terms in its observers (EQ15) and estimators (equation 200), and
+        ẋ_l = S_l x_l for the attackers.
+    """
     loop, attacks = params.loop, params.attacks
     attacked = under_attack(t, loop.dos_switch_times)
     link = 1.0 - attacked

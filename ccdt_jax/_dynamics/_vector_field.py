@@ -2,7 +2,7 @@
 
 Nothing here knows about files, solvers or plots. Kronecker products never appear:
 Φ̂_iᵀ(Φ̂_iΔ̂_i − R̂_i) of EQ48 is evaluated in matrix form (see
-:func:`regulator_solver_rate`), and the graph couplings are matrix products over the
+`regulator_solver_rate`), and the graph couplings are matrix products over the
 stacked twin-layer states.
 """
 
@@ -31,11 +31,11 @@ def neighbour_disagreement(adjacency, pinning, values, pinned_leader_values):
 
 def regulator_solver_rate(
     group: FollowerGroup,
-    estimate: Float[Array, "g n+m q"],
+    estimate: Float[Array, "g nm q"],
     S_hat: Float[Array, "g q q"],
     R_hat: Float[Array, "g p q"],
     mu3: Scalar,
-) -> Float[Array, "g n+m q"]:
+) -> Float[Array, "g nm q"]:
     """dŶ_i/dt of EQ48, Δ̂_i' = −μ3 Φ̂_iᵀ(Φ̂_iΔ̂_i − R̂_i), in matrix form.
 
     With Φ̂_i vec(Y) = vec(M_iY − N_iYŜ_i) the residual is E = [E1; E2] =
@@ -50,8 +50,8 @@ def regulator_solver_rate(
 
 
 def regulator_rate(group: FollowerGroup, E1: Float[Array, "g n q"], E2: Float[Array, "g p q"],
-                   S_hat: Float[Array, "g q q"], mu3: Scalar) -> Float[Array, "g n+m q"]:
-    """dŶ_i/dt of EQ48 from its residuals E1, E2 (see :func:`regulator_solver_rate`)."""
+                   S_hat: Float[Array, "g q q"], mu3: Scalar) -> Float[Array, "g nm q"]:
+    """dŶ_i/dt of EQ48 from its residuals E1, E2 (see `regulator_solver_rate`)."""
     At, Bt, Ct = (jnp.swapaxes(X, -1, -2) for X in (group.A, group.B, group.C))
     dPi = -mu3 * (At @ E1 + Ct @ E2 - E1 @ jnp.swapaxes(S_hat, -1, -2))
     dGamma = -mu3 * (Bt @ E1)
@@ -63,7 +63,7 @@ def attack_waveform(t, group) -> Float[Array, "g m"] | Float[Array, "g m B"] | N
     where any member has them (None when no member does).
 
     A batch shares it, (g, m); in lane layout each run may bring its own, with a
-    trailing lane axis (g, m, B) (:class:`ccdt_jax._dynamics._lanes.LaneGroup`).
+    trailing lane axis (g, m, B) (`ccdt_jax._dynamics._lanes.LaneGroup`).
     """
     value = None
     if group.has_sine:
@@ -132,8 +132,12 @@ def control_signals(
     return ControlSignals(eps, s_vec, chi_hat, u, attack_signal(t, group))
 
 
-def adaptive_gain_rate(s_norm: Float[Array, " g"], omega: Scalar, dbar: Scalar):
-    """ρ̂_i' of EQ65: ‖ε_iᵀP_iB_i‖ + 2ω·min(1, ‖ε_iᵀP_iB_i‖/d̄), continuous in s."""
+def adaptive_gain_rate(s_norm: Float[Array, " g *lanes"], omega: Float[Array, " ..."],
+                       dbar: Float[Array, " ..."]) -> Float[Array, " g *lanes"]:
+    """ρ̂_i' of EQ65: ‖ε_iᵀP_iB_i‖ + 2ω·min(1, ‖ε_iᵀP_iB_i‖/d̄), continuous in s.
+
+    ω and d̄ are scalars in a single run and broadcast against `s_norm` (g, B) in a block.
+    """
     ratio = jnp.where(dbar > 0, s_norm / jnp.where(dbar > 0, dbar, 1.0), 1.0)
     return s_norm + 2.0 * omega * jnp.minimum(1.0, ratio)
 
@@ -152,6 +156,15 @@ def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) ->
     Leaders (EQ1); TL observers of the leader model (EQ15) and state estimators
     (EQ200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
     controllers (EQ58–EQ65) and plants under actuation attack (EQ2, EQ9).
+
+    Args:
+        t: the time.
+        state: the `ClosedLoopState` at `t`.
+        params: the `ClosedLoopParams` (diffrax's `args`).
+
+    Returns:
+        The time derivative, a `ClosedLoopState` of the same structure; its groups'
+        `control_energy` entries are ‖u_i‖².
     """
     return closed_loop_rates(t, state, params)
 
@@ -160,14 +173,15 @@ def closed_loop_rates(
     t: Scalar,
     state: ClosedLoopState,
     params: ClosedLoopParams,
-    observer_injection: Float[Array, "N p+q q"] | None = None,
+    observer_injection: Float[Array, "N pq q"] | None = None,
     estimator_injection: Float[Array, "N q"] | None = None,
     attacked: Scalar | None = None,
 ) -> ClosedLoopState:
-    """:func:`vector_field`, with optional terms added to the observers' and estimators'
-    neighbour couplings: what attacks on CPL data add when the observers and estimators
-    run on the CPL instead of the twin layer (see :func:`single_layer_vector_field`).
-    `attacked` is the DoS state at t, when the caller has it already.
+    """[`vector_field`][ccdt_jax.vector_field], with optional terms added to the observers' and
+    estimators' neighbour couplings: what attacks on CPL data add when the observers and estimators
+    run on the CPL instead of the twin layer (see
+    [`single_layer_vector_field`][ccdt_jax.single_layer_vector_field]). `attacked` is the DoS state
+    at t, when the caller has it already.
     """
     q = params.S.shape[0]
     if attacked is None:

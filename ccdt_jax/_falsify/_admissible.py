@@ -6,11 +6,11 @@ A candidate is K intervals in [0, t_final]; its long re-run repeats them every t
 - its frequency N_a/t_final and its duty T_a/t_final are at most `frequency`, `duty`;
 - Definition 3 holds at (`tau_a`, `T0`): T_a(t1, t2) ≤ T0 + (t2 − t1)/τ_a for every
   window of the pattern repeated over the long horizon, i.e. its least T0 at τ_a
-  (:func:`ccdt_jax.least_T0`) is at most `T0`. Over the repetitions that also bounds
+  ([`least_T0`][ccdt_jax.least_T0]) is at most `T0`. Over the repetitions that also bounds
   the long-run duty by 1/τ_a, as Theorem 3's proof needs.
 
-The measures are those of ``ccdt check`` (:func:`ccdt_jax.schedule_measures`,
-:func:`ccdt_jax.least_T0`). A candidate outside the set is *repaired*: its intervals
+The measures are those of ``ccdt check`` ([`schedule_measures`][ccdt_jax.schedule_measures],
+[`least_T0`][ccdt_jax.least_T0]). A candidate outside the set is *repaired*: its intervals
 keep their starts and shrink by one common factor, the largest that is admissible (the
 measures only grow with the durations), found by bisection.
 """
@@ -48,7 +48,30 @@ class DoSBounds:
 
 def dos_bounds(spec: FalsifySpec, scenario: Scenario) -> DoSBounds:
     """The bounds of `spec.admissible` for `scenario`, with the spec's explicit bounds in
-    place of derived ones; an empty set is an error that names the measure."""
+    place of derived ones; an empty set is an error that names the measure.
+
+    "theorems": τ_a just above the least τ_a at which Theorem 1's μ1 bound and Theorem
+    2's EQ36 hold at the scenario's gains, T0 the scenario's own schedule's least T0 at
+    that τ_a (Definition 3). "nominal": the scenario's own schedule's τ_a, T0, frequency
+    (Definition 2) and duty. "explicit": only `spec`'s `min_tau_a`, `max_T0`,
+    `max_frequency` and `max_duty`.
+
+    Args:
+        spec: The falsification spec: its `admissible`, explicit bounds,
+            `horizon_factor` (the repetitions of the pattern checked) and, when `dos`
+            is searched, `intervals`.
+        scenario: The scenario whose gains, DoS schedule and t_final the bounds derive
+            from.
+
+    Returns:
+        The `DoSBounds`: τ_a, T0, frequency and duty (None: not bounded), where they
+            come from, and the number of t_final periods the pattern is checked over.
+
+    Raises:
+        ScenarioError: When the admissible set is empty: the theorems hold at no τ_a,
+            the scenario's own schedule has no attack ("nominal"), K intervals exceed
+            the frequency bound, or T0 or the duty bound is 0.
+    """
     t_final = scenario.simulation.t_final
     nominal = schedule_measures(scenario.dos, t_final, pareto_points=0)
     periods = max(1, math.ceil(spec.horizon_factor))
@@ -132,13 +155,14 @@ def admissible(m: dict, bounds: DoSBounds) -> bool:
 
 
 def _within(intervals: np.ndarray, t_final: float, bounds: DoSBounds) -> bool:
-    """:func:`admissible` for intervals that only shrank (the frequency is unchanged):
+    """`admissible` for intervals that only shrank (the frequency is unchanged):
     the same duty and least T0, without building a schedule (the bisection's test)."""
     duty = float(np.sum(intervals[:, 1] - intervals[:, 0])) / t_final
     if bounds.duty is not None and duty > bounds.duty * (1 + _SLACK) + 1e-12:
         return False
     if bounds.tau_a is None:
         return True
+    assert bounds.T0 is not None  # dos_bounds sets T0 wherever it sets tau_a
     T0 = least_T0(continued(intervals, t_final, bounds.periods), bounds.tau_a)
     return T0 <= bounds.T0 * (1 + _SLACK) + 1e-12
 
@@ -146,7 +170,7 @@ def _within(intervals: np.ndarray, t_final: float, bounds: DoSBounds) -> bool:
 def repair(intervals: np.ndarray, t_final: float, bounds: DoSBounds
            ) -> tuple[np.ndarray, bool]:
     """The candidate, or its durations shrunk by the largest admissible common factor;
-    and whether it was repaired. The result is checked with :func:`measures` (those of
+    and whether it was repaired. The result is checked with `measures` (those of
     ``ccdt check``)."""
     if admissible(measures(intervals, t_final, bounds), bounds):
         return intervals, False

@@ -14,22 +14,35 @@ def falsify(spec: FalsifySpec, *, out: str | Path | None = None, resume: bool = 
             on_generation=None, client=None) -> FalsifyResult:
     """Search the admissible attacks of `spec` for the worst case, on every layer.
 
-    **Arguments:**
+    CMA-ES (and, with `spec.random`, uniform random sampling at the same budget) scores
+    candidates with the sweep engine; `spec.polish` then climbs from the best by
+    gradient, and the best candidates above ratio 1 are re-run by [`run`][ccdt_jax.run]
+    at the search's horizon and over `spec.horizon_factor` × t_final to decide whether
+    Theorem 3's bound ē_i was falsified.
 
-    - `spec`: a :class:`FalsifySpec`.
-    - `out`: the output directory (``falsify.json``, ``worst_scenario.toml``,
-      ``figures/`` and the resumable ``state.pkl``); None writes nothing.
-    - `resume`: continue the search whose state is in `out`.
-    - `progress`: a line per generation on stderr.
-    - `devices`: the JAX devices to spread blocks over (default: all local ones).
-    - `on_generation`: called as ``on_generation(layer, generation)`` after each.
-    - `client`: a Dask client: each generation's blocks run as tasks on its workers,
-      with the same result.
+    Args:
+        spec: What to search (`FalsifySpec`).
+        out: The output directory (``falsify.json``, ``worst_scenario.toml``,
+            ``figures/`` and the resumable ``state.pkl``); None writes nothing.
+        resume: Continue the search whose state is in `out`.
+        progress: A line per generation on stderr.
+        devices (list | None): The JAX devices to spread blocks over; None: all local
+            ones.
+        figures: With `out`, also write ``figures/search_history.png`` and
+            ``figures/worst_case.png``.
+        on_generation (Callable | None): Called as ``on_generation(layer, generation)``
+            after each generation; None: nothing is called.
+        client (distributed.Client | None): A Dask client: each generation's blocks run
+            as tasks on its workers, with the same result; None: in-process.
 
-    **Returns:** a :class:`FalsifyResult`.
+    Returns:
+        A `FalsifyResult`: per layer the worst case, its confirmations and the verdict
+            ("falsified", "transient", "held" or "unconfirmed").
 
-    **Raises:** :class:`ScenarioError` for bad input (before any compute);
-    :class:`SweepInterrupted` on Ctrl-C (``resume=True`` continues).
+    Raises:
+        ScenarioError: For bad input (before any compute).
+        SweepInterrupted: On Ctrl-C (``resume=True`` continues from the last completed
+            generation).
     """
     import time
 

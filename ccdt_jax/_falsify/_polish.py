@@ -4,7 +4,7 @@ The measured bound is differentiable in the initial states and the actuation-att
 slopes (not in the DoS switch times: diffrax does not differentiate through declared
 jump times), so from the search's best candidate, with its schedule and waveform fixed,
 projected Adam ascends the soft ratio max_{i, t ∈ tail} ‖e_i(t)‖/ē_i (the tuner's power
-mean, :func:`ccdt_jax._tune._loss.run_terms`) through the tuner's differentiable solve.
+mean, `ccdt_jax._tune._loss.run_terms`) through the tuner's differentiable solve.
 After each step the slopes go back into Assumption 5's budget (‖slope_i‖ at most d̄
 minus the waveform's own rate) and the initial states into their box. Every polished
 point is then scored as the search's candidates are, by the engine with the convergence
@@ -104,7 +104,9 @@ def polish(search: LayerSearch, best: Candidate, steps: int, *, progress: bool =
                    tuple(g.plant_state / width for g in y0.runs.groups),
                    y0.runs.state_estimate / width)
     optimizer = optax.adam(_LEARNING_RATE)
-    opt_state = optimizer.init(point)
+    # optax takes any pytree (an eqx.Module here); its Params type names only arrays and
+    # containers of them.
+    opt_state = optimizer.init(point)  # pyright: ignore[reportArgumentType]
     history, points = [], []
     for step in range(steps):
         loss, grad = value_and_grad(point)
@@ -117,7 +119,7 @@ def polish(search: LayerSearch, best: Candidate, steps: int, *, progress: bool =
                       tuple(g * searched_initial for g in grad.plant),
                       grad.estimate * searched_initial)
         updates, opt_state = optimizer.update(grad, opt_state, point)
-        point = project(optax.apply_updates(point, updates))
+        point = project(optax.apply_updates(point, updates))  # pyright: ignore[reportArgumentType]
         points.append(point)
         if progress:
             before = history[-1]["soft_ratio_before"]

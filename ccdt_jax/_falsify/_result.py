@@ -3,7 +3,7 @@
 **Counterexamples must be real.** The search scores candidates at the accuracy of
 ``ccdt sweep`` with the convergence verdict (a candidate that is not ``ok`` is a finding,
 never a score). Then the best candidates whose ratio exceeds 1 are re-run one by one
-with :func:`ccdt_jax.run`: at the search's horizon (the worst must reproduce its
+with [`run`][ccdt_jax.run]: at the search's horizon (the worst must reproduce its
 objective) and over `horizon_factor` × t_final with the DoS pattern repeated and the
 actuation attacks continued (in error coordinates when the leaders are unstable, which
 keep their precision as every state grows). A ratio that persists there is
@@ -22,10 +22,11 @@ import dataclasses
 import json
 import math
 from pathlib import Path
+from typing import Any, overload
 
 import numpy as np
 
-from .._run import run
+from .._run import RunResult, run
 from .._scenario import Scenario, scenario_from_dict, scenario_to_dict, scenario_to_toml
 from ._admissible import continued, report
 from ._search import Candidate, LayerSearch, MethodState
@@ -61,7 +62,7 @@ def _ratio(result) -> tuple[float, int]:
 
 @dataclasses.dataclass
 class Confirmation:
-    """A candidate re-run with :func:`ccdt_jax.run`: at the search's horizon and over the
+    """A candidate re-run with [`run`][ccdt_jax.run]: at the search's horizon and over the
     long one."""
 
     candidate: Candidate
@@ -74,7 +75,7 @@ class Confirmation:
     long_follower: int
     long_horizon: float
     persistence: str  # "ultimate", "transient" or "unresolved"
-    result: object = None  # the RunResult at the search's horizon (for the figure)
+    result: RunResult | None = None  # the RunResult at the search's horizon (for the figure)
 
     def to_dict(self, names) -> dict:
         def num(x):
@@ -122,7 +123,7 @@ class LayerFindings:
     worst_scenario: Scenario | None
     verdict: str
     detail: str
-    worst_result: object = None  # its RunResult at the search's horizon
+    worst_result: RunResult | None = None  # its RunResult at the search's horizon
     polish: dict | None = None  # the gradient stage, when it ran
 
     @property
@@ -130,7 +131,7 @@ class LayerFindings:
         return [f.name for f in self.search.space.scenario.followers]
 
     def _reproduced(self) -> dict | None:
-        """The worst case run again by :func:`ccdt_jax.run` from its scenario."""
+        """The worst case run again by [`run`][ccdt_jax.run] from its scenario."""
         result = self.worst_result
         if result is None:
             return None
@@ -234,7 +235,20 @@ def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings
 
 @dataclasses.dataclass
 class FalsifyResult:
-    """What :func:`ccdt_jax.falsify` found, per layer, and how long it took."""
+    """What [`falsify`][ccdt_jax.falsify] found, per layer, and how long it took.
+
+    Its `summary` is the JSON object of ``falsify.json`` and ``--json``; `save` writes
+    the report.
+
+    Attributes:
+        spec: The spec that was searched.
+        layers: Layer name ("twin", "single") → its findings: both methods' search
+            states, the confirmations, the worst scenario and the verdict
+            ("falsified", "transient", "held" or "unconfirmed"), in `spec.layers` order.
+        timings: Seconds: `search_s`, `compile_s`, `host_s`, `confirm_s`, `wall_s`;
+            and `host_fraction` (`host_s` / `search_s`, None without a search).
+        out: The directory the report was saved to (set by `save`); None before.
+    """
 
     spec: FalsifySpec
     layers: dict[str, LayerFindings]
@@ -289,6 +303,10 @@ class FalsifyResult:
         return summary
 
 
+@overload
+def _json_ready(value: dict) -> dict: ...
+@overload
+def _json_ready(value: object) -> Any: ...
 def _json_ready(value):
     if isinstance(value, dict):
         return {str(k): _json_ready(v) for k, v in value.items()}

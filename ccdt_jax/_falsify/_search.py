@@ -2,7 +2,7 @@
 generation, evaluated as engine blocks.
 
 **A generation** of a method is `schedules` schedule parts × `variants` variant parts
-(:mod:`._space`): their cross product, one engine block per schedule, so the block's
+(`._space`): their cross product, one engine block per schedule, so the block's
 runs share the twin layer and its DoS switch times, as a Monte Carlo sweep's do. CMA-ES
 runs one strategy per part: a schedule's fitness is the worst objective of its row of
 the product, a variant's the worst of its column, so each strategy learns from every
@@ -33,6 +33,7 @@ import time
 import warnings
 from collections import Counter
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -42,6 +43,9 @@ from .._status import LAYERS, RUN_STATUSES
 from ._admissible import dos_bounds
 from ._space import Decoded, SearchSpace
 from ._spec import FalsifySpec
+
+if TYPE_CHECKING:  # imported where used
+    from cma import CMAEvolutionStrategy
 
 METHODS = ("search", "random")
 #: The least population into which the incumbent is injected.
@@ -61,7 +65,7 @@ class _Normal:
         return self.rng.standard_normal(shape)
 
 
-def _strategy(size: int, popsize: int, seed: int):
+def _strategy(size: int, popsize: int, seed: int) -> CMAEvolutionStrategy:
     """A CMA-ES on [0, 1]^size (at least 2 coordinates: cma needs them) from the middle."""
     import cma
 
@@ -98,8 +102,8 @@ class MethodState:
     """One method's progress on one layer (pickled after every generation)."""
 
     method: str
-    schedule_es: object = None
-    variant_es: object = None
+    schedule_es: CMAEvolutionStrategy | None = None
+    variant_es: CMAEvolutionStrategy | None = None
     rng: np.random.Generator | None = None
     runs: int = 0
     generations: int = 0
@@ -165,6 +169,7 @@ class LayerSearch:
     def _ask(self, state: MethodState):
         Ds, Dv = self.space.schedule_size, self.space.variant_size
         if state.method == "random":
+            assert state.rng is not None  # the random method's state is made with its rng
             zs = state.rng.uniform(size=(self.n_schedules, Ds))
             zv = state.rng.uniform(size=(self.n_variants, Dv))
             return zs, zv, None, None
@@ -379,7 +384,7 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
                progress: bool = True, devices=None, on_generation=None, client=None):
     """Run every layer's search and random sampling to the budget.
 
-    **Returns:** ``(layers, states, timings)``: the :class:`LayerSearch` of each layer,
+    **Returns:** ``(layers, states, timings)``: the `LayerSearch` of each layer,
     their method states, and wall-clock figures. With a Dask `client`, each
     generation's blocks are tasks on its workers.
     """

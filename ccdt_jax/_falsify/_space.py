@@ -7,16 +7,16 @@ one engine block integrates one *schedule* with many *variants*.
 - The **schedule part** (2K + 1 coordinates, plus the camouflage weights on the single
   layer): K attack intervals as K durations and K + 1 gaps, each a positive weight,
   normalized to fill [0, t_final]; then repaired into the admissible set
-  (:mod:`._admissible`).
+  (`._admissible`).
 - The **variant part**: per follower, the actuation attack of its kind (EQ9: slope and
   offset; a ``ramp_sine``'s amplitude, frequency and phase; a piecewise-linear kind's
   knot values at its own knot times) with sup_t ‖dχ_i/dt‖ scaled into the scenario's d̄
   (Assumption 5), so ē_i stays what it is; x_i(0) and ζ_i(0) in a box; on the single
   layer, every FDI entry's bias and slope in a box.
 
-:meth:`SearchSpace.scenario` turns a decoded candidate into an ordinary
-:class:`Scenario` (explicit ``dos.intervals``, attacks and initial states, d̄ fixed): what
-the engine integrates, and what ``worst_scenario.toml`` holds.
+`SearchSpace.scenario` turns a decoded candidate into an ordinary
+[`Scenario`][ccdt_jax.Scenario] (explicit ``dos.intervals``, attacks and initial states, d̄ fixed):
+what the engine integrates, and what ``worst_scenario.toml`` holds.
 """
 
 from __future__ import annotations
@@ -25,11 +25,13 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
 from .._design import Design
 from .._scenario import (
+    AbstractActuationAttack,
     DoSSchedule,
     RampAttack,
     RampSineAttack,
@@ -91,12 +93,13 @@ class SearchSpace:
         if spec.attacks:
             for f in scenario.followers:
                 m = f.input_size
+                attack = cast(AbstractActuationAttack, f.attack)  # validated: never None
                 variant += [Dimension(f"{f.name}.attack.slope", m),
                             Dimension(f"{f.name}.attack.offset", m)]
-                if f.attack.sinusoid is not None:
+                if attack.sinusoid is not None:
                     variant += [Dimension(f"{f.name}.attack.{k}", m)
                                 for k in ("amplitude", "frequency", "phase")]
-                times, _ = f.attack.knots(self.t_final)
+                times, _ = attack.knots(self.t_final)
                 if times.shape[0] >= 2:
                     variant.append(Dimension(f"{f.name}.attack.knot_rates",
                                              (times.shape[0] - 1) * m))
@@ -237,7 +240,7 @@ class SearchSpace:
                           camouflage=camouflage, name=f"{base.name}-candidate")
 
     def checked_scenario_of(self, schedule: Decoded, variant: Decoded) -> Scenario:
-        """:meth:`scenario_of`, validated as a loaded scenario is (through its TOML
+        """`scenario_of`, validated as a loaded scenario is (through its TOML
         tables): what a report writes."""
         return scenario_from_dict(scenario_to_dict(self.scenario_of(schedule, variant)))
 
@@ -249,12 +252,12 @@ class SearchSpace:
 
 
 def _unchecked(base: Scenario, **changes) -> Scenario:
-    """`base` with `changes`, without :class:`Scenario`'s validation.
+    """`base` with `changes`, without [`Scenario`][ccdt_jax.Scenario]'s validation.
 
     A candidate changes only what decoding built valid by construction (attacks sized
     to their followers, initial states of the right shapes, admissible intervals), and
     validating every follower's matrices again costs about 6 ms a candidate, as much as
-    its share of the solve; :meth:`SearchSpace.checked_scenario_of` validates the
+    its share of the solve; `SearchSpace.checked_scenario_of` validates the
     scenarios that are reported.
     """
     out = copy.copy(base)

@@ -1,7 +1,7 @@
 """Falsification specs: which scenario, which attacks the adversary may choose, what budget.
 
-From Python, build a :class:`FalsifySpec` directly; from the command line, ``ccdt falsify``
-reads a TOML spec (top-level keys as a sweep spec's, plus a ``[search]`` table) or takes
+From Python, build a [`FalsifySpec`][ccdt_jax.FalsifySpec] directly; from the command line, ``ccdt
+falsify`` reads a TOML spec (top-level keys as a sweep spec's, plus a ``[search]`` table) or takes
 a scenario name and searches with the defaults below. Every field is checked here,
 before anything is computed.
 """
@@ -19,9 +19,9 @@ from .._errors import ScenarioError
 from .._scenario import ATTACKS, check_keys, load_spec_file, spec_header
 from .._status import LAYERS
 
-#: What the search maximizes (see :func:`ccdt_jax._falsify._space.objective_of`).
+#: What the search maximizes (see `ccdt_jax._falsify._space.objective_of`).
 OBJECTIVES = ("bound_ratio", "bound", "settling_time", "effort")
-#: The admissible DoS schedules (see :mod:`ccdt_jax._falsify._admissible`).
+#: The admissible DoS schedules (see `ccdt_jax._falsify._admissible`).
 ADMISSIBLE = ("theorems", "nominal", "explicit")
 
 _TOP_KEYS = {"name", "scenario", "set", "layer", "attack", "objective", "budget", "seed",
@@ -32,52 +32,77 @@ _TOP_KEYS = {"name", "scenario", "set", "layer", "attack", "objective", "budget"
 class FalsifySpec:
     """What ``ccdt falsify`` searches.
 
-    **The problem**
+    The adversary picks, within the paper's assumptions, the DoS schedule (Definitions 2
+    and 3, bounded by `admissible`), the actuation attacks (Assumption 5: their rate is
+    scaled into d̄), the initial states and, on the single layer, the CPL attacks, to
+    come closest to breaking Theorem 3 (each follower's error ends within ē_i). The
+    fields after `seed` are the ``[search]`` table of a spec file. Every field is checked
+    when the spec is built.
 
-    - `scenario`: a built-in name or a scenario TOML path; `overrides`: ``key=value``.
-    - `layers`: "twin" (the paper's scheme), "single" (the baseline under CPL attacks),
-      or both; each layer gets the whole `budget`.
-    - `attack`: for the single layer, a named CPL attack (:data:`ccdt_jax.ATTACKS`)
-      applied first; None keeps the scenario's ``[[fdi]]`` and ``[[camouflage]]``.
-    - `objective`: "bound_ratio" (max_i measured tail bound_i / ē_i, default),
-      "bound" (max_i bound_i), "settling_time" (of the leader-model observers) or
-      "effort" (max_i ∫‖u_i‖² dt). The search maximizes it.
+    Attributes:
+        scenario: A built-in scenario name or a scenario TOML path.
+        overrides: ``key=value`` strings applied to the scenario.
+        name: The search's name (its default output directory, ``falsify_out/NAME``);
+            "": ``STEM-falsify`` from the scenario.
+        layers: ("twin",) (the paper's scheme), ("single",) (the baseline under CPL
+            attacks) or both; each layer gets the whole `budget`. A string is one layer.
+        attack: For the single layer, a named CPL attack (`ccdt_jax.ATTACKS`) applied
+            first; None keeps the scenario's ``[[fdi]]`` and ``[[camouflage]]``.
+        objective: What the search maximizes: "bound_ratio" (max_i measured tail
+            bound_i / ē_i, default), "bound" (max_i bound_i), "settling_time" (of the
+            leader-model observers) or "effort" (max_i ∫‖u_i‖² dt).
+        budget: Runs per layer and per method (the search, and random sampling).
+        seed: The seed of CMA-ES and of random sampling.
+        intervals: K, the number of DoS attack intervals in [0, t_final] of every
+            candidate schedule (fixed, so every candidate runs the same compiled
+            program).
+        admissible: The admissible DoS schedules: "theorems" (τ_a at least the least τ_a
+            at which Theorem 1's μ1 bound and Theorem 2's EQ36 hold at the scenario's
+            gains, T0 at most `max_T0` or the scenario's own schedule's least T0 at that
+            τ_a), "nominal" (frequency, duty and T0 no worse than the scenario's own
+            schedule, at its τ_a) or "explicit" (only the bounds given).
+        max_frequency: The most attacks per second (Definition 2); None: not bounded
+            (or derived).
+        min_tau_a: The least τ_a > 1 of Definition 3; goes with `max_T0` for
+            "explicit". None: derived (or not bounded).
+        max_T0: The largest T0 of Definition 3 at the τ_a bound; None: derived (or not
+            bounded).
+        max_duty: The largest attacked fraction of [0, t_final], in [0, 1]; None: not
+            bounded (or derived). The four explicit bounds replace the derived ones of
+            "theorems" and "nominal".
+        dos: Search the DoS schedules (False keeps the scenario's).
+        attacks: Search the actuation attacks (False keeps the scenario's).
+        initial: Search the initial states (False keeps the scenario's).
+        cpl: On the single layer, search the FDI and camouflage parameters (False keeps
+            the scenario's).
+        offset: The half-width of each actuation-attack offset's box, [−offset, offset].
+        amplitude: The largest sinusoid amplitude of a ``ramp_sine`` attack.
+        frequency: The largest sinusoid frequency (Hz) of a ``ramp_sine`` attack. The
+            slopes and the waveform are always scaled into Assumption 5's budget d̄ (the
+            scenario's), so ē_i stays what it is.
+        initial_box: ``(low, high)`` of every follower's x_i(0) and ζ_i(0); None: the
+            range the scenario draws from (±3 × scale for a normal draw).
+        fdi_bias: The half-width of each FDI entry's bias box; None: the scenario's
+            largest absolute bias.
+        fdi_slope: The half-width of each FDI entry's slope box; None: the scenario's
+            largest absolute slope.
+        camouflage_weight: ``(low, high)``, low > 0, of each camouflage weight; None:
+            from 0.1 × the scenario's least weight to its largest.
+        schedules: DoS schedules per generation; each runs the same `variants`
+            candidates (one engine block per schedule, its twin layer shared).
+        variants: Attack-and-initial-state candidates per generation, so a generation is
+            `schedules` × `variants` runs.
+        random: Also run uniform random sampling of the same space at the same budget.
+        polish: Gradient steps (projected Adam on the initial states and attack slopes)
+            from the best candidate; 0: none.
+        horizon_factor: The long re-run's horizon, in multiples of t_final (>= 1; the
+            DoS pattern repeated, the actuation attacks continued).
+        confirm: How many of the best candidates above ratio 1 are re-run by
+            `ccdt_jax.run` at both horizons; 0: none (the verdict is then
+            "unconfirmed").
 
-    **The search space** (``[search]``)
-
-    - `intervals`: K, the number of DoS attack intervals in [0, t_final] of every
-      candidate schedule (fixed, so every candidate runs the same compiled program).
-    - `admissible`: "theorems" (τ_a at least the least τ_a at which Theorems 1 and 2
-      hold at the scenario's gains, T0 at most `max_T0` or the scenario's own schedule's
-      T0 at that τ_a), "nominal" (frequency, duty and T0 no worse than the scenario's
-      own schedule, at its τ_a) or "explicit" (only the bounds given).
-    - `max_frequency`, `min_tau_a`, `max_T0`, `max_duty`: explicit bounds; with
-      "theorems" or "nominal" they replace the derived ones.
-    - `dos`, `attacks`, `initial`, `cpl`: which dimensions are searched (a dimension
-      not searched keeps the scenario's value).
-    - `offset`: the half-width of each actuation-attack offset's box; `amplitude`,
-      `frequency`: the largest sinusoid amplitude and frequency (Hz) of a ``ramp_sine``
-      attack. The slopes and the waveform are always scaled into Assumption 5's budget
-      d̄ (the scenario's), so ē_i stays what it is.
-    - `initial_box`: [low, high] of every follower's x_i(0) and ζ_i(0) (default: the
-      range the scenario draws from).
-    - `fdi_bias`, `fdi_slope`: half-widths of each FDI entry's bias and slope boxes;
-      `camouflage_weight`: [low, high] of each camouflage weight (defaults: the
-      scenario's own magnitudes).
-
-    **The algorithm**
-
-    - `budget`: runs per layer and per method (the search, and random sampling).
-    - `schedules`, `variants`: a generation is `schedules` DoS schedules, each run with
-      the same `variants` attack and initial-state candidates (one engine block per
-      schedule, its twin layer shared), so a generation is `schedules` × `variants`
-      runs.
-    - `seed`: of CMA-ES and of random sampling.
-    - `random`: run uniform random sampling of the same space at the same budget.
-    - `polish`: gradient steps from the best candidate (0: none).
-    - `horizon_factor`: the long re-run's horizon, in multiples of t_final (the DoS
-      pattern repeated, the actuation attacks continued); `confirm`: how many of the
-      best candidates above 1 are re-run over it.
+    Raises:
+        ScenarioError: When a field is out of range or the search space is empty.
     """
 
     scenario: str
@@ -224,7 +249,7 @@ _SEARCH_KEYS = {f.name for f in fields(FalsifySpec)} - {
 
 
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> FalsifySpec:
-    """A :class:`FalsifySpec` from the tables of a falsification TOML file."""
+    """A [`FalsifySpec`][ccdt_jax.FalsifySpec] from the tables of a falsification TOML file."""
     if not isinstance(data, dict):
         raise ScenarioError("a falsification spec must be a table")
     scenario, overrides = spec_header(data, _TOP_KEYS, "falsification", base_dir)
@@ -239,6 +264,20 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> FalsifySpec:
 
 def load_falsify_spec(source: str | Path) -> FalsifySpec:
     """A falsification spec from a TOML file, or the defaults for a scenario (a built-in
-    name or a scenario file)."""
+    name or a scenario file).
+
+    Args:
+        source: A built-in scenario name, a scenario TOML file (the defaults are used),
+            or a falsification spec TOML file (one with a ``scenario`` key: top-level keys
+            as a sweep spec's, plus a ``[search]`` table; a relative scenario path is
+            relative to it).
+
+    Returns:
+        The checked `FalsifySpec`.
+
+    Raises:
+        ScenarioError: When `source` names nothing, is not TOML, or holds an unknown key
+            or a bad value.
+    """
     return load_spec_file(source, "falsification", lambda s: FalsifySpec(scenario=s),
                           spec_from_dict)

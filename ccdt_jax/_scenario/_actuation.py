@@ -7,19 +7,22 @@ Every kind is one formula,
 with w piecewise linear through knots (zero for the first two kinds), and one small
 class per kind:
 
-- :class:`RampAttack` (``ramp``): slope and offset (the paper's attack).
-- :class:`RampSineAttack` (``ramp_sine``): a ramp plus a sinusoid per channel.
-- :class:`RandomPWLAttack` (``random_pwl``): w has a new slope, drawn uniformly from
+- [`RampAttack`][ccdt_jax.RampAttack] (``ramp``): slope and offset (the paper's attack).
+- [`RampSineAttack`][ccdt_jax.RampSineAttack] (``ramp_sine``): a ramp plus a sinusoid per channel.
+- [`RandomPWLAttack`][ccdt_jax.RandomPWLAttack] (``random_pwl``): w has a new slope, drawn uniformly
+from
   [−max_slope, max_slope] per channel, every `interval` seconds, from numpy's generator
   seeded with `seed`; the draws are sequential, so a longer horizon only appends knots.
-- :class:`SampledAttack` (``samples``): w through given (times, values), held constant
+- [`SampledAttack`][ccdt_jax.SampledAttack] (``samples``): w through given (times, values), held
+constant
   outside them. Two samples at one time are a jump: its derivative is unbounded, which
   Assumption 5 excludes, so it is an error.
 
 `derivative_bound` is sup_t ‖dχ/dt‖ ≤ ‖slope‖ + ‖2π·frequency ⊙ amplitude‖ + the
 largest knot-segment slope: the d̄ of Assumption 5 that this attack needs. The knots
 are C⁰ kinks of the plant's forcing, not jumps, so the solver need not be told of them.
-:func:`ActuationAttack` builds the right class from a `kind` and its fields (TOML).
+[`ActuationAttack`][ccdt_jax.ActuationAttack] builds the right class from a `kind` and its fields
+(TOML).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 
@@ -38,10 +41,21 @@ from ._validate import _numbers, _positive, _vector
 @dataclass(frozen=True)
 class AbstractActuationAttack:
     """χ_i(t) of one follower. `slope` and `offset` (m,) apply to every kind (default
-    zero); each subclass adds its own fields (`fields`)."""
+    zero); each subclass adds its own fields (`fields`).
 
-    slope: object = None
-    offset: object = None
+    χ_i enters the plant as B_i(u_i + χ_i) (EQ9); `derivative_bound` is the d̄ of
+    Assumption 5 it needs. A follower's attack is validated and sized to its m_i inputs
+    when the `Scenario` is built (a number becomes m_i equal entries).
+
+    Attributes:
+        slope: the ramp's slope, per second: a number (every channel) or an (m,)
+            vector; None (the default) means zero.
+        offset: the ramp's value at t = 0: a number or an (m,) vector; None (the
+            default) means zero.
+    """
+
+    slope: Any = None
+    offset: Any = None
 
     kind: ClassVar[str]
     fields: ClassVar[tuple[str, ...]] = ()
@@ -79,7 +93,15 @@ class AbstractActuationAttack:
         return None
 
     def knots(self, t_final: float) -> tuple[np.ndarray, np.ndarray]:
-        """The knots of w over [0, t_final]: times (K,) and values (K, m); K = 0 if none."""
+        """The knots of w over [0, t_final]: times (K,) and values (K, m); K = 0 if none.
+
+        Args:
+            t_final: the end of the horizon, in seconds.
+
+        Returns:
+            The knot times (K,) and w's values there (K, m); w is linear between them
+                and held constant outside them.
+        """
         m = self.input_size
         return np.zeros(0), np.zeros((0, m))
 
@@ -108,18 +130,44 @@ class AbstractActuationAttack:
 
 @dataclass(frozen=True)
 class RampAttack(AbstractActuationAttack):
-    """The paper's ramp χ_i(t) = slope·t + offset."""
+    """The paper's ramp χ_i(t) = slope·t + offset.
+
+    Unbounded, with a bounded derivative ‖slope‖ (Assumption 5, EQ9); TOML kind
+    ``"ramp"``.
+
+    Attributes:
+        slope: the ramp's slope, per second: a number (every channel) or an (m,)
+            vector; None (the default) means zero.
+        offset: the ramp's value at t = 0: a number or an (m,) vector; None (the
+            default) means zero.
+    """
 
     kind: ClassVar[str] = "ramp"
 
 
 @dataclass(frozen=True)
 class RampSineAttack(AbstractActuationAttack):
-    """A ramp plus amplitude ⊙ sin(2π·frequency·t + phase), frequency in Hz."""
+    """A ramp plus amplitude ⊙ sin(2π·frequency·t + phase), frequency in Hz.
 
-    amplitude: object = None
-    frequency: object = None
-    phase: object = None
+    TOML kind ``"ramp_sine"``; its derivative is bounded by
+    ‖slope‖ + ‖2π·frequency ⊙ amplitude‖ (Assumption 5).
+
+    Attributes:
+        slope: the ramp's slope, per second: a number (every channel) or an (m,)
+            vector; None (the default) means zero.
+        offset: the ramp's value at t = 0: a number or an (m,) vector; None (the
+            default) means zero.
+        amplitude: the sinusoid's amplitude: a number or an (m,) vector; None means
+            zero.
+        frequency: the sinusoid's frequency in Hz, ≥ 0: a number or an (m,) vector;
+            None means zero.
+        phase: the sinusoid's phase in radians: a number or an (m,) vector; None means
+            zero.
+    """
+
+    amplitude: Any = None
+    frequency: Any = None
+    phase: Any = None
 
     kind: ClassVar[str] = "ramp_sine"
     fields: ClassVar[tuple[str, ...]] = ("amplitude", "frequency", "phase")
@@ -141,7 +189,22 @@ class RampSineAttack(AbstractActuationAttack):
 
 @dataclass(frozen=True)
 class RandomPWLAttack(AbstractActuationAttack):
-    """A ramp plus a seeded random piecewise-linear w with slopes in ±max_slope."""
+    """A ramp plus a seeded random piecewise-linear w with slopes in ±max_slope.
+
+    TOML kind ``"random_pwl"``. w(0) = 0, and every `interval` seconds w takes a new
+    slope per channel, drawn uniformly from `[−max_slope, max_slope]`; its derivative is
+    bounded by ‖slope‖ + max_slope·√m (Assumption 5).
+
+    Attributes:
+        slope: the ramp's slope, per second: a number (every channel) or an (m,)
+            vector; None (the default) means zero.
+        offset: the ramp's value at t = 0: a number or an (m,) vector; None (the
+            default) means zero.
+        max_slope: the largest slope of w per channel, ≥ 0 (required).
+        interval: the seconds between slope changes, > 0 (required).
+        seed: the seed of numpy's generator; None means 0. The draws are sequential,
+            so a longer horizon only appends knots.
+    """
 
     max_slope: float | None = None
     interval: float | None = None
@@ -160,23 +223,39 @@ class RandomPWLAttack(AbstractActuationAttack):
 
     def knots(self, t_final):
         m = self.input_size
-        count = math.ceil(t_final / self.interval) + 1
+        # Both are set once sized (_sized_fields requires them).
+        interval, max_slope = cast(float, self.interval), cast(float, self.max_slope)
+        count = math.ceil(t_final / interval) + 1
         rng = np.random.default_rng(self.seed)
-        slopes = rng.uniform(-self.max_slope, self.max_slope, (count, m))
-        times = self.interval * np.arange(count + 1)
-        values = np.vstack([np.zeros(m), np.cumsum(slopes * self.interval, axis=0)])
+        slopes = rng.uniform(-max_slope, max_slope, (count, m))
+        times = interval * np.arange(count + 1)
+        values = np.vstack([np.zeros(m), np.cumsum(slopes * interval, axis=0)])
         return times, values
 
     def _extra_rate(self) -> float:
-        return self.max_slope * math.sqrt(self.input_size)
+        return cast(float, self.max_slope) * math.sqrt(self.input_size)
 
 
 @dataclass(frozen=True)
 class SampledAttack(AbstractActuationAttack):
-    """A ramp plus w piecewise linear through (times (K,), values (K, m))."""
+    """A ramp plus w piecewise linear through (times (K,), values (K, m)).
 
-    times: object = None
-    values: object = None
+    TOML kind ``"samples"``. w is held at its first and last values outside the
+    samples; its derivative is bounded by ‖slope‖ + the largest segment slope
+    (Assumption 5), so two samples at one time (a jump) are an error.
+
+    Attributes:
+        slope: the ramp's slope, per second: a number (every channel) or an (m,)
+            vector; None (the default) means zero.
+        offset: the ramp's value at t = 0: a number or an (m,) vector; None (the
+            default) means zero.
+        times: the sample times in seconds, shape (K,), K ≥ 2, strictly increasing
+            (required).
+        values: w at those times, shape (K, m) (required).
+    """
+
+    times: Any = None
+    values: Any = None
 
     kind: ClassVar[str] = "samples"
     fields: ClassVar[tuple[str, ...]] = ("times", "values")
@@ -219,7 +298,28 @@ def ActuationAttack(slope=None, offset=None, kind: str = "ramp",  # noqa: N802 (
                     **fields) -> AbstractActuationAttack:
     """The actuation attack of `kind` ("ramp", "ramp_sine", "random_pwl", "samples") with
     its fields, as in a scenario's ``attack`` table; a field the kind does not take is an
-    error."""
+    error.
+
+    Args:
+        slope (float | list | None): the ramp's slope, per second: a number or an
+            (m,) vector; None means zero.
+        offset (float | list | None): the ramp's value at t = 0: a number or an (m,)
+            vector; None means zero.
+        kind: the TOML kind: "ramp" (the default, `RampAttack`), "ramp_sine"
+            (`RampSineAttack`), "random_pwl" (`RandomPWLAttack`) or
+            "samples" (`SampledAttack`).
+        **fields (object): the kind's own fields (`amplitude`, `frequency`, `phase`;
+            `max_slope`, `interval`, `seed`; `times`, `values`); a field given as None
+            counts as not given.
+
+    Returns:
+        The attack, an instance of the kind's class (sized to a follower's inputs only
+            when a `Scenario` is built).
+
+    Raises:
+        ScenarioError: `kind` is unknown, or a field is given that the kind does not
+            take.
+    """
     if kind not in ATTACK_KINDS:
         raise ScenarioError(f"attack kind must be one of {', '.join(KINDS)}, got {kind!r}")
     cls = ATTACK_KINDS[kind]

@@ -14,7 +14,22 @@ from ._validate import MAX_SEED, _positive
 
 @dataclass(frozen=True)
 class PeriodicDoS:
-    """DoS attacks on [start + kT, start + kT + duration), k = 0, 1, 2, ..."""
+    """DoS attacks on [start + kT, start + kT + duration), k = 0, 1, 2, ...
+
+    The paper's attack intervals A_l = [t_l, T_l) with a fixed period; its attack
+    duration meets Definition 3 with τ_a = period / duration (see
+    `DoSSchedule.asymptotic_tau_a`).
+
+    Attributes:
+        start: t_1, the start of the first attack, in seconds (finite, ≥ 0; 0 in a
+            TOML table that leaves it out).
+        period: T, the seconds from one attack's start to the next (> 0).
+        duration: the seconds each attack lasts, ≥ 0 and shorter than `period`
+            (0 means no attack).
+
+    Raises:
+        ScenarioError: a value is out of its range, or `duration` ≥ `period`.
+    """
 
     start: float
     period: float
@@ -42,7 +57,18 @@ class RandomDoS:
     attack lasting an exponential time of mean `mean_duration`, from `start` on.
 
     Gaps and durations are drawn alternately from numpy's generator seeded with
-    `seed`, so a longer horizon only appends attacks.
+    `seed`, so a longer horizon only appends attacks. Its expected τ_a of Definition 3
+    is 1 + 1/(rate · mean_duration).
+
+    Attributes:
+        rate: the Poisson arrival rate of attacks, per second of link-up time (> 0).
+        mean_duration: the mean length of an attack, in seconds (> 0).
+        seed: the seed of numpy's generator, an integer from 0 to `MAX_SEED`
+            (default 0).
+        start: the time from which attacks arrive, in seconds (≥ 0, default 0).
+
+    Raises:
+        ScenarioError: a value is out of its range, or `seed` is not an integer.
     """
 
     rate: float
@@ -101,6 +127,23 @@ class DoSSchedule:
     `edges`: the links the attacks cut, as (sender, receiver) names; empty means every
     link (the paper's setting). Cutting only some links is an extension beyond the
     paper: its theorems assume every link is cut, so they remain sufficient.
+
+    The default, `DoSSchedule()`, has no attack.
+
+    Attributes:
+        periodic: a periodic pattern, or None (the default) for none.
+        intervals: explicit attack intervals `(t_l, T_l)` in seconds, half-open,
+            starting at ≥ 0, increasing and non-overlapping (default none).
+        random: a seeded random pattern, or None (the default); it cannot be combined
+            with `periodic` or `intervals`.
+        edges: the links the attacks cut, as (sender, receiver) names (a follower or
+            leader, then a follower); empty (the default) means every link. The names
+            are checked against the graph when the `Scenario` is built.
+
+    Raises:
+        ScenarioError: `random` is combined with another kind, an interval is not a
+            finite pair with positive duration, intervals overlap or are out of order, or
+            an edge is not a pair of names.
     """
 
     periodic: PeriodicDoS | None = None
@@ -147,8 +190,20 @@ class DoSSchedule:
         object.__setattr__(self, "intervals", tuple(cleaned))
 
     def intervals_until(self, t_final: float) -> np.ndarray:
-        """All attack intervals that start before `t_final`, sorted, shape (K, 2)."""
-        pieces = [np.array(self.intervals, dtype=np.float64).reshape(-1, 2)]
+        """All attack intervals that start before `t_final`, sorted, shape (K, 2).
+
+        Args:
+            t_final: the horizon, in seconds.
+
+        Returns:
+            The intervals `(t_l, T_l)`, one row each, sorted by start (the last may end
+                after `t_final`).
+
+        Raises:
+            ScenarioError: explicit intervals overlap the periodic pattern, or there
+                are more than `MAX_DOS_ATTACKS` attacks before `t_final`.
+        """
+        pieces: list[np.ndarray] = [np.array(self.intervals, dtype=np.float64).reshape(-1, 2)]
         if self.random is not None:
             pieces.append(self.random.intervals_until(t_final))
         if self.periodic is not None and self.periodic.duration > 0:
@@ -179,15 +234,29 @@ class DoSSchedule:
         """The sorted switch times t_1 < T_1 < t_2 < ... of d_ij(t) before `t_final`.
 
         Whether t is under attack is the parity of the number of switch times at or
-        before it (:func:`ccdt_jax.under_attack`), so an attack that starts at t = 0 is
+        before it ([`under_attack`][ccdt_jax.under_attack]), so an attack that starts at t = 0 is
         kept, as −inf: it counts for every t and is never a step the solver must hit.
+
+        Args:
+            t_final: the horizon, in seconds.
+
+        Returns:
+            The switch times before `t_final`, shape (2K,) or fewer; times ≤ 0 as −inf.
         """
         times = self.intervals_until(t_final).reshape(-1)
         times = times[times < t_final]
         return np.where(times <= 0.0, -np.inf, times)
 
-    def under_attack(self, t) -> np.ndarray:
-        """1.0 where t lies in an attack interval, else 0.0 (numpy, for reference code)."""
+    def under_attack(self, t) -> np.ndarray | np.float64:
+        """1.0 where t lies in an attack interval, else 0.0 (numpy, for reference code).
+
+        Args:
+            t (float | numpy.ndarray): a time or an array of times, in seconds.
+
+        Returns:
+            1.0 under attack, 0.0 otherwise, of the shape of `t` (a scalar for a
+                scalar `t`).
+        """
         t = np.asarray(t, dtype=np.float64)
         intervals = self.intervals_until(float(np.max(t)) + 1.0)
         inside = (t[..., None] >= intervals[:, 0]) & (t[..., None] < intervals[:, 1])

@@ -4,7 +4,7 @@ Everything here is set-up data: it is checked once, on construction, and then ha
 to the design synthesis (numpy/scipy) and to the jitted closed loop as arrays.
 Structural errors (shapes, DoS ordering, signs) are raised here; the paper's
 standing assumptions (reachability, stabilizability, the regulator rank condition)
-are checked by :func:`ccdt_jax.check_assumptions` before any synthesis runs.
+are checked by [`check_assumptions`][ccdt_jax.check_assumptions] before any synthesis runs.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -33,7 +34,7 @@ GAIN_RANGE = (1e-150, 1e150)
 
 
 def check_gain(value, where: str) -> float:
-    """A gain as a float, or a :class:`ScenarioError` naming `where`."""
+    """A gain as a float, or a [`ScenarioError`][ccdt_jax.ScenarioError] naming `where`."""
     number = _positive(value, where)
     low, high = GAIN_RANGE
     if not low <= number <= high:
@@ -46,12 +47,20 @@ def check_gain(value, where: str) -> float:
 class Leaders:
     """M leaders ẋ_k = S x_k, y_k = R x_k (EQ1), with their initial states.
 
-    **Arguments:**
+    Every leader shares one model (S, R); they differ in their initial states. The
+    arrays are validated and stored as float arrays on construction.
 
-    - `S`: the leader dynamics, shape (q, q).
-    - `R`: the leader output matrix, shape (p, q).
-    - `initial_states`: x_k(0), shape (M, q), one row per leader.
-    - `names`: optional labels, one per leader (default "L1", "L2", ...).
+    Attributes:
+        S: the leader dynamics, shape (q, q). Assumption 2 asks that its eigenvalues
+            have non-negative real parts; `check_assumptions` warns when all of them
+            have negative real parts.
+        R: the leader output matrix, shape (p, q).
+        initial_states: x_k(0), shape (M, q), one row per leader (M ≥ 1).
+        names: labels, one per leader; empty (the default) means "L1", "L2", ....
+
+    Raises:
+        ScenarioError: S is not square, R or `initial_states` do not have q columns,
+            there is no leader, or `names` does not have one entry per leader.
     """
 
     S: np.ndarray
@@ -81,7 +90,21 @@ class Leaders:
     @classmethod
     def from_state_space(cls, system, initial_states, names=()) -> Leaders:
         """Leaders from an autonomous ``control.StateSpace`` (S is its A, R its C; it
-        must have no inputs, or B = 0)."""
+        must have no inputs, or B = 0).
+
+        Args:
+            system (object): a continuous-time state-space system (any object with `A`,
+                `B`, `C`, `D` and `dt`), with B = 0 and D = 0.
+            initial_states (object): x_k(0), shape (M, q).
+            names (tuple[str, ...]): one label per leader; empty means "L1", "L2", ....
+
+        Returns:
+            The validated leaders.
+
+        Raises:
+            ScenarioError: the system is not a continuous-time state-space system, it
+                has an input or a feedthrough, or the initial states do not fit.
+        """
         S, R = leader_matrices(system)
         return cls(S, R, initial_states, tuple(names))
 
@@ -102,15 +125,27 @@ class Leaders:
 class Follower:
     """One heterogeneous follower ẋ_i = A_i x_i + B_i(u_i + χ_i), y_i = C_i x_i (EQ2, EQ9).
 
-    **Arguments:**
+    The fields are validated, against the leaders' p and q, when a `Scenario`
+    is built; the scenario holds the validated copy (arrays as floats, the attack sized
+    to m_i channels, the name filled in).
 
-    - `A`, `B`, `C`: shapes (n_i, n_i), (n_i, m_i), (p, n_i).
-    - `attack`: the actuation attack χ_i (default: none, a zero ramp).
-    - `Q`, `R`: LQR weights of the CARE (EQ64); identity by default.
-    - `K`: optional override of the feedback gain K_i = −R_i⁻¹B_iᵀP_i (EQ0968).
-    - `initial_state`: optional x_i(0); drawn from the scenario's distribution if absent.
-    - `initial_estimate`: optional ζ_i(0) (state estimator, EQ200).
-    - `name`: a label (default "F1", "F2", ...).
+    Attributes:
+        A: the state matrix A_i, shape (n_i, n_i).
+        B: the input matrix B_i, shape (n_i, m_i).
+        C: the output matrix C_i, shape (p, n_i).
+        attack: the actuation attack χ_i of EQ9; None (the default) means no attack, a
+            zero ramp.
+        Q: the state weight Q_i of the CARE (EQ64), shape (n_i, n_i), symmetric
+            positive semidefinite; None means the identity.
+        R: the input weight R_i of the CARE (EQ64), shape (m_i, m_i), symmetric
+            positive definite; None means the identity.
+        K: an override of the feedback gain K_i = −R_i⁻¹B_iᵀP_i (EQ0968), shape
+            (m_i, n_i); None means the CARE's.
+        initial_state: x_i(0), shape (n_i,); None means drawn from the scenario's
+            `InitialConditions`.
+        initial_estimate: ζ_i(0) of the state estimator (EQ200), shape (q,); None
+            means drawn from the scenario's `InitialConditions`.
+        name: a label; empty (the default) means "F1", "F2", ... by position.
     """
 
     A: np.ndarray
@@ -165,7 +200,20 @@ class Follower:
     @classmethod
     def from_state_space(cls, system, **fields) -> Follower:
         """A follower from a ``control.StateSpace`` (A, B, C; D must be zero); `fields`
-        are the other arguments (`attack`, `Q`, `R`, `K`, `initial_state`, `name`, ...)."""
+        are the other arguments (`attack`, `Q`, `R`, `K`, `initial_state`, `name`, ...).
+
+        Args:
+            system (object): a continuous-time state-space system (any object with `A`,
+                `B`, `C`, `D` and `dt`), with D = 0.
+            **fields (object): the follower's other fields, by name.
+
+        Returns:
+            The follower (validated when a `Scenario` is built).
+
+        Raises:
+            ScenarioError: the system is not a continuous-time state-space system, or
+                its D is not zero.
+        """
         where = f"follower {fields['name']}" if fields.get("name") else "follower"
         A, B, C = follower_matrices(system, where)
         return cls(A, B, C, **fields)
@@ -191,10 +239,15 @@ class Follower:
 class Graph:
     """The digraph: follower adjacency a_ij and leader pinning g_ik.
 
-    **Arguments:**
+    The same digraph is used on both layers; DoS cuts its links (d_ij(t) = 0 under
+    attack, a_ij otherwise). Assumption 1 (every follower reachable from a leader) is
+    checked by `check_assumptions`, not here.
 
-    - `adjacency`: shape (N, N); a_ij > 0 when follower i receives from follower j.
-    - `pinning`: shape (N, M); g_ik > 0 when follower i receives from leader k.
+    Attributes:
+        adjacency: the weights a_ij, shape (N, N); a_ij > 0 when follower i receives
+            from follower j, all entries ≥ 0 and the diagonal 0.
+        pinning: the weights g_ik, shape (N, M); g_ik > 0 when follower i receives from
+            leader k, all entries ≥ 0.
     """
 
     adjacency: np.ndarray
@@ -219,17 +272,24 @@ class Graph:
 class Gains:
     """The design gains.
 
-    **Arguments:**
+    `mu1`, `mu2`, `mu3`, `omega` and `alpha1_tilde` must lie in `GAIN_RANGE`
+    (1e-150 to 1e150), so that their squares and inverse squares stay finite.
 
-    - `mu1`: observer gain of EQ15 (Theorem 1).
-    - `mu2`: estimator gain of EQ200 (Theorem 2).
-    - `mu3`: regulator-solver gain of EQ48 (Theorem 3).
-    - `omega`: the smoothing constant ω of the compensator χ̂_i and of EQ65 (the paper
-      does not state it; default 0.01).
-    - `dbar`: the bound d̄ of Assumption 5; default max_i ‖dχ_i/dt‖.
-    - `alpha1_tilde`: α̃1 of Theorem 2's Riccati equality, which fixes P̄2.
-    - `G`: optional override of the estimator coupling gain; by default
-      G = μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2).
+    Attributes:
+        mu1: the observer gain μ1 of EQ15 (Theorem 1).
+        mu2: the estimator gain μ2 of EQ200 (Theorem 2).
+        mu3: the regulator-solver gain μ3 of EQ48 (Theorem 3).
+        omega: the smoothing constant ω of the compensator χ̂_i and of EQ65 (the paper
+            does not state it; default 0.01).
+        dbar: the bound d̄ of Assumption 5 (> 0); None (the default) means
+            max_i ‖dχ_i/dt‖, each attack's `derivative_bound` (see `Scenario.dbar`).
+        alpha1_tilde: α̃1 of Theorem 2's Riccati equality, which fixes P̄2 (default 1).
+        G: an override of the estimator coupling gain, shape (q, q); None (the default)
+            means G = μ2 λ_max(Ω⁻¹Θ) P̄2 (Theorem 2).
+
+    Raises:
+        ScenarioError: a gain is not a number, or is outside `GAIN_RANGE`; `dbar` is not
+            positive; `G` is not a finite matrix.
     """
 
     mu1: float
@@ -255,10 +315,19 @@ class InitialConditions:
 
     Υ̂_i(0), Δ̂_i(0) and ρ̂_i(0) start at zero, as in the paper's Example 2.
 
-    **Arguments:**
+    Attributes:
+        seed: the seed of the draw (numpy's SeedSequence), an integer from 0 to
+            `MAX_SEED`.
+        distribution: "uniform" (on `[low, high]`, the default) or "normal" (mean 0,
+            standard deviation `scale`).
+        low: the lower end of the uniform draw (default −1).
+        high: the upper end of the uniform draw (default 1), above `low`.
+        scale: the standard deviation of the normal draw (default 1), > 0.
 
-    - `seed`: the seed of the draw (numpy's SeedSequence).
-    - `distribution`: "uniform" on [low, high] or "normal" with mean 0 and std `scale`.
+    Raises:
+        ScenarioError: `seed` is not an integer in range, `distribution` is unknown,
+            `low` is not below `high` (or `high − low` is not finite), or `scale` is
+            not positive.
     """
 
     seed: int = 0
@@ -304,28 +373,40 @@ MAX_SAVED_TIMES = 200_001
 class SimulationSettings:
     """Horizon, output grid and solver tolerances.
 
-    **Arguments:**
+    Attributes:
+        t_final: the horizon, in seconds (> 0; default 30).
+        dt_output: the spacing of the saved times 0, dt, 2dt, ..., t_final, in seconds
+            (default 0.01); at most `MAX_SAVED_TIMES` (200,001) saved times.
+        rtol: the relative tolerance of the adaptive solve (default 1e-8), below 0.1.
+        atol: the absolute tolerance of the adaptive solve (default 1e-8).
+        max_steps: the solver's step budget (default 200,000); reaching it is reported
+            (status "max_steps_reached"), never hidden.
+        tail_fraction: the tail window for the measured ultimate bound is the last
+            `tail_fraction` of the horizon, in (0, 1] (default one third).
+        settling_tolerance: the tolerance on ‖Υ̃‖ for the settling-time metric: the
+            first saved time after which ‖Υ̃‖ stays at or below it (default 1e-3).
+        tail: the tail window's length in seconds, `[t_final − tail, t_final]`, at most
+            `t_final`; when given it replaces `tail_fraction` (an ultimate bound asks for
+            a window of fixed length late in a long horizon, not a fraction of a short
+            one). None (the default) means `tail_fraction` applies.
+        coordinates: "original" (the paper's states, the default) or "error" (the same
+            ODE in error coordinates, which keeps its precision when the leaders are
+            unstable and every state grows; twin layer only; see
+            ``_dynamics/_error_coordinates.py``).
+        verify_rtol_factor: the convergence verdict's tightening, in (0, 1) (default
+            0.1). Every run is solved a second time at `rtol` and `atol` times this
+            factor; it is "ok" only if the two agree to `verify_tolerance`, otherwise
+            "unconverged".
+        verify_tolerance: how closely the two solves must agree (default 1e-3): bound
+            ratios (measured / theoretical bound) in absolute terms, the control effort
+            relatively, the settling time to two output steps.
+        solver: the ODE solver, a name in `ccdt_jax.SOLVERS` ("tsit5", the default;
+            "dopri5"; "dopri8"), for runs, sweeps, tuning and comparison alike.
 
-    - `t_final`: the horizon, in seconds.
-    - `dt_output`: spacing of the saved times 0, dt, 2dt, ..., t_final.
-    - `rtol`, `atol`: tolerances of the adaptive solve.
-    - `solver`: the ODE solver, a name in :data:`ccdt_jax.SOLVERS` ("tsit5", the
-      default; "dopri5"; "dopri8"), for runs, sweeps, tuning and comparison alike.
-    - `max_steps`: the solver's step budget; reaching it is reported, never hidden.
-    - `tail_fraction`: the tail window for the measured ultimate bound is the last
-      `tail_fraction` of the horizon (default one third).
-    - `tail`: the tail window's length in seconds, [t_final − tail, t_final]; when
-      given it replaces `tail_fraction` (an ultimate bound asks for a window of fixed
-      length late in a long horizon, not a fraction of a short one).
-    - `settling_tolerance`: the tolerance on ‖Υ̃‖ for the settling-time metric.
-    - `coordinates`: "original" (the paper's states) or "error" (the same ODE in error
-      coordinates, which keeps its precision when the leaders are unstable and every
-      state grows; twin layer only; see ``_dynamics/_error_coordinates.py``).
-    - `verify_rtol_factor`, `verify_tolerance`: the convergence verdict. Every run is
-      solved a second time at `rtol` and `atol` times `verify_rtol_factor` (default
-      0.1); it is "ok" only if the two agree: bound ratios (measured / theoretical bound)
-      to `verify_tolerance` (default 1e-3) in absolute terms, the control effort to it
-      relatively, the settling time to two output steps. Otherwise it is "unconverged".
+    Raises:
+        ScenarioError: a value is out of its range (see each attribute), `tail` exceeds
+            `t_final`, `dt_output` exceeds `t_final`, or the output grid would hold more
+            than `MAX_SAVED_TIMES` times.
     """
 
     t_final: float = 30.0
@@ -423,9 +504,32 @@ class SimulationSettings:
 class Scenario:
     """A complete problem: leaders, followers, digraph, attacks, gains, set-up.
 
-    Construct directly in Python or load from TOML with :func:`load_scenario`.
+    Construct directly in Python or load from TOML with [`load_scenario`][ccdt_jax.load_scenario].
     Shapes and signs are validated here; the paper's assumptions by
-    :func:`ccdt_jax.check_assumptions`.
+    [`check_assumptions`][ccdt_jax.check_assumptions].
+
+    Attributes:
+        leaders: the M leaders (EQ1).
+        followers: the N followers (EQ2, EQ9), at least one, with unique names; stored
+            validated (each one's defaults filled in).
+        graph: the digraph among the followers and from the leaders.
+        gains: the design gains μ1, μ2, μ3, ω, d̄, α̃1 and G.
+        dos: the DoS schedule, the attack intervals A_l that Definitions 2 and 3
+            measure; default: no attack.
+        initial: how the initial states not given by a follower are drawn.
+        simulation: horizon, output grid and solver settings.
+        name: the scenario's label (default "scenario").
+        description: free text (default empty).
+        fdi: FDI attacks on CPL links (single-layer baseline only); each must name a
+            link of `graph`.
+        camouflage: camouflage attackers posing as leaders (single-layer baseline
+            only), with unique names.
+
+    Raises:
+        ScenarioError: any part is malformed: a follower does not fit the leaders' p or
+            q, follower names repeat, `gains.G` is not q × q, the DoS intervals
+            overlap, `dos.edges` or an FDI attack names a link that does not exist, or a
+            camouflage attacker is invalid.
     """
 
     leaders: Leaders
@@ -520,4 +624,6 @@ class Scenario:
         """d̄ of Assumption 5: the given one, else max_i ‖dχ_i/dt‖."""
         if self.gains.dbar is not None:
             return self.gains.dbar
-        return max(f.attack.derivative_bound for f in self.followers)
+        # Every validated follower has an attack (a zero ramp where none was given).
+        return max(cast(AbstractActuationAttack, f.attack).derivative_bound
+                   for f in self.followers)

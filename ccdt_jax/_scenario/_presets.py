@@ -71,10 +71,31 @@ ATTACKS = {
     "composite": "fdi and camouflage together",
     "scenario": "the scenario's own [[fdi]] and [[camouflage]] tables",
 }
+"""The named CPL attacks (``ccdt compare --attack``, a sweep's ``attack = ...``): each
+name ("none", "fdi", "camouflage", "composite", "scenario") mapped to a one-line
+description of what it applies, with its default strengths (`FDI_BIAS`, `FDI_SLOPE`,
+`CAMOUFLAGE_OFFSET`, `CAMOUFLAGE_WEIGHT`). They reach only the single-layer baseline."""
 
 
 def with_attack(scenario: Scenario, attack: str) -> tuple[Scenario, dict]:
-    """The scenario under the named attack, and a JSON-ready description of it."""
+    """The scenario under the named attack, and a JSON-ready description of it.
+
+    Every name but "scenario" replaces the scenario's own FDI and camouflage attacks
+    ("none" removes them); its DoS schedule and actuation attacks are kept.
+
+    Args:
+        scenario: the scenario to attack.
+        attack: a name in `ATTACKS`.
+
+    Returns:
+        The attacked scenario, and a dict with the attack's `name`, its `description`
+            (from `ATTACKS`) and the `fdi` and `camouflage` attacks it holds (sender,
+            receiver, bias and slope; name, targets, weights and initial state).
+
+    Raises:
+        ScenarioError: `attack` is not a name in `ATTACKS`, or it is "scenario" and the
+            scenario has no FDI or camouflage attack.
+    """
     if attack not in ATTACKS:
         raise ScenarioError(f"--attack must be one of {', '.join(ATTACKS)}, got {attack!r}")
     if attack == "scenario":
@@ -98,12 +119,29 @@ def is_cpl_override(item: str) -> bool:
 
 def load_attacked_scenario(source, overrides=(), *, attack: str | None = None,
                            seed: int | None = None) -> Scenario:
-    """:func:`load_scenario` with a named CPL attack applied before the FDI and camouflage
-    overrides, so that ``attack = "fdi"`` and ``fdi.*.slope=0.2`` compose: the preset puts
-    an FDI attack on every link, the override sets their slope.
+    """[`load_scenario`][ccdt_jax.load_scenario] with a named CPL attack applied before the FDI and
+    camouflage overrides, so that ``attack = "fdi"`` and ``fdi.*.slope=0.2`` compose: the preset
+    puts an FDI attack on every link, the override sets their slope.
 
     With `attack` None (or "scenario") the scenario's own ``[[fdi]]`` and
     ``[[camouflage]]`` tables are used.
+
+    Args:
+        source (str | Path): a built-in scenario name (`BUILTIN_SCENARIOS`) or a path
+            to a TOML file.
+        overrides (dict | Iterable[str]): ``{key: value}``, or ``key=value`` strings as
+            ``--set`` takes them (see `apply_overrides`); those of ``fdi.*`` and
+            ``camouflage.*`` keys apply after the preset.
+        attack: a name in `ATTACKS`, or None (the default) for the scenario's own CPL
+            attacks.
+        seed: if given, replaces ``initial.seed``.
+
+    Returns:
+        The validated scenario under the attack.
+
+    Raises:
+        ScenarioError: the source, an override or the attack is invalid, or the result
+            is not a valid scenario.
     """
     values = overrides if isinstance(overrides, dict) else parse_overrides(list(overrides))
     plain = {k: v for k, v in values.items() if not is_cpl_override(k)}

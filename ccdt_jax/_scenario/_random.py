@@ -36,25 +36,35 @@ def random_scenario(
 ) -> Scenario:
     """A random scenario that meets Assumptions 1–5, with followers of mixed sizes.
 
-    **Arguments:**
-
-    - `n_followers`: N.
-    - `seed`: seeds every draw.
-    - `n_leaders`, `output_size` (p), `leader_state_size` (q): the leader model; S is
-      a random skew-symmetric matrix plus 0.05 I, so its eigenvalues have positive real
-      parts (Assumption 2).
-    - `state_sizes`: follower i has n_i = state_sizes[i % len]; `extra_inputs`: it has
-      m_i = p + extra_inputs[i % len] inputs (when n_i > p).
-    - `edges_per_follower`: besides a chain F1 → F2 → ... → FN (which makes every
-      follower reachable from the leaders pinned to F1: Assumption 1), each follower
-      receives from this many random others, so the edge count grows like N.
-    - `pin_probability`: chance that follower i (i > 1) is pinned to each leader;
-      F1 is pinned to all.
-    - `dos`, `gains`, `simulation`: defaults are a periodic DoS [0.3 + k, 0.7 + k),
-      μ1 = 3, μ2 = 1, μ3 = 5, ω = 0.05 and a 3 s horizon.
-
     Random A_i, B_i, C_i are stabilizable, detectable and satisfy the regulator rank
-    condition with probability one; :func:`synthesize` checks them anyway.
+    condition with probability one; [`synthesize`][ccdt_jax.synthesize] checks them anyway. Each
+    follower has a random ramp attack (slopes of scale 0.02, offsets of scale 0.1).
+
+    Args:
+        n_followers: N, the number of followers.
+        seed: seeds every draw (numpy's `default_rng`); also in the scenario's name,
+            ``random-N{N}-seed{seed}``.
+        n_leaders: M, the number of leaders (default 2).
+        output_size: p, the output size of every agent (default 2).
+        leader_state_size: q (default 3). S is a random skew-symmetric matrix plus
+            0.05 I, so its eigenvalues have positive real parts (Assumption 2).
+        state_sizes: follower i has n_i = `state_sizes[i % len(state_sizes)]`.
+        extra_inputs: follower i has m_i = p + `extra_inputs[i % len(extra_inputs)]`
+            inputs when n_i > p, else m_i = p.
+        edges_per_follower: besides a chain F1 → F2 → ... → FN (which makes every
+            follower reachable from the leaders pinned to F1: Assumption 1), each
+            follower receives from this many random others (weights in 0.5 to 1.5), so
+            the edge count grows like N.
+        pin_probability: chance that follower i (i > 1) is pinned to each leader;
+            F1 is pinned to all.
+        dos: the DoS schedule; None (the default) means a periodic DoS
+            `[0.3 + k, 0.7 + k)`.
+        gains: the gains; None (the default) means μ1 = 3, μ2 = 1, μ3 = 5, ω = 0.05.
+        simulation: the settings; None (the default) means a 3 s horizon saved every
+            0.05 s.
+
+    Returns:
+        The scenario (validated; its assumptions not yet checked).
     """
     rng = np.random.default_rng(seed)
     p, q = output_size, leader_state_size

@@ -8,10 +8,11 @@ import difflib
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import tomli_w
+from numpy.typing import ArrayLike
 
 from .._errors import MALFORMED_INPUT, ScenarioError
 from ._actuation import ATTACK_KINDS, AbstractActuationAttack, ActuationAttack
@@ -62,6 +63,8 @@ _SHORTHANDS = {
 }
 
 BUILTIN_SCENARIOS = ("example1", "example2")
+"""The names of the scenarios shipped with the package (``_scenario/examples/``): the
+paper's Example 1 and Example 2 (Section V), accepted wherever a scenario file is."""
 
 
 def check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, ...] = ()):
@@ -83,10 +86,22 @@ def check_keys(table: Any, allowed: set[str], where: str, required: tuple[str, .
 
 
 def scenario_from_dict(data: dict) -> Scenario:
-    """Build a :class:`Scenario` from the parsed TOML tables, rejecting unknown keys.
+    """Build a [`Scenario`][ccdt_jax.Scenario] from the parsed TOML tables, rejecting unknown keys.
 
-    Every malformed input is a :class:`ScenarioError` that names its table: a value of
-    the wrong type that no specific check caught is reported with the table it was in.
+    Every malformed input is a [`ScenarioError`][ccdt_jax.ScenarioError] that names its table: a
+    value of the wrong type that no specific check caught is reported with the table it was in.
+
+    Args:
+        data: the tables, as `tomllib.loads` gives them (or
+            `scenario_to_dict`): ``leaders``, ``followers``, ``graph`` and
+            ``gains`` are required; ``dos``, ``initial``, ``simulation``, ``fdi``,
+            ``camouflage``, ``name`` and ``description`` are optional.
+
+    Returns:
+        The validated scenario (its assumptions are not checked here).
+
+    Raises:
+        ScenarioError: a key is unknown or missing, or a value is malformed.
     """
     where = ["top level"]
     try:
@@ -196,7 +211,7 @@ def _scenario_from_dict(data: dict, where_now: list) -> Scenario:
     )
 
 
-def _listify(array: np.ndarray) -> list:
+def _listify(array: ArrayLike) -> list:
     return np.asarray(array, dtype=np.float64).tolist()
 
 
@@ -214,7 +229,16 @@ def _number_or_list(value):
 
 
 def scenario_to_dict(scenario: Scenario) -> dict:
-    """The TOML tables of a scenario; :func:`scenario_from_dict` inverts it exactly."""
+    """The TOML tables of a scenario; [`scenario_from_dict`][ccdt_jax.scenario_from_dict] inverts it
+    exactly.
+
+    Args:
+        scenario: the scenario to write.
+
+    Returns:
+        The tables as plain Python values (lists, floats, strings), every default
+            filled in; ready for ``tomli_w`` or JSON.
+    """
     out: dict[str, Any] = {"name": scenario.name}
     if scenario.description:
         out["description"] = scenario.description
@@ -225,7 +249,8 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     for f in scenario.followers:
         fd: dict[str, Any] = {"name": f.name, "A": _listify(f.A), "B": _listify(f.B),
                               "C": _listify(f.C),
-                              "attack": _attack_dict(f.attack)}
+                              # validated: every follower has an attack
+                              "attack": _attack_dict(cast(AbstractActuationAttack, f.attack))}
         for key in ("Q", "R", "K", "initial_state", "initial_estimate"):
             value = getattr(f, key)
             if value is not None:
@@ -283,7 +308,14 @@ def scenario_to_dict(scenario: Scenario) -> dict:
 
 
 def scenario_to_toml(scenario: Scenario) -> str:
-    """Serialize a scenario to TOML text that :func:`load_scenario` reads back."""
+    """Serialize a scenario to TOML text that [`load_scenario`][ccdt_jax.load_scenario] reads back.
+
+    Args:
+        scenario: the scenario to write.
+
+    Returns:
+        The TOML text of `scenario_to_dict`'s tables.
+    """
     return tomli_w.dumps(scenario_to_dict(scenario))
 
 
@@ -295,8 +327,8 @@ def _read_toml(text: str, where: str) -> dict:
 
 
 def read_toml_file(path: str | Path, what: str = "file") -> dict:
-    """The tables of a TOML file, or a :class:`ScenarioError` that says what is wrong
-    with it: missing, a directory, unreadable, not text, or not TOML. `what` names the
+    """The tables of a TOML file, or a [`ScenarioError`][ccdt_jax.ScenarioError] that says what is
+    wrong with it: missing, a directory, unreadable, not text, or not TOML. `what` names the
     kind of file in the messages ("scenario", "sweep spec", ...)."""
     path = Path(path)
     if not path.exists():
@@ -387,10 +419,24 @@ def apply_overrides(data: dict, overrides) -> dict:
     """Apply overrides to raw scenario tables and return a new dict.
 
     `overrides` is a mapping ``{key: value}`` of Python values (numbers, lists, numpy
-    arrays), or ``key=value`` strings as ``--set`` takes them (:func:`parse_overrides`).
-    Keys are :func:`override_path` keys. An index ``*`` means every entry of a list
+    arrays), or ``key=value`` strings as ``--set`` takes them (`parse_overrides`).
+    Keys are `override_path` keys. An index ``*`` means every entry of a list
     (``fdi.*.slope`` sets the slope of every FDI attack); the value ``"default"``
     removes the key so its default applies.
+
+    Args:
+        data: the raw scenario tables (as read from TOML); not modified.
+        overrides (dict | Iterable[str]): a mapping ``{key: value}`` or an iterable of
+            ``key=value`` strings; for one key given twice as strings, the later wins.
+
+    Returns:
+        A deep copy of `data` with the overrides applied (not validated; see
+            `scenario_from_dict`).
+
+    Raises:
+        ScenarioError: a key is unknown or its path does not fit the tables (an index
+            out of range, ``*`` on a table, a whole list entry replaced), or a string
+            is not ``key=value``.
     """
     if not isinstance(overrides, dict):
         overrides = parse_overrides(list(overrides))
@@ -437,7 +483,20 @@ def _set_path(node: Any, path: tuple[str, ...], value: Any, key: str, depth: int
 def override_scenario(scenario: Scenario, overrides) -> Scenario:
     """`scenario` with overrides applied: ``{key: value}`` (values, as sweeps pass them;
     no value goes through text) or ``key=value`` strings. They are applied to its tables
-    and the tables validated as a loaded scenario's are."""
+    and the tables validated as a loaded scenario's are.
+
+    Args:
+        scenario: the scenario to change; it is not modified.
+        overrides (dict | Iterable[str]): ``{key: value}`` or ``key=value`` strings,
+            keyed as in `apply_overrides`.
+
+    Returns:
+        A new, validated scenario.
+
+    Raises:
+        ScenarioError: an override is invalid, or the changed tables are not a valid
+            scenario.
+    """
     return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), overrides))
 
 
@@ -486,14 +545,19 @@ def load_scenario(source: str | Path, overrides: dict | list[str] | tuple[str, .
                   *, seed: int | None = None) -> Scenario:
     """Load a built-in scenario (``"example1"``, ``"example2"``) or a TOML file.
 
-    **Arguments:**
+    Args:
+        source: a built-in name (`BUILTIN_SCENARIOS`) or a path to a ``.toml`` file.
+        overrides: ``{key: value}``, or ``key=value`` strings as ``ccdt run --set``
+            takes them (see `apply_overrides`).
+        seed: if given, replaces ``initial.seed`` (after the overrides).
 
-    - `source`: a built-in name or a path to a ``.toml`` file.
-    - `overrides`: ``{key: value}``, or ``key=value`` strings as ``ccdt run --set``
-      takes them (see :func:`apply_overrides`).
-    - `seed`: if given, replaces ``initial.seed``.
+    Returns:
+        A validated `Scenario` (its assumptions are checked by
+            `check_assumptions`, not here).
 
-    **Returns:** a validated :class:`Scenario`.
+    Raises:
+        ScenarioError: no such built-in or file, the file is not TOML, an override is
+            invalid, or the tables are not a valid scenario.
     """
     data = apply_overrides(load_scenario_dict(source), overrides)
     if seed is not None:

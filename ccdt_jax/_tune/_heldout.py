@@ -1,6 +1,6 @@
 """The held-out check: plain single runs on seeds the tuner never saw.
 
-It uses :func:`ccdt_jax.run`, the same path as ``ccdt run``, at the scenario's own
+It uses [`run`][ccdt_jax.run], the same path as ``ccdt run``, at the scenario's own
 tolerances, so every number here is what ``ccdt run NAME --set mu1=… --seed S``
 prints for that seed.
 """
@@ -26,7 +26,7 @@ def heldout_evaluation(scenario: Scenario, seeds, *, progress: bool = False,
     numbers do not depend on the thread).
 
     **Returns:** the summary (largest bound over followers and seeds, mean effort,
-    the theoretical bounds, a per-seed table) and the first seed's :class:`RunResult`
+    the theoretical bounds, a per-seed table) and the first seed's [`RunResult`][ccdt_jax.RunResult]
     (for figures).
     """
     design = synthesize(scenario)

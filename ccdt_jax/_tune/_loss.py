@@ -6,7 +6,7 @@ gradient flows through the whole diffrax solve of the double-layer loop.
 
 The training runs of a step share μ1, μ3, the DoS schedule and the leaders, so they
 share the twin layer: a block of training runs is one lane-layout solve with one shared
-lane (:mod:`ccdt_jax._dynamics._lanes`), forward and backward.
+lane (`ccdt_jax._dynamics._lanes`), forward and backward.
 
 The surrogate of a run's measured ultimate bound max_{i, t ∈ tail} ‖e_i(t)‖ is the
 power mean (mean_{i, t ∈ tail} ‖e_i(t)‖^p)^{1/p}: smooth, homogeneous of degree one (so its
@@ -16,6 +16,8 @@ overflows.
 """
 
 from __future__ import annotations
+
+from typing import cast
 
 import diffrax
 import equinox as eqx
@@ -93,6 +95,7 @@ def apply_variables(variables: TuningVariables, setup: TuningSetup) -> ClosedLoo
     if variables.log_omega is not None:
         params = eqx.tree_at(lambda p: p.omega, params, jnp.exp(variables.log_omega))
     if variables.log_state_weight is not None:
+        assert variables.log_input_weight is not None  # tuned together with the state's
         groups = []
         for group, log_q, log_r in zip(params.groups, variables.log_state_weight,
                                        variables.log_input_weight):
@@ -160,7 +163,7 @@ def run_terms(params: LaneParams, y0: BlockState, setup: TuningSetup,
                       t1=setup.tail_times[-1], rtol=setup.rtol, atol=setup.atol,
                       jump_ts=jumps if jumps.shape[0] else None, max_steps=setup.max_steps,
                       checkpoints=setup.checkpoints, solver=solver_named(setup.solver))
-    squared, energy = sol.ys  # (T, N, B), (1, N, B)
+    squared, energy = cast(tuple[Array, Array], sol.ys)  # (T, N, B), (1, N, B)
     if error_scale is not None:
         squared = squared / jnp.asarray(error_scale)[None, :, None] ** 2
     # ‖e‖ via a guarded square root: its gradient stays finite where e = 0 exactly.
@@ -202,7 +205,7 @@ class Objective(eqx.Module):
 
 
 def run_losses(terms: RunTerms, objective: Objective) -> Float[Array, " b"]:
-    """loss_b of every run in `terms` (see :class:`Objective`).
+    """loss_b of every run in `terms` (see `Objective`).
 
     With `measure_references` the references are this pass's own values, held constant
     (so the loss is 0 and its gradient is that of loss_b with B⁰, E⁰ fixed at them):

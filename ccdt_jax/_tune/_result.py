@@ -1,8 +1,8 @@
 """``tune``: the whole job, from a spec to a report of the tuned gains.
 
-spec → :func:`build_problem` → :func:`train` (optax over the jitted objective) →
-:func:`heldout_evaluation` at the scenario's gains and at the tuned ones → a
-:class:`TuneResult` with the JSON summary of ``ccdt tune --json``.
+spec → `build_problem` → `train` (optax over the jitted objective) →
+`heldout_evaluation` at the scenario's gains and at the tuned ones → a
+[`TuneResult`][ccdt_jax.TuneResult] with the JSON summary of ``ccdt tune --json``.
 """
 
 from __future__ import annotations
@@ -34,11 +34,27 @@ TARGET_EFFORT_INCREASE = 0.10
 class TuneResult:
     """What ``tune`` found, on the host.
 
-    - `scenario`, `tuned`: the scenario at its own gains and at the tuned ones.
-    - `history`: one dict per gradient step (loss, largest soft bound, mean effort,
-      gains, gradient norm, seconds).
-    - `heldout_paper`, `heldout_tuned`: see :func:`heldout_evaluation`.
-    - `example_runs`: the first held-out seed's runs, {"paper": ..., "tuned": ...}.
+    Its `summary` is the JSON object of ``ccdt tune --json``, its `verdict` the check of
+    the targets (−20 % held-out bound at ≤ +10 % effort), and `save` writes the report.
+
+    Attributes:
+        spec: The spec that was run.
+        scenario: The scenario at its own (the paper's) gains.
+        tuned: The scenario at the tuned gains (the best step by training loss).
+        history: One dict per gradient step (step, loss, largest soft bound, mean
+            effort, gains, gradient norm, solver steps, seconds).
+        stop_reason: Why training stopped: "budget: steps", "budget: max_wall_s",
+            "converged" or "stopped: non-finite loss or gradient (...)".
+        timings: Seconds: `first_gradient_s`, `train_s`, `heldout_s`, `wall_s`; and
+            `devices` and `best_step`.
+        heldout_paper: The held-out evaluation at the scenario's gains (see
+            `heldout_evaluation`): `largest_measured_bound`,
+            `mean_control_effort`, `measured_ultimate_bound_per_follower`,
+            `theoretical_bound` (ē_i of Theorem 3), `per_seed`, `left_out`.
+        heldout_tuned: The same at the tuned gains.
+        notes: Remarks on the set-up (e.g. a starting gain raised to its theorem bound).
+        example_runs: The first held-out seed's runs, ``{"paper": RunResult, "tuned":
+            RunResult}`` (for the figures).
     """
 
     spec: TuneSpec
@@ -75,7 +91,7 @@ class TuneResult:
         where both gains' runs are `ok`: the per-seed ratio tuned/paper of the largest
         bound over the followers (median with its distribution-free interval, mean with
         its t interval), and for each gain set P(bound > ē_i) with its exact interval
-        (see :mod:`ccdt_jax._statistics`)."""
+        (see `ccdt_jax._statistics`)."""
         from .._statistics import mean, outcome_statistics, quantile, to_json
 
         c = self.spec.confidence
@@ -245,16 +261,34 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
          on_step=None) -> TuneResult:
     """Tune μ1, μ2, μ3 (and optionally ω, Q_i, R_i) by gradient, then check held out.
 
-    **Arguments:**
+    The gradient flows through the whole diffrax solve of the double-layer loop (the
+    observers EQ15, the regulator solvers EQ48, the estimators EQ200 and the adaptive
+    law EQ58–EQ65); the best gains by training loss are kept, and the held-out seeds
+    are run at the scenario's gains and at the tuned ones.
 
-    - `spec`: a :class:`TuneSpec`.
-    - `scenario`: use this scenario instead of loading `spec.scenario`.
-    - `optimizer`: any optax ``GradientTransformation``; default from the spec
-      (Adam with a cosine-decayed learning rate).
-    - `progress`: a progress bar on stderr; `on_step`: called with each history record.
+    Args:
+        spec: What to tune and how (`TuneSpec`).
+        scenario: Tune this scenario as it is instead of loading `spec.scenario` with
+            its `overrides`.
+        optimizer: Any optax ``GradientTransformation``; None builds it from the spec
+            (`optimizer`, `learning_rate`, `schedule`, `optimizer_options`; by default
+            Adam with a cosine-decayed learning rate).
+        progress: A progress bar on stderr, and a line per held-out seed at the tuned
+            gains.
+        on_step (Callable | None): Called as ``on_step(record)`` with each history
+            record (a dict: step, loss, largest soft bound, mean effort, gains, gradient
+            norm, seconds); None: nothing is called.
 
-    **Returns:** a :class:`TuneResult`. Bad input raises :class:`ScenarioError`
-    before any compute starts.
+    Returns:
+        A `TuneResult`: both scenarios, the training history and the held-out
+            evaluation (its `summary` is the JSON of ``ccdt tune --json``).
+
+    Raises:
+        ScenarioError: For bad input (an optimizer that rejects its options,
+            ``simulation.coordinates`` other than "original", no finite theorem bound
+            with `enforce_theorem_bounds`), before any compute starts.
+        SolveError: When the training solve at the starting gains does not finish.
+        TuneInterrupted: On Ctrl-C; it carries the best gains of the steps taken.
     """
     from ._tuner import make_optimizer
 

@@ -1,6 +1,6 @@
 """Tuning specifications: what to tune, against which batch, with which optimizer.
 
-From Python, build a :class:`TuneSpec` directly; from the command line, ``ccdt tune``
+From Python, build a [`TuneSpec`][ccdt_jax.TuneSpec] directly; from the command line, ``ccdt tune``
 reads a TOML spec (``[tune]`` and ``[optimizer]`` tables, see the README) or takes a
 scenario name and uses the defaults below.
 """
@@ -21,48 +21,66 @@ _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 class TuneSpec:
     """What ``ccdt tune`` does.
 
-    **The problem**
+    The tuner moves μ1, μ2, μ3 (and optionally ω, Q_i, R_i) by gradient through the
+    training solve of a batch of runs, then checks the result on held-out seeds with
+    plain runs. The loss (see `Objective`) is, per training run b with soft bound
+    B_b and control effort E_b, log(B_b/B_b⁰) + w·(E_b/E_b⁰ − 1) + c·max(0, E_b/E_b⁰ − 1
+    − β)², relative to the starting gains, averaged over the batch. Every field is
+    checked when the spec is built.
 
-    - `scenario`: a built-in name or a scenario TOML path; `overrides`: ``key=value``.
-    - `tune_omega`: also tune ω of the compensator (EQ65).
-    - `tune_lqr_weights`: also tune the diagonals of every Q_i and R_i (EQ64).
-    - `enforce_theorem_bounds`: keep μ1 above Theorem 1's bound and μ3 above every
-      follower's Theorem 3 bound (μ = bound + exp θ).
+    Attributes:
+        scenario: A built-in scenario name or a scenario TOML path.
+        overrides: ``key=value`` strings applied to the scenario.
+        name: The job's name (its default output directory, ``tune_out/NAME``); "":
+            ``STEM-tune`` from the scenario.
+        tune_omega: Also tune ω of the compensator (EQ65).
+        tune_lqr_weights: Also tune the diagonals of every Q_i and R_i (EQ64); the CARE
+            is then solved inside the traced loss.
+        enforce_theorem_bounds: Keep μ1 above Theorem 1's bound and μ3 above every
+            follower's Theorem 3 bound (μ = bound + exp θ).
+        batch_size: Training runs per step (>= 1).
+        train_seed: Initial-state seed of the first training run; the batch uses
+            `train_seed`, `train_seed` + 1, ..., which must not overlap `heldout_seeds`.
+        attack_scale: ``(low, high)``, 0 <= low <= high: the actuation-attack slopes of
+            the training runs are scaled by factors drawn uniformly from it (one per run,
+            follower and input channel).
+        heldout_seeds: The seeds of the held-out evaluation (a count n in a spec file
+            means 0 … n − 1); never trained on.
+        block_size: Training runs integrated together in one lane-layout solve that
+            shares their twin layer; the blocks are fixed by run and spread over the CPU
+            devices, so the numbers do not depend on how many devices there are.
+        sharpness: The power p of the soft maximum (mean_{i, t ∈ tail} ‖e_i(t)‖^p)^{1/p}
+            over followers and tail times, the surrogate of the measured bound.
+        effort_weight: w, the price of the relative control effort E_b/E_b⁰ − 1.
+        effort_budget: β, the relative effort increase above which the hinge penalty
+            applies (0.05: +5 %).
+        budget_penalty: c, the weight of the squared hinge max(0, E_b/E_b⁰ − 1 − β)².
+        optimizer: An optax function name (``"adam"``, ``"sgd"``, ``"lion"``, ...).
+        learning_rate: The (initial) learning rate, > 0.
+        schedule: The learning-rate schedule over `steps`: "constant", "cosine" (decay
+            to 0.1 of it) or "exponential" (decay rate 0.1).
+        optimizer_options: Further keyword arguments of the optax function.
+        steps: The most gradient steps.
+        max_wall_s: The most seconds of training.
+        convergence_tol: Stop when the loss changes by less than this for `patience`
+            steps in a row.
+        patience: See `convergence_tol`.
+        rtol: The training solve's relative tolerance (the held-out runs use the
+            scenario's own). Keep it tight: at 1e-6 the stiff compensator chatters on
+            the steps the controller picks, and although the solution stays bounded its
+            discrete sensitivity does not: the gradient overflows (measured on Example 2:
+            1e21 at 10 s, 1e169 at 30 s). At 1e-8 the steps stay inside Tsit5's
+            stability region and the gradient matches finite differences.
+        atol: The training solve's absolute tolerance.
+        max_steps: The most solver steps of a training solve.
+        checkpoints: Checkpoints of diffrax's RecursiveCheckpointAdjoint: the backward
+            pass keeps this many states per run, so memory is bounded whatever the
+            steps; None: diffrax's choice from `max_steps`.
+        confidence: The level of the held-out intervals, in (0, 1) (default 0.95).
 
-    **The training batch**
-
-    - `batch_size` runs, with initial-state seeds `train_seed`, `train_seed` + 1, ...
-      and every attack slope scaled by a factor drawn uniformly from `attack_scale`.
-    - `heldout_seeds`: the seeds of the held-out evaluation; never trained on.
-    - `block_size`: training runs integrated together in one lane-layout solve that
-      shares their twin layer; the blocks are fixed by run, and spread over the CPU
-      devices, so the numbers do not depend on how many devices there are.
-
-    **The objective** (see :class:`Objective`)
-
-    - `sharpness`: the power p of the soft maximum over followers, runs and tail times.
-    - `effort_weight`, `effort_budget`, `budget_penalty`: the price of control effort.
-
-    **The optimizer and the budget**
-
-    - `optimizer`: an optax function name (``"adam"``, ``"sgd"``, ``"lion"``, ...);
-      `learning_rate`, and `schedule` one of "constant", "cosine", "exponential";
-      `optimizer_options`: further keyword arguments of that optax function.
-    - `steps`: the most gradient steps; `max_wall_s`: the most seconds of training.
-    - `convergence_tol`, `patience`: stop when the loss changes by less than
-      `convergence_tol` for `patience` steps in a row.
-
-    **The training solve**
-
-    - `rtol`, `atol`: its tolerances (the held-out runs use the scenario's own).
-      Keep them tight: at rtol 1e-6 the stiff compensator chatters on the steps the
-      controller picks, and although the solution stays bounded its discrete
-      sensitivity does not: the gradient overflows (measured on Example 2: 1e21 at
-      10 s, 1e169 at 30 s). At 1e-8 the steps stay inside Tsit5's stability region
-      and the gradient matches finite differences.
-    - `confidence`: the level of the held-out intervals (default 0.95).
-    - `checkpoints`: checkpoints of diffrax's RecursiveCheckpointAdjoint; the backward
-      pass keeps this many states per run, so memory is bounded whatever the steps.
+    Raises:
+        ScenarioError: When a field is out of range, the training and held-out seeds
+            overlap, or `optimizer` is not an optax function.
     """
 
     scenario: str
@@ -160,7 +178,7 @@ _TUNE_KEYS = {f.name for f in fields(TuneSpec)} - {
 
 
 def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
-    """A :class:`TuneSpec` from the tables of a tuning TOML file."""
+    """A [`TuneSpec`][ccdt_jax.TuneSpec] from the tables of a tuning TOML file."""
     scenario, overrides = spec_header(data, _SPEC_KEYS, "tuning", base_dir)
     check_keys(data.get("tune", {}), _TUNE_KEYS, "tune")
     tune = dict(data.get("tune", {}))
@@ -183,6 +201,19 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
 
 
 def load_tune_spec(source: str | Path) -> TuneSpec:
-    """A tuning spec from a TOML file, or the defaults for a scenario (name or file)."""
+    """A tuning spec from a TOML file, or the defaults for a scenario (name or file).
+
+    Args:
+        source: A built-in scenario name, a scenario TOML file (the defaults are used),
+            or a tuning spec TOML file (one with a ``scenario`` key or a ``[tune]`` or
+            ``[optimizer]`` table; a relative scenario path is relative to it).
+
+    Returns:
+        The checked `TuneSpec`.
+
+    Raises:
+        ScenarioError: When `source` names nothing, is not TOML, or holds an unknown key
+            or a bad value.
+    """
     return load_spec_file(source, "tuning", lambda s: TuneSpec(scenario=s), spec_from_dict,
                           is_spec=lambda d: "scenario" in d or {"tune", "optimizer"} & d.keys())

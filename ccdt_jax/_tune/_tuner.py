@@ -1,8 +1,8 @@
 """The tuning driver: set-up in numpy, optax steps over the jitted objective, held-out check.
 
-Data flows one way: spec → scenario and design (numpy/scipy) → :class:`TuningSetup`
+Data flows one way: spec → scenario and design (numpy/scipy) → `TuningSetup`
 and the training batch → optax loop over ``value_and_grad`` of the objective →
-held-out runs of the plain single-run path (:func:`ccdt_jax.run`) at the paper's and
+held-out runs of the plain single-run path ([`run`][ccdt_jax.run]) at the paper's and
 at the tuned gains. The held-out numbers are therefore exactly what
 ``ccdt run NAME --set mu1=… --seed S`` prints.
 """
@@ -13,6 +13,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -22,7 +23,7 @@ import optax
 
 from .._design import Design, synthesize
 from .._device_pool import DevicePool, padded_block
-from .._dynamics import build_initial_state, build_params, to_block_state
+from .._dynamics import ClosedLoopState, build_initial_state, build_params, to_block_state
 from .._errors import ScenarioError, SolveError
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
@@ -78,7 +79,7 @@ class TrainingProblem:
     design: Design
     setup: TuningSetup
     variables: TuningVariables
-    y0: object  # ClosedLoopState, batch axis 0
+    y0: ClosedLoopState  # batch axis 0
     slopes: tuple  # per group, (batch, g, m)
     devices: list
     notes: list = field(default_factory=list)
@@ -151,7 +152,7 @@ def _block_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> 
 
 @eqx.filter_jit
 def block_terms(variables, setup, y0, slopes) -> RunTerms:
-    """:class:`RunTerms` of one block of training runs, no gradient."""
+    """`RunTerms` of one block of training runs, no gradient."""
     return _block_terms(variables, setup, y0, slopes)
 
 
@@ -169,7 +170,7 @@ def block_value_and_grad(variables, setup, y0, slopes, objective: Objective, wei
 class ShardedBatch:
     """The training batch as blocks of `block_size` runs, each one lane-layout solve
     whose runs share the twin layer, run by the block runner of sweeps
-    (:class:`ccdt_jax._device_pool.DevicePool`: block k on device k mod D, each device
+    (`ccdt_jax._device_pool.DevicePool`: block k on device k mod D, each device
     in its own thread).
 
     Blocks are fixed by run (a short last block is padded with copies of its first run,
@@ -257,6 +258,7 @@ def tuned_scenario(problem: TrainingProblem, variables: TuningVariables) -> Scen
     if variables.log_omega is not None:
         data["gains"]["omega"] = float(np.exp(variables.log_omega))
     if variables.log_state_weight is not None:
+        assert variables.log_input_weight is not None  # tuned together with the state's
         for group, log_q, log_r in zip(problem.setup.params.groups, variables.log_state_weight,
                                        variables.log_input_weight):
             for row, i in enumerate(group.index):
@@ -291,7 +293,9 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
     objective = Objective(jnp.ones(n), jnp.ones(n), *weights,
                           measure_references=jnp.asarray(True))
     variables = problem.variables
-    opt_state = optimizer.init(variables)
+    # optax takes any pytree (an eqx.Module here); its Params type names only arrays and
+    # containers of them.
+    opt_state = optimizer.init(variables)  # pyright: ignore[reportArgumentType]
     history, best = [], (math.inf, variables, None)
     bar = _progress(progress, spec.steps)
     stop_reason, quiet_steps, first_gradient_s = "budget: steps", 0, None
@@ -325,7 +329,8 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
             if bar is not None and step:
                 bar.update(1)
             if bar is not None:
-                bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{record[k]:.3g}" for k in GAIN_NAMES})
+                # (the unpacked keys are gain names, never set_postfix's own parameters)
+                bar.set_postfix(loss=f"{loss:.4f}", **{k: f"{record[k]:.3g}" for k in GAIN_NAMES})  # pyright: ignore[reportArgumentType]
             if not (np.isfinite(loss) and np.isfinite(grad_norm)):
                 stop_reason = "stopped: non-finite loss or gradient (a training solve failed)"
                 break
@@ -344,7 +349,8 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
                 stop_reason = "budget: max_wall_s"
                 break
             updates, opt_state = optimizer.update(grads, opt_state, variables)
-            variables = optax.apply_updates(variables, updates)
+            variables = cast(TuningVariables,  # the same pytree as it was given
+                             optax.apply_updates(variables, updates))  # pyright: ignore[reportArgumentType]
     except KeyboardInterrupt:  # Ctrl-C: keep the best gains so far (tune says so)
         stop_reason = "interrupted"
     if bar is not None:

@@ -1,0 +1,95 @@
+"""jaxtyping's runtime shape checks (with beartype) on the closed loop, as diffrax runs them.
+
+Every function and equinox Module of ``ccdt_jax._dynamics`` is checked against its
+annotations while the single-run field, the block (lane) field and a real run and sweep
+go through them. The import hook has to be installed before ccdt_jax is imported, so each
+check runs in a fresh interpreter.
+"""
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+pytest.importorskip("beartype")
+
+HOOKED = textwrap.dedent("""
+    from jaxtyping import install_import_hook
+    with install_import_hook("ccdt_jax._dynamics", "beartype.beartype"):
+        import ccdt_jax as cj
+        import ccdt_jax._dynamics
+    import jax, jax.numpy as jnp, numpy as np, equinox as eqx
+    from ccdt_jax._dynamics._lanes import lane_params, lane_vector_field, to_block_state
+""")
+
+
+def _run(body: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", HOOKED + textwrap.dedent(body)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _passes(body: str) -> str:
+    done = _run(body)
+    assert done.returncode == 0, done.stderr[-4000:]
+    return done.stdout
+
+
+def test_the_single_run_field_meets_its_annotations():
+    out = _passes("""
+        for name in ("example1", "example2"):
+            s = cj.load_scenario(name, {"simulation.t_final": 1.0})
+            p = cj.build_params(s, cj.synthesize(s))
+            y = cj.build_initial_state(s, p)
+            for t in (0.05, 0.3, 0.9):          # under DoS and not
+                cj.vector_field(jnp.asarray(t), y, p)
+            result = cj.run(s)                   # the driver: error coordinates, diffrax
+            assert result.status == "ok", result.status
+        print("checked")
+    """)
+    assert "checked" in out
+
+
+def test_the_lane_field_meets_its_annotations_shared_gathered_and_per_run():
+    out = _passes("""
+        s = cj.load_scenario("example2")
+        p = cj.build_params(s, cj.synthesize(s))
+        y = cj.build_initial_state(s, p)
+        B = 3
+        keys = ("mu1", "mu2", "mu3", "omega", "dbar", "G", "dos_switch_times")
+        stack = lambda a: jnp.stack([a * (1.0 + 0.1 * r) for r in range(B)])
+        batch = eqx.tree_at(lambda q: tuple(getattr(q, k) for k in keys), p,
+                            tuple(stack(getattr(p, k)) for k in keys))
+        batch = eqx.tree_at(
+            lambda q: tuple(g.attack_slope for g in q.groups)
+            + tuple(g.attack_offset for g in q.groups), batch,
+            tuple(stack(g.attack_slope) for g in p.groups)
+            + tuple(stack(g.attack_offset) for g in p.groups))
+        states = jax.tree_util.tree_map(lambda a: jnp.stack([a] * B), y)
+        for configuration in ((0, 0, 0), (0, 1, 0), (0, 1, 2)):   # broadcast, gather, identity
+            lp = lane_params(batch, np.array(configuration))
+            yb = to_block_state(states, np.array(configuration))
+            for t in (0.05, 0.3):
+                lane_vector_field(jnp.asarray(t), yb, lp)
+        spec = cj.SweepSpec(scenario="example2", grid={"mu2": (0.5, 1.0), "seed": (0, 1)},
+                            overrides=("t_final=1.0",))
+        import tempfile
+        with tempfile.TemporaryDirectory() as out:
+            result = cj.run_sweep(spec, out)
+            assert result.dataset.sizes["run"] == 4
+        print("checked")
+    """)
+    assert "checked" in out
+
+
+def test_a_wrongly_shaped_leaf_is_caught():
+    # The checks are live: a G of the wrong size fails at construction, naming the field.
+    done = _run("""
+        s = cj.load_scenario("example2")
+        p = cj.build_params(s, cj.synthesize(s))
+        import dataclasses
+        group = p.groups[0]
+        dataclasses.replace(group, K=group.K[:, :, :-1])   # K is (g, m, n): one column short
+    """)
+    assert done.returncode != 0
+    assert "TypeCheckError" in done.stderr and "K" in done.stderr, done.stderr[-2000:]
