@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import logging
+import os
 from pathlib import Path
 
 from mkdocs.plugins import event_priority
@@ -49,6 +50,13 @@ def api_markdown() -> str:
         blocks.append(f"## {heading}\n")
         blocks.extend(f"::: ccdt_jax.{name}\n" for name in names)
     return "\n".join(blocks)
+
+
+def on_config(config):
+    # The notebooks' kernels inherit this environment: draw their figures inline even
+    # where MPLBACKEND=Agg is set for the rest of the process (as .ci/run sets it).
+    os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+    return config
 
 
 @event_priority(100)  # before mkdocs-jupyter looks at the files
