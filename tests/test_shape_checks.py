@@ -21,6 +21,11 @@ HOOKED = textwrap.dedent("""
         import ccdt_jax._dynamics
     import jax, jax.numpy as jnp, numpy as np, equinox as eqx
     from ccdt_jax._dynamics._lanes import lane_params, lane_vector_field, to_block_state
+
+    def example(name, values=None):
+        s = cj.load_scenario(name, values or {})
+        p = cj.build_params(s, cj.synthesize(s))
+        return s, p, cj.build_initial_state(s, p)
 """)
 
 
@@ -38,9 +43,7 @@ def _passes(body: str) -> str:
 def test_the_single_run_field_meets_its_annotations():
     out = _passes("""
         for name in ("example1", "example2"):
-            s = cj.load_scenario(name, {"simulation.t_final": 1.0})
-            p = cj.build_params(s, cj.synthesize(s))
-            y = cj.build_initial_state(s, p)
+            s, p, y = example(name, {"simulation.t_final": 1.0})
             for t in (0.05, 0.3, 0.9):          # under DoS and not
                 cj.vector_field(jnp.asarray(t), y, p)
             result = cj.run(s)                   # the driver: error coordinates, diffrax
@@ -52,9 +55,7 @@ def test_the_single_run_field_meets_its_annotations():
 
 def test_the_lane_field_meets_its_annotations_shared_gathered_and_per_run():
     out = _passes("""
-        s = cj.load_scenario("example2")
-        p = cj.build_params(s, cj.synthesize(s))
-        y = cj.build_initial_state(s, p)
+        s, p, y = example("example2")
         B = 3
         keys = ("mu1", "mu2", "mu3", "omega", "dbar", "G", "dos_switch_times")
         stack = lambda a: jnp.stack([a * (1.0 + 0.1 * r) for r in range(B)])
@@ -71,6 +72,15 @@ def test_the_lane_field_meets_its_annotations_shared_gathered_and_per_run():
             yb = to_block_state(states, np.array(configuration))
             for t in (0.05, 0.3):
                 lane_vector_field(jnp.asarray(t), yb, lp)
+        # falsification's candidates: every run its own waveform (a trailing lane axis)
+        waveform = ("attack_amplitude", "attack_frequency", "attack_phase",
+                    "attack_knot_values")
+        per_run = eqx.tree_at(
+            lambda q: tuple(getattr(g, k) for g in q.groups for k in waveform), batch,
+            tuple(stack(getattr(g, k)) for g in p.groups for k in waveform))
+        lp = lane_params(per_run, np.arange(B))
+        assert lp.groups[0].attack_amplitude.shape[-1] == B
+        lane_vector_field(jnp.asarray(0.3), to_block_state(states, np.arange(B)), lp)
         spec = cj.SweepSpec(scenario="example2", grid={"mu2": (0.5, 1.0), "seed": (0, 1)},
                             overrides=("t_final=1.0",))
         import tempfile
@@ -83,10 +93,9 @@ def test_the_lane_field_meets_its_annotations_shared_gathered_and_per_run():
 
 
 def test_a_wrongly_shaped_leaf_is_caught():
-    # The checks are live: a G of the wrong size fails at construction, naming the field.
+    # The checks are live: a K of the wrong size fails at construction, naming the field.
     done = _run("""
-        s = cj.load_scenario("example2")
-        p = cj.build_params(s, cj.synthesize(s))
+        s, p, y = example("example2")
         import dataclasses
         group = p.groups[0]
         dataclasses.replace(group, K=group.K[:, :, :-1])   # K is (g, m, n): one column short
