@@ -128,13 +128,14 @@ def finite_or_none(value: dict) -> dict: ...
 @overload
 def finite_or_none(value: object) -> Any: ...
 def finite_or_none(value):
-    """JSON has no inf or NaN: map them to null, recursively."""
+    """JSON-ready, recursively: inf and NaN (which JSON has not) as null, numpy scalars as
+    Python ones, dict keys as strings (as JSON writes them)."""
     if isinstance(value, dict):
-        return {k: finite_or_none(v) for k, v in value.items()}
+        return {str(k): finite_or_none(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [finite_or_none(v) for v in value]
-    if isinstance(value, float | np.floating):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
     return value

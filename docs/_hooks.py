@@ -27,10 +27,11 @@ log = logging.getLogger("mkdocs.hooks.ccdt_jax")
 
 def public_groups(stub: Path = PUBLIC_MAP) -> list[tuple[str, list[str]]]:
     """The public map's groups: ``(heading comment, [public names])`` in file order."""
-    lines = stub.read_text().splitlines()
+    text = stub.read_text()
+    lines = text.splitlines()
     groups: list[tuple[str, list[str]]] = []
     heading = "Other names"
-    for node in ast.parse(stub.read_text()).body:
+    for node in ast.parse(text).body:
         if not isinstance(node, ast.ImportFrom):
             continue
         comment = lines[node.lineno - 2].strip() if node.lineno >= 2 else ""

@@ -6,6 +6,7 @@ checks, without building the site, that nothing public is left undocumented.
 
 import ast
 import dataclasses
+import functools
 import inspect
 import re
 from pathlib import Path
@@ -39,8 +40,8 @@ def _sections(doc: str) -> dict[str, list[str]]:
     return found
 
 
-def _own_doc(obj) -> str:
-    return inspect.getdoc(inspect.unwrap(obj)) or "" if callable(obj) else ""
+def _own_doc(function) -> str:
+    return inspect.getdoc(inspect.unwrap(function)) or ""
 
 
 def _fields(cls) -> list[str]:
@@ -93,6 +94,7 @@ def test_a_public_class_documents_every_field(name):
         assert not missing, f"{name}: Attributes does not document {missing}"
 
 
+@functools.cache
 def _documented_assignments() -> dict[str, str]:
     """Module-level ``NAME = ...`` statements followed by a string: griffe's attribute docs."""
     found = {}

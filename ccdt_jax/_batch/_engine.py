@@ -168,6 +168,21 @@ def block_identity(ctx: SweepContext, members: np.ndarray) -> tuple | None:
 
 
 @dataclass(frozen=True)
+class _Solving:
+    """A dispatched block being solved: its runs, inputs and too-stiff flags, its device,
+    the futures of its solve and its verification solve, and its identity (None when
+    blocks are not reused)."""
+
+    members: np.ndarray
+    inputs: BlockInputs
+    stiff: np.ndarray
+    device: int
+    launched: object
+    verifying: object
+    key: tuple | None
+
+
+@dataclass(frozen=True)
 class _Reused:
     """A dispatched block that takes the result of an earlier one with its identity."""
 
@@ -221,7 +236,8 @@ class BlockEngine:
         # runs repeat across the values of CPL axes.
         self._reuse = ctx.runs is None and Layer.TWIN in ctx.spec.layers and any(
             is_cpl_axis(k) for k in ctx.table)
-        self._by_identity: dict = {}  # identity → pending block, then its result
+        # identity → the block being solved, then its result
+        self._by_identity: dict[tuple, _Solving | BlockResult] = {}
         self.reused_runs = 0
         self._solved = 0
 
@@ -262,7 +278,7 @@ class BlockEngine:
 
         return self.pool.submit(device, work)
 
-    def dispatch(self, members: np.ndarray):
+    def dispatch(self, members: np.ndarray) -> _Solving | _Reused:
         """Start the solve of the block of runs `members`, and its verification solve
         (both queued on the block's device thread).
 
@@ -283,7 +299,7 @@ class BlockEngine:
         if not np.all(stiff):
             launched = self._launch(inputs, device)
             verifying = self._launch(inputs, device, verify=True)
-        pending = (members, inputs, stiff, device, (launched, verifying), key)
+        pending = _Solving(members, inputs, stiff, device, launched, verifying, key)
         if key is not None:
             self._by_identity[key] = pending
         return pending
@@ -345,21 +361,24 @@ class BlockEngine:
             todo = keep
             launched = self._launch(inputs.only(todo), device, verify=verify)
 
-    def collect(self, pending) -> BlockResult:
+    def collect(self, pending: _Solving | _Reused) -> BlockResult:
         """Wait for a dispatched block and resolve its runs' statuses."""
-        key = pending.key if isinstance(pending, _Reused) else pending[-1]
+        if isinstance(pending, _Reused):  # the result of the block it repeats
+            source = self._by_identity[pending.key]
+            return source if isinstance(source, BlockResult) else self.collect(source)
+        key = pending.key
         known = self._by_identity.get(key) if key is not None else None
-        if isinstance(known, BlockResult):  # collected already (as itself or a repeat)
+        if isinstance(known, BlockResult):  # collected already (as a repeat's source)
             return known
-        if isinstance(pending, _Reused):  # its source first
-            return self.collect(known)
-        result = self._collect(*pending[:-1])
+        result = self._collect(pending)
         if key is not None:
             self._by_identity[key] = result  # the inputs are dropped
         return result
 
-    def _collect(self, members, inputs, stiff, device, futures) -> BlockResult:
-        launched, verifying = futures
+    def _collect(self, pending: _Solving) -> BlockResult:
+        members, inputs, stiff, device = (pending.members, pending.inputs, pending.stiff,
+                                          pending.device)
+        launched, verifying = pending.launched, pending.verifying
         n = len(members)
         B = self.ctx.block_size
         N = self.ctx.scenario.n_followers

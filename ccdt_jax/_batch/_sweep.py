@@ -8,7 +8,6 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import cast
 
 import jax
 import numpy as np
@@ -74,10 +73,8 @@ def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
                     for key in DOS_AXES}
     if "attack_scale" in ctx.table:  # on the run's own slopes, when it sweeps them
         for i, f in enumerate((values.scenario or ctx.scenario).followers):
-            assert f.attack is not None  # a validated follower always has one
-            slope = cast(np.ndarray, f.attack.slope)  # validated: an (m,) array
-            changes[f"followers.{i}.attack.slope"] = (values.attack_scale
-                                                      * slope).tolist()
+            changes[f"followers.{i}.attack.slope"] = (
+                values.attack_scale * np.asarray(f.actuation_attack.slope)).tolist()
     changes["initial.seed"] = values.seed
     return changes
 

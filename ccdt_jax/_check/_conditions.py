@@ -8,7 +8,6 @@ violates an assumption: the checker reports it instead.
 from __future__ import annotations
 
 import math
-from typing import cast
 
 import numpy as np
 
@@ -26,7 +25,7 @@ from .._design import (
     uub_bounds,
 )
 from .._errors import ScenarioError
-from .._scenario import AbstractActuationAttack, Scenario
+from .._scenario import Scenario
 from ._dos_measures import schedule_measures
 
 
@@ -159,9 +158,7 @@ def check_scenario(scenario: Scenario) -> dict:
     conditions.append(_condition(
         "assumption4", len(bad4), 0, not bad4,
         "followers failing the regulator rank condition: " + (", ".join(bad4) or "none")))
-    # A validated follower always has an attack (a zero ramp where none was given).
-    slope = max(cast(AbstractActuationAttack, f.attack).derivative_bound
-                for f in scenario.followers)
+    slope = max(f.actuation_attack.derivative_bound for f in scenario.followers)
     # An infinite d̄ bounds nothing (Assumption 5 asks for a finite one), nor does inf ≤ inf.
     conditions.append(_condition("assumption5", slope, scenario.dbar,
                                  bool(np.isfinite(scenario.dbar))

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import warnings
-from typing import cast
 
 import numpy as np
 
 from .._errors import ScenarioError
-from .._scenario import AbstractActuationAttack, Scenario
+from .._scenario import Scenario
 from ._graph import unreachable_followers
 
 
@@ -104,10 +103,8 @@ def check_assumptions(scenario: Scenario) -> None:
                 f"at λ = {lams} of σ(S), so the regulator equations (EQ10) have no solution"
             )
     if scenario.gains.dbar is not None:
-        # A validated follower always has an attack (a zero ramp where none was given).
-        worst = max(scenario.followers,
-                    key=lambda f: cast(AbstractActuationAttack, f.attack).derivative_bound)
-        slope = cast(AbstractActuationAttack, worst.attack).derivative_bound
+        worst = max(scenario.followers, key=lambda f: f.actuation_attack.derivative_bound)
+        slope = worst.actuation_attack.derivative_bound
         if slope > scenario.gains.dbar * (1 + 1e-12):
             raise ScenarioError(
                 f"Assumption 5 fails: the attack on follower {worst.name} has slope norm "

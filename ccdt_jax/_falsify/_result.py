@@ -22,10 +22,10 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, overload
 
 import numpy as np
 
+from .._results import finite_or_none
 from .._run import RunResult, run
 from .._scenario import Scenario, scenario_from_dict, scenario_to_dict, scenario_to_toml
 from ._admissible import continued, report
@@ -279,7 +279,7 @@ class FalsifyResult:
             "settings": self.spec.settings(),
             "layers": layers,
         })
-        return _json_ready(top)
+        return finite_or_none(top)
 
     def save(self, out: str | Path, *, figures: bool = True) -> dict:
         """Write ``falsify.json``, ``worst_scenario.toml`` (the first layer's worst case;
@@ -301,19 +301,3 @@ class FalsifyResult:
 
             plot_falsify(self, out / "figures")
         return summary
-
-
-@overload
-def _json_ready(value: dict) -> dict: ...
-@overload
-def _json_ready(value: object) -> Any: ...
-def _json_ready(value):
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

@@ -25,13 +25,11 @@ import copy
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 
 from .._design import Design
 from .._scenario import (
-    AbstractActuationAttack,
     DoSSchedule,
     RampAttack,
     RampSineAttack,
@@ -93,7 +91,7 @@ class SearchSpace:
         if spec.attacks:
             for f in scenario.followers:
                 m = f.input_size
-                attack = cast(AbstractActuationAttack, f.attack)  # validated: never None
+                attack = f.actuation_attack
                 variant += [Dimension(f"{f.name}.attack.slope", m),
                             Dimension(f"{f.name}.attack.offset", m)]
                 if attack.sinusoid is not None:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 
@@ -158,6 +157,15 @@ class Follower:
     initial_state: np.ndarray | None = None
     initial_estimate: np.ndarray | None = None
     name: str = ""
+
+    @property
+    def actuation_attack(self) -> AbstractActuationAttack:
+        """The attack χ_i of a validated follower (one in a `Scenario`): never None, since
+        validation turns "no attack" into a zero ramp."""
+        if self.attack is None:
+            raise ScenarioError(f"follower {self.name or '(unnamed)'} is not validated: "
+                                "build it into a Scenario first")
+        return self.attack
 
     def _validate(self, index: int, p: int, q: int) -> Follower:
         label = self.name or f"F{index + 1}"
@@ -624,6 +632,4 @@ class Scenario:
         """d̄ of Assumption 5: the given one, else max_i ‖dχ_i/dt‖."""
         if self.gains.dbar is not None:
             return self.gains.dbar
-        # Every validated follower has an attack (a zero ramp where none was given).
-        return max(cast(AbstractActuationAttack, f.attack).derivative_bound
-                   for f in self.followers)
+        return max(f.actuation_attack.derivative_bound for f in self.followers)

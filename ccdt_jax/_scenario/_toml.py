@@ -8,7 +8,7 @@ import difflib
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import tomli_w
@@ -248,9 +248,7 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     followers = []
     for f in scenario.followers:
         fd: dict[str, Any] = {"name": f.name, "A": _listify(f.A), "B": _listify(f.B),
-                              "C": _listify(f.C),
-                              # validated: every follower has an attack
-                              "attack": _attack_dict(cast(AbstractActuationAttack, f.attack))}
+                              "C": _listify(f.C), "attack": _attack_dict(f.actuation_attack)}
         for key in ("Q", "R", "K", "initial_state", "initial_estimate"):
             value = getattr(f, key)
             if value is not None:
