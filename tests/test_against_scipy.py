@@ -1,4 +1,5 @@
-"""A full Example 2 run agrees with scipy's DOP853 at tight tolerance."""
+"""Example 2 agrees with scipy's DOP853 at tight tolerance: over 3 s in the fast tier, the
+paper's whole 30 s in the full tier (a long-horizon number)."""
 
 import numpy as np
 import pytest
@@ -8,9 +9,10 @@ import ccdt_jax as cj
 from reference_numpy import ReferenceLoop, reference_state_from_jax
 
 
-@pytest.fixture(scope="module")
-def example2_pair():
-    scenario = cj.load_scenario("example2")
+@pytest.fixture(scope="module", params=[pytest.param(["t_final=3"], id="3s"),
+                                        pytest.param([], id="30s", marks=pytest.mark.slow)])
+def example2_pair(request):
+    scenario = cj.load_scenario("example2", request.param)
     result = cj.run(scenario)
     design = result.design
     ref = ReferenceLoop(scenario, design)
@@ -41,5 +43,5 @@ def test_whole_trajectory_matches_dop853(example2_pair):
     np.testing.assert_allclose(result.observation.containment_error, errors, atol=1e-5)
     final = ref.unpack(ys[-1])
     rho = np.array(final["rho"])
-    # ρ̂ integrates ‖ε_iᵀP_iB_i‖ over 30 s, so it accumulates the solvers' differences.
+    # ρ̂ integrates ‖ε_iᵀP_iB_i‖ over the horizon, so it accumulates the solvers' differences.
     np.testing.assert_allclose(result.observation.adaptive_gain[-1], rho, rtol=1e-5)

@@ -80,6 +80,7 @@ def test_the_error_coordinates_agree_with_scipy_lsoda_on_an_independent_transcri
     assert np.max(np.abs(e_ref - e_jax)) < 1e-6
 
 
+@pytest.mark.slow
 def test_the_verdict_passes_the_papers_runs():
     for name in cj.BUILTIN_SCENARIOS:
         result = cj.run(cj.load_scenario(name))
@@ -89,6 +90,7 @@ def test_the_verdict_passes_the_papers_runs():
         assert check["rtol"] == pytest.approx(result.scenario.simulation.rtol * 0.1)
 
 
+@pytest.mark.slow
 def test_the_verdict_flags_example1_at_60_s_in_the_original_coordinates():
     """Past about 55 s Example 1's states are ~1e13 and float64 cannot resolve its errors:
     the run is unconverged, shows no numbers, and says what to do."""
@@ -103,6 +105,7 @@ def test_the_verdict_flags_example1_at_60_s_in_the_original_coordinates():
         cj.run(cj.load_scenario("example1", ["t_final=60"]))
 
 
+@pytest.mark.slow
 def test_the_error_coordinates_converge_past_the_float64_horizon():
     """At 70 s the same run in error coordinates is ok, its bound steady in the tail."""
     result = cj.run(cj.load_scenario("example1", ["t_final=70", "tail=10",

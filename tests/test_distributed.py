@@ -76,6 +76,7 @@ def flaky_task(spec, index, out):
     return chunk_task(spec, index, out)
 
 
+@pytest.mark.slow
 def test_a_two_layer_cpl_sweep_on_dask_equals_the_in_process_one(tmp_path, client):
     spec = _spec(grid={"fdi.*.slope": (0.02, 0.5), "seed": (0, 1)}, layers=("twin", "single"),
                  attack="fdi")
@@ -135,6 +136,7 @@ def _kill_midway(command, ready, timeout=240):
     proc.wait()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["in-process", "dask"])
 def test_a_sweep_killed_with_sigkill_resumes_to_the_uninterrupted_result(tmp_path, capsys,
                                                                          mode):
@@ -189,6 +191,7 @@ def test_the_slurm_recipe_builds_a_valid_job_script():
     assert "distributed.cli.dask_worker" in script and "JAX_PLATFORMS=cpu" in script
 
 
+@pytest.mark.slow
 def test_ctrl_c_to_the_process_group_of_a_dask_sweep_is_one_line_and_counts_right(tmp_path):
     """A terminal's Ctrl-C reaches every process of the group: the workers ignore it (no
     worker tracebacks), and the count of safe chunks is taken once they are gone, so it
@@ -212,6 +215,7 @@ def test_ctrl_c_to_the_process_group_of_a_dask_sweep_is_one_line_and_counts_righ
     assert error.startswith(f"interrupted: {len(done_chunks(out))} of 12 chunks are safe")
 
 
+@pytest.mark.slow
 def test_scenario_field_sweeps_run_on_dask_as_in_process(tmp_path, client):
     """An attack field and an initial-state field vary per run (one run table); a design
     field makes one variant per value, each a Dask sweep of its own, then combined."""

@@ -123,6 +123,42 @@ def test_cli_refuses_a_bad_spec_with_one_json_line(tmp_path, capsys):
 
 # -- searches, end to end --------------------------------------------------------------
 
+TINY_TOML = """
+scenario = "example1"
+set = ["simulation.t_final=2"]
+budget = 8
+
+[search]
+intervals = 2
+schedules = 2
+variants = 4
+confirm = 1
+horizon_factor = 1.5
+"""
+
+
+def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
+    """The fast tier's `ccdt falsify`: one generation per method, one JSON object equal
+    to falsify.json, a verdict, and a worst case whose scenario file runs."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML)
+    out = tmp_path / "out"
+    code = main(["falsify", str(path), "--json", "--no-figures", "--out", str(out)])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 0, s
+    assert s == json.loads((out / "falsify.json").read_text())
+    assert s["runs"] == 8 and s["random_runs"] == 8
+    assert s["verdict"] in ("held", "transient", "falsified")
+    assert np.isfinite(s["worst_objective"]) and s["worst_follower"]
+    assert len(s["confirmations"]) <= 1
+    for c in s["confirmations"]:
+        assert c["long_horizon"] == 3.0 and c["status"] == "ok"
+    worst = cj.run(cj.load_scenario(out / "worst_scenario.toml"))
+    assert worst.ok
+    checked = {c["name"]: c for c in cj.check_scenario(worst.scenario)["conditions"]}
+    assert checked["assumption5"]["holds"]
+
+
 SPEC_TOML = """
 scenario = "example1"
 set = ["simulation.t_final=3"]
@@ -162,6 +198,7 @@ def example1_search(tmp_path_factory):
     return spec, out / "report", resumed
 
 
+@pytest.mark.slow
 def test_the_worst_case_is_reproduced_by_its_scenario_file(example1_search):
     spec, out, result = example1_search
     summary = json.loads((out / "falsify.json").read_text())
@@ -185,6 +222,7 @@ def test_the_worst_case_is_reproduced_by_its_scenario_file(example1_search):
     assert (out / "figures" / "worst_case.png").exists()
 
 
+@pytest.mark.slow
 def test_each_candidate_equals_ccdt_run_of_its_scenario(example1_search):
     """Two candidates of one generation, evaluated as an engine block, against
     ccdt_jax.run of their scenarios (the sweep's accuracy: rtol 1e-7 solves)."""
@@ -203,6 +241,7 @@ def test_each_candidate_equals_ccdt_run_of_its_scenario(example1_search):
                                    single.metrics.measured_ultimate_bound, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_a_resumed_search_equals_an_uninterrupted_one_on_dask(example1_search, tmp_path):
     """The interrupted and resumed search against one run straight through, its blocks
     on a Dask worker: the same search, run for run."""
@@ -218,6 +257,7 @@ def test_a_resumed_search_equals_an_uninterrupted_one_on_dask(example1_search, t
         assert a.best.objective == b.best.objective
 
 
+@pytest.mark.slow
 def test_a_transient_is_never_reported_falsified(example1_search):
     """Over 3 s Example 1's errors are still transients above e_bar; over 30 s, under
     the same admissible attack continued, they are not: the report says so."""
@@ -233,6 +273,7 @@ def test_a_transient_is_never_reported_falsified(example1_search):
     assert all(c["status"] == "ok" for c in s["confirmations"])
 
 
+@pytest.mark.slow
 def test_gains_that_break_theorem1_are_falsified(tmp_path, capsys):
     """mu1 far below Theorem 1's bound: under schedules no worse than the paper's own,
     the leader-model observers do not converge and the bound is exceeded for good. Run
@@ -294,6 +335,7 @@ def test_a_planted_worst_case_is_found_where_random_sampling_stays_below(tmp_pat
     assert s["random_worst_objective"] < 0.95 * planted, (s["random_worst_objective"], planted)
 
 
+@pytest.mark.slow
 def test_both_layers_are_searched_with_the_same_budget(tmp_path):
     """layer = ["twin", "single"]: the single layer's search adds the camouflage weights
     to the schedule part and every FDI entry's bias and slope to the variant part; each

@@ -153,6 +153,41 @@ def _kill_at_a_random_point(proc, out, mode, rng, timeout=300):
     return True
 
 
+def test_one_sigkill_midway_then_resume_gives_every_run_once(tmp_path, capsys):
+    """The fast tier's kill: a ccdt sweep process killed (SIGKILL, its whole group) once
+    its first chunk is on disk, then resumed: every run once, each number equal to an
+    uninterrupted sweep's. The random-point loops below repeat this many times."""
+    runs, block, chunk = 32, 4, 8
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(
+        'name = "faults"\nscenario = "example1"\nset = ["t_final=2.0", "dt_output=0.02"]\n'
+        f"[axes]\nmu1 = [1.5, 3.0]\nseed = {{ count = {runs // 2} }}\n"
+        f"[engine]\nblock_size = {block}\nchunk_size = {chunk}\n")
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "ccdt_jax._cli", "sweep", str(spec_path), "--out",
+               str(out), "--json", "--no-figures", "--devices", "1"]
+    proc = _start(command, dict(os.environ))
+    deadline = time.time() + 300
+    while _finished(out, "in-process") < 1 and proc.poll() is None:
+        assert time.time() < deadline, "the sweep made no progress"
+        time.sleep(0.01)
+    killed = proc.poll() is None
+    if killed:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    done_before = _finished(out, "in-process")
+    code = main(["sweep", str(spec_path), "--out", str(out), "--resume", "--json",
+                 "--no-figures", "--devices", "1"])
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and report["status_counts"] == {"ok": runs}
+    if killed and done_before < runs // chunk:
+        assert report["computed_runs"] == runs - done_before * chunk, report
+    want = run_sweep(_spec(runs=runs, block_size=block, chunk=chunk), tmp_path / "reference",
+                     progress=False, devices=1).dataset
+    _assert_every_run_once_and_equal(xr.load_dataset(out / "results.nc"), want)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("mode, kills", [("in-process", 6), ("dask", 4)])
 def test_sigkill_at_random_points_then_resume_gives_every_run_once(tmp_path, capsys, mode,
                                                                   kills):

@@ -101,7 +101,9 @@ def short_specs(tmp_path_factory):
     return {"sweep": sweep, "tune": tune}
 
 
-@pytest.mark.parametrize("command", ["run", "sweep", "compare", "tune"])
+@pytest.mark.parametrize("command", ["run", "sweep",
+                                     pytest.param("compare", marks=pytest.mark.slow),
+                                     pytest.param("tune", marks=pytest.mark.slow)])
 def test_every_program_is_cached_and_the_second_process_compiles_nothing(
         tmp_path, short_specs, command):
     """Every program of each command goes to the persistent cache (no host callback keeps
@@ -122,6 +124,7 @@ def test_every_program_is_cached_and_the_second_process_compiles_nothing(
     assert second["compiles"] == second["hits"], second
 
 
+@pytest.mark.slow
 def test_cached_results_are_bit_identical_and_a_changed_scenario_recompiles(tmp_path):
     argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
     cache = tmp_path / "cache"
@@ -183,7 +186,8 @@ def _stored(cache: Path) -> dict:
     return {p.name: p.stat().st_mtime_ns for p in (cache / "exported").glob("*.jaxexport")}
 
 
-@pytest.mark.parametrize("command", ["run", "sweep", "tune"])
+@pytest.mark.parametrize("command", ["run", pytest.param("sweep", marks=pytest.mark.slow),
+                                     pytest.param("tune", marks=pytest.mark.slow)])
 def test_the_second_process_loads_every_solve_it_traced_before(tmp_path, short_specs, command):
     """The first process exports each solve it traces; the second loads them all and
     traces (and so stores) none."""
@@ -203,6 +207,7 @@ def test_the_second_process_loads_every_solve_it_traced_before(tmp_path, short_s
             first["report"]["measured_ultimate_bound"])
 
 
+@pytest.mark.slow
 def test_a_damaged_program_file_is_traced_again(tmp_path):
     argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
     cache = tmp_path / "cache"
@@ -268,26 +273,48 @@ def test_the_fingerprint_reads_the_package_source(tmp_path, monkeypatch):
         pc.environment_fingerprint.cache_clear()
 
 
+#: The host-callback check, in a process of its own: equinox reads EQX_ON_ERROR when it is
+#: imported, and this test session runs with "nan" (tests/conftest.py), as ccdt does.
+HOST_CALLBACKS = """
+import sys
+from pathlib import Path
+import jax
+import numpy as np
+import ccdt_jax as cj
+from ccdt_jax import _program_cache as pc
+from ccdt_jax._dynamics import build_initial_state, build_params
+from ccdt_jax._simulate import solve
+import jax.numpy as jnp
+
+scenario = cj.load_scenario("example1", ["t_final=0.5"])
+params = build_params(scenario, cj.synthesize(scenario))
+args = (params, build_initial_state(scenario, params, 0),
+        jnp.asarray(scenario.simulation.output_times), jnp.asarray(1e-8), jnp.asarray(1e-8))
+pc.enable(sys.argv[1])
+try:
+    program, seconds = pc.compile_program(solve, *args, max_steps=4096)
+finally:
+    pc.enable(None)
+assert program.source == "traced" and seconds > 0, (program.source, seconds)
+assert not list((Path(sys.argv[1]) / "exported").glob("*"))
+got = program(*args)
+want = solve(*args, max_steps=4096)
+for a, b in zip(jax.tree_util.tree_leaves(got.ys), jax.tree_util.tree_leaves(want.ys)):
+    assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+try:
+    program(args[0], args[1], args[2][:-1], *args[3:])
+except TypeError as exc:
+    assert "another structure or shape" in str(exc), exc
+else:
+    raise AssertionError("a call with another shape was not refused")
+print("HOST CALLBACKS OK")
+"""
+
+
 def test_a_program_with_host_callbacks_is_compiled_as_before_and_never_stored(tmp_path):
-    """Under EQX_ON_ERROR=raise (this test process) equinox's checks are host callbacks,
-    which jax.export refuses: the program is traced and compiled as it is, and gives the
-    numbers of the plain jitted solve."""
-    import jax
-
-    from ccdt_jax import _program_cache as pc
-    from ccdt_jax._simulate import solve
-
-    args = _example_solve_arguments()
-    pc.enable(tmp_path)
-    try:
-        program, seconds = pc.compile_program(solve, *args, max_steps=4096)
-    finally:
-        pc.enable(None)
-    assert program.source == "traced" and seconds > 0
-    assert not list((tmp_path / "exported").glob("*"))
-    got = program(*args)
-    want = solve(*args, max_steps=4096)
-    for a, b in zip(jax.tree_util.tree_leaves(got.ys), jax.tree_util.tree_leaves(want.ys)):
-        assert np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-    with pytest.raises(TypeError, match="another structure or shape"):
-        program(args[0], args[1], args[2][:-1], *args[3:])
+    """Under EQX_ON_ERROR=raise (equinox's default, set for this one process) equinox's
+    checks are host callbacks, which jax.export refuses: the program is traced and
+    compiled as it is, and gives the numbers of the plain jitted solve."""
+    done = _python(HOST_CALLBACKS, str(tmp_path), env={"EQX_ON_ERROR": "raise"})
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "HOST CALLBACKS OK" in done.stdout

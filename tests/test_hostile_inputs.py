@@ -153,6 +153,7 @@ def test_ctrl_c_during_a_run_is_one_line_and_exit_130(monkeypatch, tmp_path, cap
     assert capsys.readouterr().err.strip().splitlines()[-1] == "ccdt: interrupted"
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_tune_writes_the_best_gains_so_far(monkeypatch, tmp_path, capsys):
     from ccdt_jax._tune import _tuner
 
@@ -371,7 +372,7 @@ def test_attack_scenario_without_cpl_tables_is_the_same_error_as_no_attack():
             prepare(spec)
 
 
-@pytest.mark.parametrize("when", ["compile", "steps"])
+@pytest.mark.parametrize("when", ["compile", pytest.param("steps", marks=pytest.mark.slow)])
 def test_a_real_sigint_to_tune_exits_130_without_a_crash(tmp_path, when):
     """The issue's case: SIGINT during the first compile gave a traceback, then a
     segmentation fault (rc 139); during the steps, rc 130 and no output."""
@@ -441,6 +442,7 @@ def test_an_empty_followers_list_says_so():
         cj.scenario_from_dict(data)
 
 
+@pytest.mark.slow
 def test_three_quick_sigints_to_a_sweep_end_in_one_line_and_no_traceback(tmp_path):
     import os
     import signal

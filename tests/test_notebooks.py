@@ -13,7 +13,9 @@ def test_there_are_notebooks():
     assert len(NOTEBOOKS) >= 3
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", [path if path.stem.startswith("01_") else
+                                  pytest.param(path, marks=pytest.mark.slow)
+                                  for path in NOTEBOOKS], ids=lambda p: p.stem)
 def test_notebook_executes(path, monkeypatch, tmp_path):
     book = nbformat.read(path, as_version=4)
     assert all(not cell.get("outputs") for cell in book.cells if cell.cell_type == "code"), \

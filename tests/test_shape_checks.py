@@ -40,6 +40,7 @@ def _passes(body: str) -> str:
     return done.stdout
 
 
+@pytest.mark.slow
 def test_the_single_run_field_meets_its_annotations():
     out = _passes("""
         for name in ("example1", "example2"):
@@ -53,6 +54,7 @@ def test_the_single_run_field_meets_its_annotations():
     assert "checked" in out
 
 
+@pytest.mark.slow
 def test_the_lane_field_meets_its_annotations_shared_gathered_and_per_run():
     out = _passes("""
         s, p, y = example("example2")

@@ -39,7 +39,8 @@ def test_the_solver_table_names_diffrax_solvers():
         assert choice.stability_interval > 0 and choice.order >= 5
 
 
-@pytest.mark.parametrize("solver", list(cj.SOLVERS))
+@pytest.mark.parametrize("solver", [s if s == "tsit5" else pytest.param(s, marks=pytest.mark.slow)
+                                    for s in cj.SOLVERS])
 def test_each_solver_meets_the_accuracy_target_on_example1(solver, reference):
     errors, bound, design = reference
     result = cj.run(cj.load_scenario("example1", SHORT + [f"solver={solver}"]))

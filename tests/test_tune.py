@@ -60,6 +60,7 @@ def test_initial_lqr_weights_and_theorem_G_reproduce_the_scipy_design():
     np.testing.assert_allclose(apply_variables(moved, problem.setup).G, expected, rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_gradient_matches_central_differences_on_example2():
     # The whole 30 s double-layer solve, DoS switches included, at rtol 1e-10.
     spec = TuneSpec(scenario="example2", batch_size=1, rtol=1e-10, atol=1e-10,
@@ -83,6 +84,7 @@ def test_gradient_matches_central_differences_on_example2():
     np.testing.assert_allclose(grad, fd, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_gradient_split_over_two_devices_equals_one_device():
     assert len(jax.local_devices()) >= 2
     # Three runs in blocks of two: a full block and a padded one, on one device or two.
