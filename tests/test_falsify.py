@@ -138,12 +138,13 @@ horizon_factor = 1.5
 
 
 def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
-    """The fast tier's `ccdt falsify`: one generation per method, one JSON object equal
-    to falsify.json, a verdict, and a worst case whose scenario file runs."""
+    """The fast tier's `ccdt falsify`: one generation per method and one gradient step,
+    one JSON object equal to falsify.json, a verdict, the figures, and a worst case whose
+    scenario file runs."""
     path = tmp_path / "tiny.toml"
     path.write_text(TINY_TOML)
     out = tmp_path / "out"
-    code = main(["falsify", str(path), "--json", "--no-figures", "--out", str(out)])
+    code = main(["falsify", str(path), "--json", "--polish", "1", "--out", str(out)])
     s = json.loads(capsys.readouterr().out)
     assert code == 0, s
     assert s == json.loads((out / "falsify.json").read_text())
@@ -153,6 +154,10 @@ def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
     assert len(s["confirmations"]) <= 1
     for c in s["confirmations"]:
         assert c["long_horizon"] == 3.0 and c["status"] == "ok"
+    # The gradient stage ran from the best candidate, and only a better score is kept.
+    assert len(s["polish"]["history"]) == 1
+    assert s["polish"]["end"] is None or s["polish"]["end"] > s["polish"]["start"]
+    assert (out / "figures" / "search_history.png").exists()
     worst = cj.run(cj.load_scenario(out / "worst_scenario.toml"))
     assert worst.ok
     checked = {c["name"]: c for c in cj.check_scenario(worst.scenario)["conditions"]}
