@@ -20,19 +20,22 @@ def pytest_collection_finish(session):
             out.write(f"{tier} {item.nodeid}\\n")
 '''
 
-#: For each ccdt command and each independent check, a fast-tier test that runs it.
+#: For each ccdt command and each independent check, a fast-tier test (in tests/) that
+#: runs it.
 FAST_ESSENTIALS = {
-    "ccdt run": "tests/test_cli.py::test_run_json_prints_one_object_and_writes_files",
-    "ccdt sweep": "tests/test_sweep.py::test_cli_sweep_json_and_files",
-    "ccdt tune": "tests/test_tune.py::test_tune_cli_end_to_end_report_and_reproduction",
-    "ccdt falsify": "tests/test_falsify.py::test_the_cli_runs_a_tiny_search_end_to_end",
-    "ccdt compare": "tests/test_statistics.py::test_compare_over_seeds_reports_intervals_from_its_runs",
-    "ccdt check": "tests/test_check.py::test_cli_check_json",
-    "ccdt show": "tests/test_cli.py::test_show_prints_loadable_toml",
-    "the NumPy transcription": "tests/test_vector_field.py::test_vector_field_matches_numpy_transcription",
-    "the scipy reference": "tests/test_against_scipy.py::test_final_containment_error_matches_dop853[3s]",
-    "the convergence verdict": "tests/test_convergence.py::test_a_loose_tolerance_is_unconverged_not_ok",
-    "a resume after a kill": "tests/test_faults.py::test_one_sigkill_midway_then_resume_gives_every_run_once",
+    "ccdt run": "test_cli.py::test_run_json_prints_one_object_and_writes_files",
+    "ccdt sweep": "test_sweep.py::test_cli_sweep_json_and_files",
+    "ccdt tune": "test_tune.py::test_tune_cli_end_to_end_report_and_reproduction",
+    "ccdt falsify": "test_falsify.py::test_the_cli_runs_a_tiny_search_end_to_end",
+    "ccdt compare": "test_statistics.py::test_compare_over_seeds_reports_intervals_from_its_runs",
+    "ccdt check": "test_check.py::test_cli_check_json",
+    "ccdt show": "test_cli.py::test_show_prints_loadable_toml",
+    "the NumPy transcription":
+        "test_vector_field.py::test_vector_field_matches_numpy_transcription",
+    "the scipy reference": "test_against_scipy.py::test_final_containment_error_matches_dop853[3s]",
+    "the convergence verdict": "test_convergence.py::test_a_loose_tolerance_is_unconverged_not_ok",
+    "a resume after a kill":
+        "test_faults.py::test_one_sigkill_midway_then_resume_gives_every_run_once",
 }
 
 
@@ -58,7 +61,8 @@ def test_the_full_tier_holds_every_test_and_the_fast_tier_the_essentials(tmp_pat
     # Every test file has a test in the fast tier.
     files = {p.relative_to(ROOT).as_posix() for p in (ROOT / "tests").glob("test_*.py")}
     assert files <= {n.split("::")[0] for n in fast}, files - {n.split("::")[0] for n in fast}
-    for what, nodeid in FAST_ESSENTIALS.items():
+    for what, test in FAST_ESSENTIALS.items():
+        nodeid = f"tests/{test}"
         matching = {n for n in tiers if n == nodeid or n.startswith(nodeid + "[")}
         assert matching, f"{what}: no test {nodeid}"
         assert matching <= fast, f"{what}: {nodeid} is not in the fast tier"
