@@ -60,16 +60,14 @@ os.environ.setdefault("EQX_ON_ERROR", "nan")
 import jax  # noqa: E402
 
 import ccdt_jax  # noqa: E402,F401  (turns on float64)
-from ccdt_jax import _program_cache  # noqa: E402
+from ccdt_jax._cli import _enable_compilation_cache  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # Two CPU devices, so the sweep tests can shard blocks as on the 2-core CI machine.
 jax.config.update("jax_num_cpu_devices", 2)
-# This process's own compiles go to the session's cache too (every program, however
-# quick: most of the suite's are small).
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-_program_cache.enable(_CACHE)
+# This process's own compiles go to the session's cache too, as ccdt's own are kept
+# (CCDT_CACHE_DIR, set above): JAX's persistent cache and the exported programs.
+_enable_compilation_cache()
 
 
 import gc  # noqa: E402

@@ -25,7 +25,6 @@ import argparse
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -35,13 +34,13 @@ DATA = ROOT / ".coverage"
 TARGET = 0.95
 
 
-def run_full_tier(pytest_args: list[str], junit: Path) -> int:
+def run_full_tier(pytest_args: list[str]) -> int:
     for stale in ROOT.glob(".coverage*"):
         stale.unlink()
     env = dict(os.environ, COVERAGE_FILE=str(DATA))
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "coverage", "run", "-m", "pytest", "-q",
-                           "--full", f"--junitxml={junit}", *pytest_args], cwd=ROOT, env=env)
+                           "--full", *pytest_args], cwd=ROOT, env=env)
     print(f"the full tier under coverage: {(time.perf_counter() - start) / 60:.1f} min, "
           f"pytest exit {done.returncode}")
     # A process that a test killed (SIGKILL) may leave a partial data file: combine warns
@@ -97,33 +96,11 @@ def main(argv=None) -> int:
     parser.add_argument("--check", action="store_true",
                         help="exit 1 below the target or when a module has no fast line")
     args, pytest_args = parser.parse_known_args(argv)
-    if args.reuse:
-        share, untouched = report()
-        return 1 if args.check and (share < TARGET or untouched) else 0
-    with tempfile.TemporaryDirectory() as scratch:
-        junit = Path(scratch) / "full.xml"
-        code = run_full_tier(pytest_args, junit)
-        share, untouched = report()
-        if args.check and (share < TARGET or untouched):
-            code = code or 1
-        # pytest's own closing line is above the report: the counts again, as the last line
-        print(closing_line(junit))
+    code = 0 if args.reuse else run_full_tier(pytest_args)
+    share, untouched = report()
+    if args.check and (share < TARGET or untouched):
+        code = code or 1
     return code
-
-
-def closing_line(junit: Path) -> str:
-    """'tests: N passed, N failed, N skipped' from pytest's JUnit XML report."""
-    import xml.etree.ElementTree as ET
-
-    if not junit.is_file():
-        return "tests: 0 passed, 1 failed (pytest wrote no report)"
-    suite = ET.parse(junit).getroot()
-    suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
-    assert suite is not None
-    count = {k: int(suite.get(k, 0)) for k in ("tests", "failures", "errors", "skipped")}
-    failed = count["failures"] + count["errors"]
-    passed = count["tests"] - failed - count["skipped"]
-    return f"tests: {passed} passed, {failed} failed, {count['skipped']} skipped"
 
 
 if __name__ == "__main__":
