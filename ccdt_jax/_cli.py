@@ -243,7 +243,7 @@ def _cmd_sweep(args) -> int:
             result = _sweep_on_dask(args, spec, out, quiet)
         else:
             result = run_sweep(spec, out, resume=args.resume, force=args.yes,
-                               progress=not quiet)
+                               progress=not quiet, devices=args.devices)
     except ScenarioError as exc:
         return _fail(args, f"bad sweep: {_with_flags(str(exc))}", 2)
     except KeyboardInterrupt as exc:  # SweepInterrupted says how many chunks are safe
@@ -348,7 +348,7 @@ def _cmd_tune(args) -> int:
                     f"runs, at most {spec.steps} steps or {spec.max_wall_s:g} s; held-out "
                     f"seeds {list(spec.heldout_seeds)}")
     try:
-        result = tune(spec, progress=not quiet)
+        result = tune(spec, progress=not quiet, devices=args.devices)
     except ScenarioError as exc:
         return _fail(args, f"bad tuning spec: {exc}", 2)
     except SolveError as exc:
@@ -419,8 +419,11 @@ def _cmd_falsify(args) -> int:
                     f"({spec.schedules} DoS schedules x {spec.variants} variants a "
                     f"generation), admissible: {spec.admissible}")
     try:
+        from ._device_pool import local_devices
+
         kwargs: dict[str, Any] = dict(out=out, resume=args.resume, progress=not quiet,
-                                      figures=not args.no_figures)
+                                      figures=not args.no_figures,
+                                      devices=local_devices(args.devices))
         if args.dask_local or args.scheduler:
             result = _falsify_on_dask(args, spec, kwargs, quiet)
         else:
@@ -685,7 +688,8 @@ def _parallel_options(parser, work: str, local_note: str = "",
                       scheduler_note: str = "") -> None:
     """--devices, --dask-local and --scheduler, for a command whose `work` spreads."""
     parser.add_argument("--devices", type=int, metavar="D",
-                        help="CPU devices to spread blocks over (default: one per core)")
+                        help="CPU devices to spread blocks over (default: $CCDT_DEVICES "
+                             "when it is set, else one per core)")
     parser.add_argument("--dask-local", type=int, metavar="N",
                         help=f"run {work} on a Dask LocalCluster of N worker processes"
                              + local_note)
@@ -802,8 +806,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--confidence", type=float, metavar="LEVEL",
                       help="level of the held-out intervals (default: the spec's, 0.95)")
     tune.add_argument("--devices", type=int, metavar="D",
-                      help="CPU devices to spread the training blocks over (default: one "
-                           "per core)")
+                      help="CPU devices to spread the training blocks over (default: "
+                           "$CCDT_DEVICES when it is set, else one per core)")
     tune.set_defaults(func=_cmd_tune)
 
     falsify = command("falsify", "search the attacks the paper's assumptions allow for the "
@@ -854,10 +858,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _set_cpu_devices(count: int | None) -> None:
-    """Expose `count` CPU devices (default one per core); only before JAX starts."""
+    """Expose `count` CPU devices (default: ``CCDT_DEVICES`` when it is set, else one per
+    core); only before JAX starts."""
     import jax
 
-    count = count or os.cpu_count() or 1
+    from ._device_pool import default_device_count
+
+    count = count or default_device_count() or os.cpu_count() or 1
     try:
         jax.config.update("jax_num_cpu_devices", int(count))
     except Exception:  # the backend is already up (in-process callers): keep its devices
@@ -881,6 +888,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ccdt: error: {exc}", file=sys.stderr)
         return 2
     if args.command in ("sweep", "tune", "falsify"):
+        from ._device_pool import default_device_count
+        from ._errors import ScenarioError
+
+        try:
+            default_device_count()
+        except ScenarioError as exc:
+            return _fail(args, str(exc), 2)
         _set_cpu_devices(args.devices)
     try:
         with _HELD:

@@ -10,16 +10,52 @@ program cache) and run each device's blocks in a thread of its own
 A call of a compiled program returns only when it is done on XLA's CPU client (the
 while loop of a solve runs in the calling thread), so each device gets a thread; XLA
 drops the GIL while it computes, and the devices work at once.
+
+Each device costs a compile of its own (an XLA executable is bound to its device), so
+the number of devices a command uses by default can be capped: `local_devices` reads
+``CCDT_DEVICES``.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
+from ._errors import ScenarioError
 from ._program_cache import compile_programs
+
+#: The environment variable that caps how many devices a command uses when it is not
+#: told (``--devices``, ``devices=``); unset: every local device.
+DEVICES_VARIABLE = "CCDT_DEVICES"
+
+
+def default_device_count() -> int | None:
+    """The number of devices in ``CCDT_DEVICES``, or None when it is unset or empty.
+
+    **Raises:** `ScenarioError` when it is set to anything but a whole number >= 1."""
+    text = os.environ.get(DEVICES_VARIABLE, "").strip()
+    if not text:
+        return None
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        raise ScenarioError(f"{DEVICES_VARIABLE} must be a whole number >= 1, got {text!r}")
+    return count
+
+
+def local_devices(count: int | None = None) -> list:
+    """The first `count` of JAX's local devices (all of them when there are fewer).
+
+    `count` None: the number in ``CCDT_DEVICES`` when it is set, else every device."""
+    import jax
+
+    count = count if count is not None else default_device_count()
+    return list(jax.local_devices())[: count or None]
 
 
 def padded_block(runs: np.ndarray, size: int) -> np.ndarray:

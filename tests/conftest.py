@@ -1,5 +1,5 @@
-"""The test session: two tiers, float64, rank promotion raised, two CPU devices, and one
-compilation cache for the whole session.
+"""The test session: two tiers, float64, rank promotion raised, two CPU devices (of which
+a command uses one unless told), and one compilation cache for the whole session.
 
 Tiers (docs/developer.md, "Tests"):
 
@@ -51,6 +51,10 @@ _CACHE = _session_cache_directory()
 # turn them off, so the session lifts it: a test that needs no cache says so itself.
 os.environ["CCDT_CACHE_DIR"] = _CACHE
 os.environ.pop("CCDT_NO_CACHE", None)
+# One device per command unless a test asks for more (devices=2, --devices 2): every
+# device compiles each program for itself, and the workers already use every core. The
+# process has two, so that the tests of sharding can ask for both.
+os.environ["CCDT_DEVICES"] = "1"
 # Equinox's runtime checks return NaN instead of calling back to the host, as under
 # `ccdt` (which sets the same): a program with a host callback is never cached. Read when
 # equinox is imported, so set before anything imports it. The test of the callback path
@@ -65,6 +69,9 @@ from ccdt_jax._cli import _enable_compilation_cache  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # Two CPU devices, so the sweep tests can shard blocks as on the 2-core CI machine.
 jax.config.update("jax_num_cpu_devices", 2)
+# Started now, so that no `ccdt` command run in this process (which sets the device count
+# of a backend not yet started, from --devices or CCDT_DEVICES) changes it.
+assert len(jax.devices()) == 2
 # This process's own compiles go to the session's cache too, as ccdt's own are kept
 # (CCDT_CACHE_DIR, set above): JAX's persistent cache and the exported programs.
 _enable_compilation_cache()

@@ -188,3 +188,29 @@ def test_figures_of_many_followers_name_only_the_worst(tmp_path):
     worst = np.argsort(-np.nanmax(series, axis=0))[:3]
     assert {f"F{i + 1} (among the worst)" for i in worst} <= set(labels)
     assert len(fig.axes) == 2  # the plot and its follower colour scale
+
+
+def test_ccdt_devices_caps_the_default_devices_and_a_bad_value_is_one_error(
+        monkeypatch, capsys, tmp_path):
+    import jax
+
+    from ccdt_jax._device_pool import local_devices
+    from ccdt_jax._errors import ScenarioError
+
+    all_devices = jax.local_devices()
+    assert len(all_devices) == 2  # the session's two CPU devices
+    monkeypatch.delenv("CCDT_DEVICES")
+    assert local_devices() == all_devices
+    monkeypatch.setenv("CCDT_DEVICES", "1")
+    assert local_devices() == all_devices[:1]
+    assert local_devices(2) == all_devices  # a count the caller gives wins
+    monkeypatch.setenv("CCDT_DEVICES", "8")
+    assert local_devices() == all_devices  # no more than there are
+    for bad in ("0", "two", "-1", "1.5"):
+        monkeypatch.setenv("CCDT_DEVICES", bad)
+        with pytest.raises(ScenarioError, match="CCDT_DEVICES must be a whole number"):
+            local_devices()
+        code = main(["sweep", "example1", "--json", "--out", str(tmp_path / "o")])
+        error = json.loads(capsys.readouterr().out.strip())["error"]
+        assert code == 2 and "CCDT_DEVICES" in error and repr(bad) in error
+    assert not (tmp_path / "o").exists()

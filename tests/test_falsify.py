@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 
+import jax
 import numpy as np
 import pytest
 
@@ -199,7 +200,8 @@ def example1_search(tmp_path_factory):
     proc.wait()
     assert not (out / "report" / "falsify.json").exists()
     spec = cj.load_falsify_spec(path)
-    resumed = cj.falsify(spec, out=out / "report", resume=True)
+    resumed = cj.falsify(spec, out=out / "report", resume=True,
+                         devices=jax.local_devices()[:2])
     return spec, out / "report", resumed
 
 

@@ -421,3 +421,24 @@ def test_a_resume_in_another_layout_names_the_setting_and_the_cli_adds_its_flag(
     # The chunk rule: a chunk size not given is the spec's, in whole blocks of the new size.
     assert spec.with_engine(block_size=1).chunk_size == 2
     assert _spec(block_size=4, chunk_size=8).with_engine(block_size=3).chunk_size == 9
+
+
+def test_schedules_that_switch_a_different_number_of_times_share_one_program():
+    """The switch lists are padded to a multiple of 8 (+inf changes no mask), so two
+    sweeps whose DoS switch 2 and 6 times before t_final give their blocks arguments of
+    one shape: one compiled program serves both."""
+    import jax
+
+    from ccdt_jax._batch import block_inputs
+
+    contexts = [prepare(_spec(grid={"dos_period": (period,), "seed": (0, 1, 2, 3)},
+                              block_size=4, overrides=SHORT + ("dos.periodic.duration=0.2",)))
+                for period in (2.0, 0.5)]
+    inputs = [block_inputs(ctx, np.arange(4))[0] for ctx in contexts]
+    switches = [np.asarray(i.params.dos_switch_times) for i in inputs]
+    assert [int(np.isfinite(s).sum(axis=0).max()) for s in switches] == [2, 6]
+    assert all(ctx.jump_count == 8 for ctx in contexts)
+    shapes = [jax.tree_util.tree_map(lambda a: (np.shape(a), np.asarray(a).dtype), i)
+              for i in inputs]
+    assert jax.tree_util.tree_structure(inputs[0]) == jax.tree_util.tree_structure(inputs[1])
+    assert shapes[0] == shapes[1]

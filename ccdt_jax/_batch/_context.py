@@ -35,6 +35,18 @@ from ._spec import (
 _TOO_STIFF_MARGIN = 10.0
 
 
+#: Every block's list of DoS switch times is padded (with +inf, which changes no mask) to
+#: a multiple of this many: sweeps whose schedules switch 1 to 8 times before t_final, or
+#: 9 to 16, and so on, run one compiled program instead of one each.
+SWITCH_PADDING = 8
+
+
+def padded_switch_count(count: int) -> int:
+    """`count` switch times rounded up to a whole multiple of `SWITCH_PADDING` (at least
+    one multiple)."""
+    return SWITCH_PADDING * max(1, -(-int(count) // SWITCH_PADDING))
+
+
 @dataclass
 class SweepContext:
     """Host-side set-up shared by every block of a sweep.
@@ -43,7 +55,8 @@ class SweepContext:
     - `configuration`: per run, the index of its twin-layer configuration (μ1, μ3, DoS).
     - `shared_lanes`: the shared lanes of every block (the most configurations any block
       holds; the block size when sharing is off).
-    - `jump_count`: the length of every block's padded list of DoS switch times.
+    - `jump_count`: the length of every block's padded list of DoS switch times (a
+      multiple of `SWITCH_PADDING`).
     - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for `stiffness_estimate`.
     - `cpl_attacks`: when the single layer runs, the CPL attacks (numpy
       [`CPLAttackParams`][ccdt_jax.CPLAttackParams]) and the attackers' initial states of each
@@ -204,7 +217,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
         np.unique(np.concatenate([switches[c] for c in np.unique(configuration[lo:lo + block])]
                                  )).shape[0]
         for lo in range(0, len(configuration), block))
-    jump_count = max(1, jump_count)
+    jump_count = padded_switch_count(jump_count)
     psi = float(np.linalg.norm(design.psi_bar, 2))
     phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in design.followers)
     rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))

@@ -62,12 +62,12 @@ def template(ctx: SweepContext) -> xr.Dataset:
 
 
 def _worker_engine(spec: SweepSpec):
-    import jax
+    from .._device_pool import local_devices
 
     key = spec.fingerprint()
     if key not in _WORKER_CACHE:
         ctx = prepare(spec, force=True)
-        engine = BlockEngine(ctx, jax.local_devices())
+        engine = BlockEngine(ctx, local_devices())
         _WORKER_CACHE.clear()  # one sweep at a time per worker
         _WORKER_CACHE[key] = (ctx, engine)
         return _WORKER_CACHE[key], engine.compile_s

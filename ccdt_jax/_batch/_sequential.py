@@ -22,10 +22,10 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import xarray as xr
 
+from .._device_pool import local_devices
 from .._errors import SweepInterrupted
 from .._results import write_netcdf
 from .._statistics import stop_estimates
@@ -141,7 +141,7 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
     on_disk = set(open_store(out, spec.fingerprint(), layout, resume=resume,
                              table=ctx.table))
     found = set(on_disk)  # written by an earlier call: resumed, not computed
-    devices = jax.local_devices()[: devices or None]
+    devices = local_devices(devices)
     bar = tqdm(total=None, unit="run", file=sys.stderr,  # the stop is not known ahead
                disable=not progress, desc=f"sweep {spec.name} (until "
                + ", ".join(f"{k} ± {w:g}" for k, w in spec.stop.targets) + ")",

@@ -9,11 +9,11 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import xarray as xr
 
 from .._design import synthesize
+from .._device_pool import local_devices
 from .._errors import ScenarioError, SweepInterrupted
 from .._output_lock import output_lock
 from .._results import write_netcdf
@@ -142,7 +142,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
                           log=_collect(recomputed, progress), table=ctx.table))
     todo = [c for c in range(n_chunks) if c not in done]
     # No more devices than blocks: a device that gets no block is not compiled for.
-    devices = jax.local_devices()[: devices or None][: math.ceil(n_runs / block)]
+    devices = local_devices(devices)[: math.ceil(n_runs / block)]
     compile_s, computed, verification, reused = 0.0, 0, None, 0
     bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
                desc=f"sweep {spec.name}", dynamic_ncols=True)

@@ -26,8 +26,8 @@ def falsify(spec: FalsifySpec, *, out: str | Path | None = None, resume: bool = 
             ``figures/`` and the resumable ``state.pkl``); None writes nothing.
         resume: Continue the search whose state is in `out`.
         progress: A line per generation on stderr.
-        devices (list | None): The JAX devices to spread blocks over; None: all local
-            ones.
+        devices (list | None): The JAX devices to spread blocks over; None: the first
+            ``CCDT_DEVICES`` local ones when it is set, else all of them.
         figures: With `out`, also write ``figures/search_history.png`` and
             ``figures/worst_case.png``.
         on_generation (Callable | None): Called as ``on_generation(layer, generation)``

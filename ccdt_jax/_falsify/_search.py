@@ -37,7 +37,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._batch import BlockEngine, RunValues, SweepContext, SweepSpec, prepare
+from .._batch import (
+    BlockEngine,
+    RunValues,
+    SweepContext,
+    SweepSpec,
+    padded_switch_count,
+    prepare,
+)
+from .._device_pool import local_devices
 from .._errors import ScenarioError, SweepInterrupted
 from .._status import LAYERS, RUN_STATUSES
 from ._admissible import dos_bounds
@@ -225,7 +233,7 @@ class LayerSearch:
         return dataclasses.replace(self.base, spec=spec, runs=tuple(runs),
                                    configuration=configuration,
                                    shared_lanes=lanes if share else B,
-                                   jump_count=max(1, switches * lanes))
+                                   jump_count=padded_switch_count(switches * lanes))
 
     def evaluate(self, runs: list[RunValues]):
         """Metrics and statuses of `runs` (engine blocks of B, at the scenario's
@@ -362,12 +370,11 @@ _WORKER_SEARCHES: dict = {}
 
 def block_task(spec: FalsifySpec, layer: str, runs: list[RunValues]):
     """One engine block of a generation, on a Dask worker: (metrics, statuses)."""
-    import jax
 
     key = (spec.fingerprint(), layer)
     if key not in _WORKER_SEARCHES:
         _WORKER_SEARCHES.clear()  # one search at a time per worker
-        _WORKER_SEARCHES[key] = LayerSearch(spec, layer, jax.local_devices())
+        _WORKER_SEARCHES[key] = LayerSearch(spec, layer, local_devices())
     return _WORKER_SEARCHES[key].evaluate(list(runs))
 
 
@@ -388,9 +395,7 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
     their method states, and wall-clock figures. With a Dask `client`, each
     generation's blocks are tasks on its workers.
     """
-    import jax
-
-    devices = list(jax.local_devices()) if devices is None else devices
+    devices = local_devices() if devices is None else devices
     layers = {layer: LayerSearch(spec, layer, devices, client) for layer in spec.layers}
     state_path = None if out is None else Path(out) / "state.pkl"
     saved = None

@@ -258,7 +258,7 @@ def _interrupted(spec, scenario, tuned, history, timings) -> TuneInterrupted:
 
 def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
          optimizer: optax.GradientTransformation | None = None, progress: bool = True,
-         on_step=None) -> TuneResult:
+         on_step=None, devices: int | None = None) -> TuneResult:
     """Tune μ1, μ2, μ3 (and optionally ω, Q_i, R_i) by gradient, then check held out.
 
     The gradient flows through the whole diffrax solve of the double-layer loop (the
@@ -278,6 +278,8 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
         on_step (Callable | None): Called as ``on_step(record)`` with each history
             record (a dict: step, loss, largest soft bound, mean effort, gains, gradient
             norm, seconds); None: nothing is called.
+        devices (int | None): Spread the training blocks over this many local devices;
+            None: the number in ``CCDT_DEVICES`` when it is set, else every device.
 
     Returns:
         A `TuneResult`: both scenarios, the training history and the held-out
@@ -296,7 +298,7 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
     start = time.perf_counter()
     if scenario is None:
         scenario = load_scenario(spec.scenario, spec.overrides)
-    problem = build_problem(spec, scenario)
+    problem = build_problem(spec, scenario, devices)
     with ThreadPoolExecutor(max_workers=1) as background:
         # The held-out runs at the scenario's own gains do not depend on the training:
         # they run beside it, mostly while the gradient compiles.

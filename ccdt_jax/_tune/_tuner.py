@@ -22,7 +22,7 @@ import numpy as np
 import optax
 
 from .._design import Design, synthesize
-from .._device_pool import DevicePool, padded_block
+from .._device_pool import DevicePool, local_devices, padded_block
 from .._dynamics import ClosedLoopState, build_initial_state, build_params, to_block_state
 from .._errors import ScenarioError, SolveError
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
@@ -85,8 +85,10 @@ class TrainingProblem:
     notes: list = field(default_factory=list)
 
 
-def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingProblem:
-    """Validate and set up a tuning problem (no gradient is taken yet)."""
+def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
+                  devices: int | None = None) -> TrainingProblem:
+    """Validate and set up a tuning problem (no gradient is taken yet), its training
+    blocks spread over the first `devices` local devices (`local_devices`)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
     if scenario.simulation.coordinates != "original":
         raise ScenarioError("the tuner trains in the original coordinates (the engine's lanes):"
@@ -142,7 +144,7 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None) -> TrainingP
         for group in params.groups
     )
     return TrainingProblem(scenario, design, setup, variables, y0, slopes,
-                           jax.local_devices(), notes)
+                           local_devices(devices), notes)
 
 
 def _block_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> RunTerms:
