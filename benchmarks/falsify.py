@@ -15,9 +15,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import shutil
 import statistics
 import tempfile
 import time
+from pathlib import Path
 
 import ccdt_jax as cj
 
@@ -52,12 +54,16 @@ def main() -> None:
             spec = dataclasses.replace(base, seed=seed)
             start = time.perf_counter()
             if args.report and seed == args.seeds[0]:
-                result = cj.falsify(spec, out=f"{args.report}/{spec.name}")
+                # this benchmark's own report of the spec: replaced on every run (falsify
+                # refuses a directory that holds another search)
+                report = Path(args.report) / spec.name
+                shutil.rmtree(report, ignore_errors=True)
+                result = cj.falsify(spec, out=report)
             else:
                 with tempfile.TemporaryDirectory() as out:
                     result = cj.falsify(spec, out=out, figures=False)
             s = result.summary()
-            rows.append({"spec": path, "seed": seed, "search": s["worst_ratio"],
+            rows.append({"spec": path, "seed": seed, "search": s["search_worst_ratio"],
                          "random": s["random_worst_ratio"], "verdict": s["verdict"],
                          "runs": s["runs"] + s["random_runs"],
                          "runs_per_s": s["runs_per_s"],

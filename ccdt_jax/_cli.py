@@ -219,6 +219,10 @@ def _cmd_sweep(args) -> int:
                                 "sweep takes runs until its target (give --until "
                                 "max_runs=N for the most)")
         spec = load_sweep_spec(args.spec, runs=args.runs, stop=stop, confidence=confidence)
+        if args.set:  # after the spec's own `set`, as every command takes them
+            import dataclasses
+
+            spec = dataclasses.replace(spec, overrides=spec.overrides + tuple(args.set))
         if args.block_size is not None or args.chunk_size is not None:
             spec = spec.with_engine(block_size=args.block_size, chunk_size=args.chunk_size)
         out = _output_dir(args, Path("sweeps_out") / spec.name)
@@ -415,9 +419,12 @@ def _cmd_falsify(args) -> int:
         return _fail(args, f"bad falsification spec: {exc}", 2)
     _enable_compilation_cache()
     _log(not quiet, f"{spec.name}: searching {spec.scenario} ({', '.join(spec.layers)} "
-                    f"layer) for the worst {spec.objective}, {spec.budget} runs per method "
-                    f"({spec.schedules} DoS schedules x {spec.variants} variants a "
-                    f"generation), admissible: {spec.admissible}")
+                    f"layer) for the worst {spec.objective}, {spec.runs_per_method} runs per "
+                    f"method ({spec.generations} generations of {spec.schedules} DoS "
+                    f"schedules x {spec.variants} variants"
+                    + (f"; budget {spec.budget} rounded up to whole generations"
+                       if spec.runs_per_method != spec.budget else "")
+                    + f"), admissible: {spec.admissible}")
     try:
         from ._device_pool import local_devices
 
@@ -433,19 +440,31 @@ def _cmd_falsify(args) -> int:
     except SolveError as exc:
         return _fail(args, str(exc), 3)
     except SweepInterrupted as exc:
+        if args.json:  # the documented contract: one JSON object, whatever happened
+            print(json.dumps({"error": str(exc), "status": "interrupted"}))
         print(f"ccdt: {exc}", file=sys.stderr)
         return 130
     summary = result.summary()
+    # A layer with no ok run has no verdict: the report is written, the exit is 3.
+    code = 0 if result.conclusive else 3
     if args.json:
         print(json.dumps(summary))
-        return 0
+        return code
     for layer, s in summary["layers"].items():
-        random = s["random_worst_objective"]
         print(f"{layer} layer: {s['verdict']}: {s['verdict_detail']}")
+        if s["worst_objective"] is None:
+            continue
+        searched = s["search_worst_objective"]
+        random = s["random_worst_objective"]
+        if not s["random_runs"]:
+            versus = "random sampling not run"
+        else:
+            versus = (f"random sampling {_num(random, 8).strip()}" if random is not None
+                      else "random sampling: no ok run") + f" in {s['random_runs']} runs"
         print(f"  worst {spec.objective} {_num(s['worst_objective'], 8).strip()} "
-              f"({s['worst_follower']}) in {s['runs']} runs; random sampling "
-              f"{_num(random, 8).strip() if random is not None else 'not run'}"
-              + (f" in {s['random_runs']} runs" if random is not None else ""))
+              f"({s['worst_follower']}, {s['worst_method']} run {s['worst_run']}); search "
+              + (_num(searched, 8).strip() if searched is not None else "no ok run")
+              + f" in {s['runs']} runs, {versus}")
         adm = s.get("admissible") or {}
         measures = ", ".join(f"{k} {v['value']:.4g} (bound {v['bound']:.4g})"
                              for k, v in adm.items() if isinstance(v, dict)
@@ -453,12 +472,18 @@ def _cmd_falsify(args) -> int:
         if measures:
             print(f"  worst schedule: {measures}")
     t = summary["timings"]
-    print(f"{summary['runs_per_s']:.1f} runs/s; search {t['search_s']:.1f} s (compile "
-          f"{t['compile_s']:.1f} s, optimizer and admissibility {100 * t['host_fraction']:.1f}"
-          f" %), confirmation {t['confirm_s']:.1f} s")
-    print(f"reproduce: {summary['reproduce']}")
+    rate = summary["runs_per_s"]
+    resumed = f", {t['resumed_runs']} runs resumed" if t.get("resumed_runs") else ""
+    if rate is None:
+        print(f"no run made by this call{resumed}; confirmation {t['confirm_s']:.1f} s")
+    else:
+        print(f"{rate:.1f} runs/s ({t['runs']} runs{resumed}); search {t['search_s']:.1f} s "
+              f"(compile {t['compile_s']:.1f} s, optimizer and admissibility "
+              f"{100 * (t['host_fraction'] or 0):.1f} %), confirmation {t['confirm_s']:.1f} s")
+    if summary["reproduce"]:
+        print(f"reproduce: {summary['reproduce']}")
     print(f"report: {out / 'falsify.json'}")
-    return 0
+    return code
 
 
 def _local_cluster(workers: int):
@@ -499,10 +524,9 @@ def _falsify_on_dask(args, spec, kwargs, quiet):
 
     from distributed import Client
 
-    from ._falsify import dos_bounds, falsify
-    from ._scenario import load_scenario
+    from ._falsify import check_falsify_spec, falsify
 
-    dos_bounds(spec, load_scenario(spec.scenario, spec.overrides))  # before a cluster starts
+    check_falsify_spec(spec, kwargs["out"], kwargs["resume"])  # before a cluster starts
     if quiet:
         logging.getLogger("distributed").setLevel(logging.ERROR)
     if args.scheduler:
@@ -537,8 +561,11 @@ def _cmd_compare(args) -> int:
     _enable_compilation_cache()
     _log(not quiet, f"{scenario.name}: twin layer and single-layer baseline under attack "
                     f"'{args.attack}'")
-    result = compare(scenario, args.attack, design=design, seeds=args.seeds,
-                     confidence=args.confidence)
+    try:
+        result = compare(scenario, args.attack, design=design, seeds=args.seeds,
+                         confidence=args.confidence)
+    except ScenarioError as exc:  # what compare checks before it computes
+        return _fail(args, f"bad scenario: {exc}", 2)
     summary = result.save(out, figures=not args.no_figures)
     # As `ccdt run`: a layer whose solve is not "ok" shows no numbers, and exits 3.
     failed = [f"{layer} layer: {summary[layer + '_layer']['status']}"
@@ -553,11 +580,11 @@ def _cmd_compare(args) -> int:
     twin, single = summary["twin_layer"], summary["single_layer"]
     for k, name in enumerate(summary["followers"]):
         eb = summary["theoretical_bound"][k]
-        print(f"{name:>9} {_fmt(twin['measured_ultimate_bound'][k]):>12} "
-              f"{_fmt(single['measured_ultimate_bound'][k]):>13} {_fmt(eb):>11}")
+        print(f"{name:>9} {_fmt(twin['measured_ultimate_bound'][k], '—'):>12} "
+              f"{_fmt(single['measured_ultimate_bound'][k], '—'):>13} {_fmt(eb, '—'):>11}")
     ratio = summary["bound_ratio_single_to_twin"]
-    print(f"largest tail bound: twin {_fmt(twin['largest_measured_bound'])} "
-          f"({twin['status']}), single {_fmt(single['largest_measured_bound'])} "
+    print(f"largest tail bound: twin {_fmt(twin['largest_measured_bound'], '—')} "
+          f"({twin['status']}), single {_fmt(single['largest_measured_bound'], '—')} "
           f"({single['status']}): "
           + (f"{_fmt(ratio)}x" if ratio is not None else "no ratio (a layer is not ok)"))
     mc = summary.get("monte_carlo")
@@ -603,11 +630,13 @@ def _sweep_on_dask(args, spec, out, quiet):
         raise exc.recounted() from None
 
 
-def _fmt(value) -> str:
+def _fmt(value, missing: str = "undefined") -> str:
+    """A number for a table; None as `missing` ("undefined" for a measure that does not
+    exist; "—" for a run that is not ok, as every command's tables show it)."""
     if value is None:
-        return "undefined"
+        return missing
     if isinstance(value, list):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+        return "[" + ", ".join(_fmt(v, missing) for v in value) + "]"
     if isinstance(value, float):
         return "inf" if value == float("inf") else f"{value:.6g}"
     return str(value)
@@ -767,7 +796,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sweep = command("sweep", "Monte Carlo and gain sweeps, chunked to disk",
                     "Run a sweep spec, or N random initial states of a scenario; --out "
-                    "defaults to sweeps_out/NAME.", "out", "json", "no_figures")
+                    "defaults to sweeps_out/NAME.", "out", "set", "json", "no_figures")
     sweep.add_argument("spec", metavar="NAME|SPEC.toml",
                        help="a sweep spec, or a scenario for the quick Monte Carlo form")
     sweep.add_argument("--runs", type=int, metavar="N",
@@ -900,6 +929,8 @@ def main(argv: list[str] | None = None) -> int:
         with _HELD:
             return args.func(args)
     except KeyboardInterrupt:  # one line, not a traceback (a sweep's own says more)
+        if getattr(args, "json", False):
+            print(json.dumps({"error": "interrupted", "status": "interrupted"}))
         print("ccdt: interrupted", file=sys.stderr)
         return 130
 

@@ -153,8 +153,29 @@ def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates
     return obs, run_metrics(ts, obs, tail_start, settling_tolerance)
 
 
-def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = None,
-        check: bool = True, layer: str = "twin") -> RunResult:
+def _as_scenario(scenario) -> Scenario:
+    """A `Scenario` as it is; a name or a path loaded."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, str | Path):
+        from ._scenario import load_scenario
+
+        return load_scenario(scenario)
+    raise TypeError(f"run() takes a Scenario, a built-in scenario name or a scenario TOML "
+                    f"path, got {type(scenario).__name__}")
+
+
+def _checked_seed(seed) -> int:
+    from ._scenario import MAX_SEED
+
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) \
+            or not 0 <= int(seed) <= MAX_SEED:
+        raise ScenarioError(f"seed must be an integer in [0, {MAX_SEED}], got {seed!r}")
+    return int(seed)
+
+
+def run(scenario: Scenario | str | Path, *, seed: int | None = None,
+        design: Design | None = None, check: bool = True, layer: str = "twin") -> RunResult:
     """Simulate one scenario and measure it.
 
     The solve is repeated at tolerances times ``simulation.verify_rtol_factor`` (in a
@@ -162,8 +183,10 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
     ``simulation.verify_tolerance`` is "unconverged".
 
     Args:
-        scenario: a validated `Scenario`.
-        seed: the seed of the initial-state draw (None: ``scenario.initial.seed``).
+        scenario: a validated `Scenario`, or a built-in scenario name or a scenario
+            TOML path (loaded by `load_scenario`).
+        seed: the seed of the initial-state draw, an integer in [0, 2**53 − 1] (None:
+            ``scenario.initial.seed``).
         design: a precomputed `synthesize` result (None: computed here).
         check: raise `SolveError` if the solve did not finish cleanly. The error
             carries the partial result as `error.result`, so nothing computed is lost;
@@ -177,17 +200,21 @@ def run(scenario: Scenario, *, seed: int | None = None, design: Design | None = 
         The run's `RunResult`.
 
     Raises:
-        ValueError: `layer` is neither "twin" nor "single".
-        ScenarioError: the design fails (see `synthesize`), or
+        TypeError: `scenario` is neither a `Scenario` nor a name or path.
+        ScenarioError: `layer` is neither "twin" nor "single", `seed` is out of range,
+            the scenario cannot be loaded, the design fails (see `synthesize`), or
             ``simulation.coordinates = "error"`` with the single layer or without an
             exact solution of EQ10.
         SolveError: with `check`, the run's status is not "ok".
     """
+    scenario = _as_scenario(scenario)
     if layer not in LAYERS:
-        raise ValueError(f"layer must be one of {', '.join(LAYERS)}, got {layer!r}")
+        raise ScenarioError(f"layer must be one of {', '.join(LAYERS)}, got {layer!r}")
+    if seed is not None:
+        seed = _checked_seed(seed)
     started = time.perf_counter()
     design = design if design is not None else synthesize(scenario)
-    seed = scenario.initial.seed if seed is None else int(seed)
+    seed = scenario.initial.seed if seed is None else seed
     params: ClosedLoopParams = build_params(scenario, design)
     y0 = build_initial_state(scenario, params, seed)
     sim = scenario.simulation

@@ -214,3 +214,60 @@ def test_ccdt_devices_caps_the_default_devices_and_a_bad_value_is_one_error(
         error = json.loads(capsys.readouterr().out.strip())["error"]
         assert code == 2 and "CCDT_DEVICES" in error and repr(bad) in error
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    # issue 32: each used to end in a traceback or a misleading message
+    (["compare", "example1", "--set", "coordinates=error"], "has no error-coordinate form"),
+    (["compare", "example1", "--seed", str(2**53 - 2), "--seeds", "3"], "reach above"),
+    (["sweep", "example1", "--until", "p_exceed=0.3,max_runs=1000000000000"],
+     "max_runs (--until max_runs) is 1000000000000; at most 1000000"),
+    (["sweep", "example1", "--until", "p_exceed=0.3,max_runs=10000000"],
+     "max_runs (--until max_runs) is 10000000"),
+    (["sweep", "example1", "--runs", "2", "--set", "mu1=-1"], "gains.mu1 must be finite"),
+    (["run", "example1", "--set", "followers.-1.name=\"X\""], "'-1' is not an index"),
+])
+def test_issue_32_inputs_get_one_clean_error(argv, message, capsys, tmp_path):
+    code = main(argv + ["--json", "--out", str(tmp_path / "o")])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 2 and len(out) == 1, out
+    error = json.loads(out[0])["error"]
+    assert message in error and "seed' has" not in error
+    assert not (tmp_path / "o").exists()
+
+
+def test_ccdt_sweep_takes_set_like_every_command(capsys, tmp_path):
+    """Issue 32, defect 17: `ccdt sweep --set` used to be an unrecognized argument."""
+    code = main(["sweep", "example1", "--runs", "2", "--block-size", "2", "--set", "t_final=2",
+                 "--set", "dt_output=0.02", "--json", "--no-figures", "--out",
+                 str(tmp_path / "s")])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["runs"] == 2
+    import xarray as xr
+
+    import ccdt_jax as cj
+
+    spec = cj.SweepSpec(scenario="example1", overrides=("t_final=2", "dt_output=0.02"),
+                        grid={"seed": (0, 1)}, block_size=2, chunk_size=2, name="same")
+    want = cj.run_sweep(spec, tmp_path / "api", progress=False).dataset
+    with xr.open_dataset(tmp_path / "s" / "results.nc") as got:
+        np.testing.assert_array_equal(got["measured_ultimate_bound"].values,
+                                      want["measured_ultimate_bound"].values)
+
+
+def test_the_python_api_names_what_it_expects():
+    """Issue 32, defect 13: raw numpy, attribute and type errors."""
+    import ccdt_jax as cj
+
+    s = cj.load_scenario("example1", ["t_final=1"])
+    with pytest.raises(cj.ScenarioError, match=r"seed must be an integer in \[0, "):
+        cj.run(s, seed=-1)
+    with pytest.raises(cj.ScenarioError, match="layer must be one of twin, single"):
+        cj.run(s, layer="bogus")
+    with pytest.raises(TypeError, match="takes a Scenario, a built-in scenario name"):
+        cj.run(3)
+    with pytest.raises(cj.ScenarioError, match="no scenario"):
+        cj.run("no-such-scenario-file.toml")
+    assert cj.scenario_to_dict(cj.override_scenario(s, None)) == cj.scenario_to_dict(s)
+    with pytest.raises(TypeError, match="mapping or a list of 'key=value' strings"):
+        cj.override_scenario(s, "mu1=2")

@@ -129,3 +129,16 @@ def test_the_api_page_lists_every_public_name():
     listed = [name for _, names in hooks.public_groups() for name in names]
     assert sorted(listed) == sorted(cj.__all__)
     assert len(listed) == len(set(listed))
+
+
+def test_the_docs_show_set_as_a_person_types_it():
+    """Issue 32, defect 16: `--set coordinates='"error"'` where `--set coordinates=error`
+    works: a bare word after = is read as a string."""
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+    quoted = re.compile(r"--set [\w.*-]+='\"[A-Za-z_]+\"'")
+    found = [f"{p.name}: {m.group(0)}" for p in pages for m in quoted.finditer(p.read_text())]
+    assert not found, found
+    from ccdt_jax._scenario import load_scenario
+
+    assert load_scenario("example1", ["coordinates=error"]).simulation.coordinates == "error"

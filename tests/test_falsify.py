@@ -163,6 +163,22 @@ def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
     assert worst.ok
     checked = {c["name"]: c for c in cj.check_scenario(worst.scenario)["conditions"]}
     assert checked["assumption5"]["holds"]
+    # Every "worst" key is one candidate (defect 4): its method's own best, and the
+    # scenario file's run reproduces its objective.
+    assert s["worst_method"] in ("search", "random")
+    assert s["worst_objective"] == s[f"{s['worst_method']}_worst_objective"]
+    assert s["worst_objective"] == max(s["search_worst_objective"],
+                                       s["random_worst_objective"])
+    assert s["reproduced"]["objective"] == pytest.approx(s["worst_objective"], rel=1e-3)
+    assert "falsify" in worst.scenario.description  # not the base scenario's
+    assert s["runs_per_s"] > 0 and s["timings"]["runs"] == 16
+    # A finished search resumed makes no run: no rate (defect 8), the same worst case.
+    code = main(["falsify", str(path), "--json", "--polish", "1", "--out", str(out),
+                 "--resume", "--no-figures"])
+    again = json.loads(capsys.readouterr().out)
+    assert code == 0 and again["runs_per_s"] is None
+    assert again["timings"]["runs"] == 0 and again["timings"]["resumed_runs"] == 16
+    assert again["worst_objective"] == s["worst_objective"]
 
 
 SPEC_TOML = """
@@ -217,10 +233,11 @@ def test_the_worst_case_is_reproduced_by_its_scenario_file(example1_search):
     rerun = cj.run(worst)
     ratio = np.max(np.asarray(rerun.metrics.measured_ultimate_bound)
                    / np.asarray(rerun.design.error_bounds))
-    best = max(s["worst_ratio"] for s in [summary]) if summary["verdict"] != "held" else None
-    top = max(c["search_ratio"] for c in summary["confirmations"]) if \
-        summary["confirmations"] else summary["worst_ratio"]
-    assert math.isclose(ratio, top, rel_tol=1e-5), (ratio, top, best)
+    # the file holds the worst case: the largest ratio of either method
+    assert summary["worst_ratio"] == max(summary["search_worst_ratio"],
+                                         summary["random_worst_ratio"])
+    assert math.isclose(ratio, summary["worst_ratio"], rel_tol=1e-5), ratio
+    assert math.isclose(summary["reproduced"]["ratio"], ratio, rel_tol=1e-12)
     # ccdt check shows it admissible: Theorems 1 and 2 hold and d-bar is the scenario's.
     checked = {c["name"]: c for c in cj.check_scenario(worst)["conditions"]}
     assert checked["assumption5"]["holds"] and checked["theorem1_mu1"]["holds"]
@@ -363,3 +380,214 @@ def test_both_layers_are_searched_with_the_same_budget(tmp_path):
         assert math.isclose(layer["reproduced"]["ratio"], worst, rel_tol=1e-4)
         assert layer["verdict"] == ("unconfirmed" if worst > 1 else "held")
     assert (tmp_path / "worst_scenario_single.toml").exists()
+
+
+# -- defects of issue 32: checked before any run, reports about one candidate ---------
+
+def test_a_long_rerun_that_could_not_run_is_refused_before_the_first_run(tmp_path, capsys):
+    """Defect 1: horizon_factor = 100000 used to run the whole search, then fail."""
+    path = tmp_path / "spec.toml"
+    path.write_text(TINY_TOML.replace("horizon_factor = 1.5", "horizon_factor = 100000.0"))
+    code = main(["falsify", str(path), "--json", "--out", str(tmp_path / "o")])
+    error = json.loads(capsys.readouterr().out)["error"]
+    assert code == 2 and "search.horizon_factor = 100000" in error
+    assert "200000 s" in error
+    assert not (tmp_path / "o" / "state.pkl").exists()
+
+
+def test_an_out_holding_another_search_is_refused_without_resume(tmp_path, capsys):
+    """Defect 10: a second search in the same --out used to overwrite the first."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "falsify.json").write_text("{}")
+    path = tmp_path / "spec.toml"
+    path.write_text(TINY_TOML)
+    assert main(["falsify", str(path), "--json", "--out", str(out)]) == 2
+    error = json.loads(capsys.readouterr().out)["error"]
+    assert "already holds a falsification" in error and "--resume" in error
+    assert (out / "falsify.json").read_text() == "{}"
+
+
+def test_a_corrupt_state_on_resume_is_one_error(tmp_path, capsys):
+    """Defect 5: a corrupt state.pkl used to end in an UnpicklingError traceback."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "state.pkl").write_bytes(b"\x80\x04not a pickle")
+    path = tmp_path / "spec.toml"
+    path.write_text(TINY_TOML)
+    assert main(["falsify", str(path), "--json", "--resume", "--out", str(out)]) == 2
+    error = json.loads(capsys.readouterr().out)["error"]
+    assert "state.pkl cannot be read" in error and "remove it" in error
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"attack": "fdi"}, "reaches only the single layer"),
+    ({"name": "../elsewhere"}, "must be a plain name"),
+    ({"name": "/tmp/abs"}, "must be a plain name"),
+])
+def test_questionable_spec_fields_are_refused(change, message):
+    with pytest.raises(cj.ScenarioError, match=message):
+        cj.FalsifySpec(**{**SMALL, **change})
+
+
+def _fake_layer(monkeypatch, statuses, top):
+    """A twin-layer LayerSearch of Example 1 (set up, nothing compiled) and one method
+    state holding `top`, for `decide` without a solve."""
+    import jax
+
+    from ccdt_jax._falsify import _result
+    from ccdt_jax._falsify._search import LayerSearch, MethodState
+
+    spec = cj.FalsifySpec(**{**SMALL, "overrides": ("simulation.t_final=2",)})
+    search = LayerSearch(spec, "twin", jax.local_devices()[:1])
+    state = MethodState("search", runs=8, generations=1)
+    state.statuses.update(statuses)
+    state.top = list(top)
+    state.best = max(top, key=lambda c: c.objective, default=None)
+    monkeypatch.setattr(_result, "run", lambda *a, **k: pytest.fail("no run expected"))
+    return search, {"search": state}
+
+
+def _candidate(search, objective, ratio, follower, run, method="search"):
+    from ccdt_jax._falsify._search import Candidate
+
+    return Candidate(np.full(search.space.schedule_size, 0.5),
+                     np.full(search.space.variant_size, 0.5), objective, ratio, follower,
+                     "ok", method, run)
+
+
+def test_no_ok_run_has_no_verdict_and_no_worst_case(monkeypatch):
+    """Defect 2: every run max_steps_reached used to give "held", exit 0, a follower
+    "(None)" and a reproduce line naming a file that was never written."""
+    from ccdt_jax._falsify._result import FalsifyResult, decide
+
+    search, states = _fake_layer(monkeypatch, {"max_steps_reached": 8}, [])
+    findings = decide(search, states)
+    assert findings.verdict == "inconclusive"
+    assert "8 max_steps_reached" in findings.detail and "nothing was measured" in findings.detail
+    assert findings.worst is None and findings.worst_scenario is None
+    result = FalsifyResult(search.spec, {"twin": findings}, {"search_s": 1.0, "runs": 8})
+    summary = result.summary()
+    assert not result.conclusive and summary["reproduce"] is None
+    assert summary["worst_objective"] is None and summary["worst_follower"] is None
+    assert summary["ok_runs"] == 0
+
+
+def test_the_falsified_detail_names_the_follower_of_each_horizon(monkeypatch):
+    """Defect 3: the long horizon's ratio used to be printed beside the short one's
+    follower."""
+    from ccdt_jax._falsify import _result
+
+    search, states = _fake_layer(monkeypatch, {"ok": 8}, [])
+    worst = _candidate(search, 1.5, 1.5, 2, 7)
+    states["search"].top, states["search"].best = [worst], worst
+    scenario = search.space.checked_scenario_of(*worst.decode(search.space))
+    monkeypatch.setattr(_result, "confirm", lambda s, c: _result.Confirmation(
+        c, scenario, "ok", 1.5, 2, "ok", 1.2, 3, 9.0, "ultimate", None))
+    findings = _result.decide(search, states)
+    assert findings.verdict == "falsified"
+    assert "F3 ends at 1.5 x" in findings.detail and "F4 at 1.2 x over 9 s" in findings.detail
+    assert findings.counterexample.long_follower == 3
+
+
+def test_every_worst_key_describes_one_candidate_of_either_method(monkeypatch):
+    """Defect 4: worst_objective was the search's best by the objective, while the
+    scenario file, `reproduced` and `admissible` came from the best by ratio of either
+    method."""
+    from ccdt_jax._falsify import _result
+
+    search, states = _fake_layer(monkeypatch, {"ok": 8}, [])
+    by_objective = _candidate(search, 3.0, 0.4, 1, 5, method="random")
+    by_ratio = _candidate(search, 1.0, 0.9, 0, 2)
+    states["search"].top, states["search"].best = [by_ratio], by_ratio
+    from ccdt_jax._falsify._search import MethodState
+
+    states["random"] = MethodState("random", runs=8, generations=1, top=[by_objective],
+                                   best=by_objective)
+    states["random"].statuses["ok"] = 8
+    ran = []
+    monkeypatch.setattr(_result, "run", lambda scenario, **k: ran.append(scenario) or None)
+    findings = _result.decide(search, states)
+    assert findings.worst is by_objective and findings.verdict == "held"
+    summary = findings.summary()
+    assert summary["worst_method"] == "random" and summary["worst_run"] == 5
+    assert summary["worst_objective"] == 3.0 and summary["worst_follower"] == "F2"
+    assert summary["search_worst_objective"] == 1.0
+    assert summary["random_worst_objective"] == 3.0
+    # the scenario file and its re-run are that candidate's
+    assert ran == [findings.worst_scenario]
+    expected = search.space.checked_scenario_of(*by_objective.decode(search.space))
+    assert findings.worst_scenario.dos.intervals == expected.dos.intervals
+
+
+def test_a_never_settling_run_is_the_worst_settling_time():
+    """Defect 7: a run that never settles (+inf) used to score as the least."""
+    from ccdt_jax._falsify._search import settling_objective
+
+    scores = settling_objective(np.array([1.0, np.inf, 2.9]), 3.0)
+    assert scores.tolist() == [1.0, 6.0, 2.9] and np.argmax(scores) == 1
+
+
+@pytest.mark.slow
+def test_a_search_with_no_ok_run_exits_3_and_writes_no_worst_case(tmp_path, capsys):
+    """Defect 2 end to end: every run max_steps_reached."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML)
+    out = tmp_path / "out"
+    code = main(["falsify", str(path), "--json", "--set", "max_steps=60", "--out", str(out),
+                 "--no-figures"])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 3 and s["verdict"] == "inconclusive"
+    assert s["statuses"]["search"] == {"max_steps_reached": 8}
+    assert s["statuses"]["random"] == {"max_steps_reached": 8}
+    assert s["reproduce"] is None and not (out / "worst_scenario.toml").exists()
+
+
+def test_a_spec_without_scenario_says_so(tmp_path):
+    """Issue 32, questionable: a falsify spec without `scenario` was read as a scenario
+    file ("unknown key 'budget'")."""
+    path = tmp_path / "spec.toml"
+    path.write_text("budget = 8\n[search]\nconfirm = 1\n")
+    with pytest.raises(cj.ScenarioError, match="falsification spec needs a 'scenario'"):
+        cj.load_falsify_spec(path)
+    path.write_text("title = 'neither'\n")
+    with pytest.raises(cj.ScenarioError, match="neither a falsification spec"):
+        cj.load_falsify_spec(path)
+
+
+def test_an_interrupted_json_search_prints_one_json_object(tmp_path, capsys, monkeypatch):
+    """Issue 32, defect 9: exit 130 with an empty stdout, against the --json contract."""
+    import ccdt_jax._falsify as falsify_package
+
+    def interrupted(spec, **kwargs):
+        raise cj.SweepInterrupted("falsification interrupted: the completed generations "
+                                  "are in state.pkl; run again with --resume to continue")
+
+    monkeypatch.setattr(falsify_package, "falsify", interrupted)
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML)
+    assert main(["falsify", str(path), "--json", "--out", str(tmp_path / "o")]) == 130
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1
+    report = json.loads(lines[0])
+    assert report["status"] == "interrupted" and "--resume" in report["error"]
+
+
+def test_the_budget_is_rounded_up_to_whole_generations_and_the_log_says_so(
+        tmp_path, capsys, monkeypatch):
+    """Issue 32, defect 14: `--budget 1` ran 8 runs while the log said 1."""
+    import ccdt_jax._falsify as falsify_package
+
+    spec = cj.FalsifySpec(**{**SMALL, "budget": 1, "schedules": 2, "variants": 4})
+    assert spec.generations == 1 and spec.runs_per_method == 8
+
+    def stop(spec, **kwargs):
+        raise KeyboardInterrupt  # the log line is written before the search starts
+
+    monkeypatch.setattr(falsify_package, "falsify", stop)
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML)
+    assert main(["falsify", str(path), "--budget", "1", "--out", str(tmp_path / "o")]) == 130
+    err = capsys.readouterr().err
+    assert "8 runs per method (1 generations of 2 DoS schedules x 4 variants; budget 1 " \
+           "rounded up to whole generations)" in err

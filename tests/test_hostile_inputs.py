@@ -328,6 +328,8 @@ def test_compare_exits_3_when_a_layer_did_not_finish(tmp_path, capsys):
     assert code == 3
     assert "undefinedx" not in captured.out
     assert "not every solve finished" in captured.err
+    # a layer that is not ok shows "—" in the table, as the docs promise (issue 32)
+    assert "undefined" not in captured.out and "—" in captured.out
 
 
 def test_an_explicit_dos_list_is_capped_like_a_periodic_one():
@@ -471,3 +473,10 @@ def test_three_quick_sigints_to_a_sweep_end_in_one_line_and_no_traceback(tmp_pat
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]
     assert "Traceback" not in stderr, stderr[-3000:]
+
+
+def test_a_tolerance_float64_cannot_meet_is_refused():
+    """Issue 32, questionable: rtol = 1e-20 used to be accepted."""
+    with pytest.raises(cj.ScenarioError, match="simulation.rtol must be at least 1e-13"):
+        cj.load_scenario("example1", ["rtol=1e-20"])
+    assert cj.load_scenario("example1", ["rtol=1e-13"]).simulation.rtol == 1e-13

@@ -95,3 +95,32 @@ def test_a_star_index_sets_every_entry_of_a_list():
         cj.apply_overrides({}, ["fdi.*.slope=0.7"])
     with pytest.raises(cj.ScenarioError, match="'gains' is not a list"):
         cj.apply_overrides({"gains": {"mu1": 1.0}}, ["gains.*.x=1"])
+
+
+@pytest.mark.parametrize("name", ["example1", "example2"])
+def test_a_scenario_file_has_one_matrix_row_per_line_and_reads_back_exactly(name):
+    """Issue 32, defect 15: `ccdt show example2` used to print 879 lines, one number per
+    line."""
+    import tomllib
+
+    scenario = cj.load_scenario(name)
+    text = cj.scenario_to_toml(scenario)
+    assert len(text.splitlines()) < 260
+    table = tomllib.loads(text)
+    S = table["leaders"]["S"]
+    for row in S:  # each row of the leaders' S is one line of the text
+        assert ("[" + ", ".join(repr(float(v)) for v in row) + "],") in text
+    again = cj.scenario_from_dict(table)
+    assert cj.scenario_to_dict(again) == cj.scenario_to_dict(scenario)
+
+
+def test_the_writer_round_trips_awkward_values():
+    from ccdt_jax._scenario._toml_writer import dumps
+
+    data = {"a key": 1, "x": [0.1, 1e-300, -0.0, float("inf")], "empty": [],
+            "m": [[1.0, 2.0], [3.0, 4.0]], "s": 'quote " and \\ back', "flag": False,
+            "t": {"inner": {"deep": [1, 2]}, "rows": [{"v": 1}, {"v": 2}]},
+            "long": [float(k) / 7 for k in range(40)]}
+    import tomllib
+
+    assert tomllib.loads(dumps(data)) == data

@@ -2,6 +2,7 @@
 sharded gradient, the end-to-end job and its report, and bad tuning specs."""
 
 import json
+import math
 
 import equinox as eqx
 import jax
@@ -169,6 +170,18 @@ def test_theorem_bounds_are_a_floor_and_the_start_is_moved_above_it():
     ('scenario = "example1"\n[tune]\nschedule = "cosine"\n', "unknown key 'schedule'"),
     ('scenario = "example1"\n[optimizer]\nschedule = "warm"\n', "schedule must be"),
     ('[tune]\nsteps = 3\nscenario = "x"\n', "needs a 'scenario'"),
+    # issue 32, defects 5 and 6: each used to fail after compute, or train on nothing
+    ('scenario = "example1"\n[optimizer]\nb1 = "x"\n', "fails with its options"),
+    ('scenario = "example1"\n[tune]\ncheckpoints = true\n', "checkpoints must be a positive"),
+    ('scenario = "example1"\n[tune]\nheldout_seeds = [-1]\n', "heldout_seeds must be integers"),
+    ('scenario = "example1"\n[tune]\nheldout_seeds = [9007199254740992]\n',
+     "heldout_seeds must be integers"),
+    ('scenario = "example1"\n[tune]\nrtol = inf\n', "rtol must be a finite positive"),
+    ('scenario = "example1"\n[tune]\nrtol = 1e-20\n', "rtol must be >= 1e-14"),
+    ('scenario = "example1"\n[tune]\nsharpness = inf\n', "sharpness must be a finite"),
+    ('scenario = "example1"\n[tune]\neffort_weight = inf\n', "effort_weight must be a finite"),
+    ('scenario = "example1"\n[optimizer]\nlearning_rate = inf\n',
+     "learning_rate must be a finite"),
 ])
 def test_bad_tuning_specs_fail_before_compute(tmp_path, capsys, text, message):
     path = tmp_path / "bad.toml"
@@ -183,3 +196,37 @@ def test_bad_tuning_specs_fail_before_compute(tmp_path, capsys, text, message):
         from ccdt_jax._tune._tuner import make_optimizer
 
         make_optimizer(spec)
+
+
+def test_a_failed_step_shows_no_number(monkeypatch):
+    """Issue 32, defect 12: a step whose loss is NaN (a failed training solve) used to
+    record largest_soft_bound 0.0 and a mean effort, numbers that look like a result."""
+    from ccdt_jax._tune import _tuner
+    from ccdt_jax._tune._loss import RunTerms
+
+    spec = TuneSpec(scenario="example1", batch_size=2, steps=3, overrides=("t_final=2",))
+    problem = build_problem(spec, devices=1)
+
+    class FailingAfterTheFirst:
+        def __init__(self, *args):
+            self.calls = 0
+
+        def value_and_grad(self, variables, objective):
+            self.calls += 1
+            bad = self.calls > 1
+            terms = RunTerms(soft_bound=np.zeros(2) if bad else np.ones(2),
+                             effort=np.zeros(2) if bad else np.ones(2),
+                             num_steps=np.array([10, 10]), failed=np.array([bad, bad]))
+            grads = jax.tree_util.tree_map(jnp.zeros_like, variables)
+            return (float("nan") if bad else 0.0), terms, grads
+
+    monkeypatch.setattr(_tuner, "ShardedBatch", FailingAfterTheFirst)
+    _, history, reason, _ = _tuner.train(problem, spec, progress=False)
+    assert reason.startswith("stopped: non-finite loss")
+    assert history[0]["largest_soft_bound"] == 1.0
+    last = history[-1]
+    assert math.isnan(last["loss"]) and math.isnan(last["largest_soft_bound"])
+    assert math.isnan(last["mean_effort"])
+    from ccdt_jax._results import finite_or_none
+
+    assert finite_or_none(last["largest_soft_bound"]) is None  # null in the JSON

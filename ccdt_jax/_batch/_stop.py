@@ -24,6 +24,10 @@ from dataclasses import dataclass
 from .._errors import ScenarioError
 from .._statistics import STOP_STATISTICS
 
+#: The most runs one grid point of a sequential sweep may take (its seeds are one axis of
+#: at most `ccdt_jax._batch._spec.MAX_AXIS_VALUES` values).
+MAX_RUNS_PER_POINT = 1_000_000
+
 
 @dataclass(frozen=True)
 class StopRule:
@@ -63,6 +67,9 @@ class StopRule:
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ScenarioError(f"[stop] {key} must be an integer >= 1, got {value!r}")
+        if self.max_runs > MAX_RUNS_PER_POINT:
+            raise ScenarioError(f"[stop] max_runs (--until max_runs) is {self.max_runs}; at "
+                                f"most {MAX_RUNS_PER_POINT} runs per grid point")
 
     def describe(self) -> str:
         """``p_exceed ± 0.005, p99_ratio ± 0.01 (at most 20000 runs)``."""

@@ -11,7 +11,7 @@ import numpy as np
 from .._design import Design, synthesize
 from .._errors import ScenarioError
 from .._run import RunResult, run
-from .._scenario import Scenario, with_attack
+from .._scenario import MAX_SEED, Scenario, with_attack
 from .._status import LAYERS
 
 
@@ -151,6 +151,10 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
         raise ScenarioError("ccdt compare runs the single-layer baseline, which has no "
                             "error-coordinate form: set simulation.coordinates = 'original'")
     attacked, description = with_attack(scenario, attack)
+    start = attacked.initial.seed if seed is None else seed
+    if seeds > 1 and start + seeds - 1 > MAX_SEED:
+        raise ScenarioError(f"seeds {start}..{start + seeds - 1} reach above {MAX_SEED} (the "
+                            "largest seed `ccdt run --seed` takes)")
     design = design if design is not None else synthesize(attacked)
     results = [run(attacked, seed=seed, design=design, layer=layer, check=False)
                for layer in LAYERS]

@@ -4,9 +4,42 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ._result import FalsifyResult, decide
+from .._errors import ScenarioError
+from ._result import FalsifyResult, decide, long_scenario
 from ._search import run_search
 from ._spec import FalsifySpec
+
+
+def check_falsify_spec(spec: FalsifySpec, out: str | Path | None = None,
+                       resume: bool = False) -> None:
+    """Every check a search can fail, made before its first run: the admissible DoS
+    bounds (`dos_bounds`), the long re-run's scenario of every layer (its horizon
+    `horizon_factor` × t_final), and an output directory that holds another search
+    (which only ``resume`` continues).
+
+    Raises:
+        ScenarioError: Naming the field (or the directory) to change.
+    """
+    from .._scenario import load_scenario
+    from ._admissible import dos_bounds
+
+    scenario = load_scenario(spec.scenario, spec.overrides)
+    dos_bounds(spec, scenario)
+    for layer in spec.layers:
+        try:
+            long_scenario(scenario, spec.horizon_factor, layer)
+        except ScenarioError as exc:
+            T = scenario.simulation.t_final
+            raise ScenarioError(
+                f"search.horizon_factor = {spec.horizon_factor:g}: the long re-run of the "
+                f"worst cases ({spec.horizon_factor:g} x t_final = "
+                f"{spec.horizon_factor * T:g} s) would not run ({exc})") from None
+    if out is not None and not resume:
+        held = [name for name in ("falsify.json", "state.pkl") if (Path(out) / name).exists()]
+        if held:
+            raise ScenarioError(f"{out} already holds a falsification ({', '.join(held)}): "
+                                "resume it (--resume, resume=True) or choose another "
+                                "output directory")
 
 
 def falsify(spec: FalsifySpec, *, out: str | Path | None = None, resume: bool = False,
@@ -40,13 +73,16 @@ def falsify(spec: FalsifySpec, *, out: str | Path | None = None, resume: bool = 
             ("falsified", "transient", "held" or "unconfirmed").
 
     Raises:
-        ScenarioError: For bad input (before any compute).
+        ScenarioError: For bad input, a long re-run that could not run, or an `out`
+            that holds another search without `resume` (`check_falsify_spec`: before any
+            compute).
         SweepInterrupted: On Ctrl-C (``resume=True`` continues from the last completed
             generation).
     """
     import time
 
     start = time.perf_counter()
+    check_falsify_spec(spec, out, resume)
     if out is not None:
         Path(out).mkdir(parents=True, exist_ok=True)
     layers, states, timings = run_search(spec, out=None if out is None else Path(out),
@@ -73,6 +109,8 @@ def falsify(spec: FalsifySpec, *, out: str | Path | None = None, resume: bool = 
     findings = {layer: decide(search, states[layer]) for layer, search in layers.items()}
     timings = {
         "search_s": search_s,
+        "runs": timings["runs"],
+        "resumed_runs": timings["resumed_runs"],
         "compile_s": sum(s.compile_s for s in layers.values()),
         "host_s": sum(s.host_s for s in layers.values()),
         "confirm_s": time.perf_counter() - confirm_start,

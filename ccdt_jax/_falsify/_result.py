@@ -27,9 +27,15 @@ import numpy as np
 
 from .._results import finite_or_none
 from .._run import RunResult, run
-from .._scenario import Scenario, scenario_from_dict, scenario_to_dict, scenario_to_toml
+from .._scenario import (
+    Scenario,
+    override_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+    scenario_to_toml,
+)
 from ._admissible import continued, report
-from ._search import Candidate, LayerSearch, MethodState
+from ._search import Candidate, LayerSearch, MethodState, settling_objective
 from ._spec import FalsifySpec
 
 
@@ -112,18 +118,41 @@ def confirm(search: LayerSearch, candidate: Candidate) -> Confirmation:
                         short)
 
 
+def objective_of_run(result: RunResult, objective: str, error_bounds) -> float | None:
+    """A finished run's score by `objective`, as the search scores its runs
+    (`LayerSearch.scores`); None when the run is not ``ok``."""
+    if not result.ok:
+        return None
+    m = result.metrics
+    bound = np.asarray(m.measured_ultimate_bound, dtype=float)
+    value = {"bound_ratio": lambda: np.max(bound / np.asarray(error_bounds, dtype=float)),
+             "bound": lambda: np.max(bound),
+             "settling_time": lambda: settling_objective(m.leader_model_settling_time,
+                                                         result.scenario.simulation.t_final),
+             "effort": lambda: np.max(np.asarray(m.control_effort, dtype=float))}[objective]()
+    return float(value)
+
+
 @dataclasses.dataclass
 class LayerFindings:
-    """One layer's outcome: both methods' states, the confirmations and the verdict."""
+    """One layer's outcome: both methods' states, the confirmations and the verdict.
+
+    The worst case (`worst`, `worst_scenario`, `worst_result`) is one candidate: the
+    largest objective of either method (`worst.method` says which). The verdict is about
+    Theorem 3's bound: the candidates above ratio 1 are confirmed, and a falsifying one
+    is the `counterexample` (which, under another objective than "bound_ratio", need
+    not be the worst case)."""
 
     layer: str
     search: LayerSearch
     states: dict[str, MethodState]
     confirmations: list[Confirmation]
+    worst: Candidate | None
     worst_scenario: Scenario | None
     verdict: str
     detail: str
     worst_result: RunResult | None = None  # its RunResult at the search's horizon
+    counterexample: Confirmation | None = None  # the falsifying confirmation
     polish: dict | None = None  # the gradient stage, when it ran
 
     @property
@@ -137,6 +166,8 @@ class LayerFindings:
             return None
         ratio = _ratio(result)[0] if result.ok else None
         return {"status": result.status, "ratio": ratio,
+                "objective": objective_of_run(result, self.search.spec.objective,
+                                              self.search.error_bounds),
                 "bounds": np.asarray(result.metrics.measured_ultimate_bound).tolist()}
 
     def summary(self) -> dict:
@@ -147,17 +178,23 @@ class LayerFindings:
         def best(state):
             return None if state is None or state.best is None else state.best.objective
 
-        worst = s.best
+        worst = self.worst
+        counter = self.counterexample
         out = {
             "layer": self.layer,
-            "worst_objective": best(s),
+            "worst_method": None if worst is None else worst.method,
+            "worst_run": None if worst is None else worst.run,
+            "worst_objective": None if worst is None else worst.objective,
             "worst_ratio": None if worst is None else worst.ratio,
             "worst_follower": None if worst is None or worst.follower < 0
             else names[worst.follower],
+            "search_worst_objective": best(s),
+            "search_worst_ratio": None if s.best is None else s.best.ratio,
             "random_worst_objective": best(r),
             "random_worst_ratio": None if r is None or r.best is None else r.best.ratio,
             "runs": s.runs,
             "random_runs": 0 if r is None else r.runs,
+            "ok_runs": sum(v.statuses.get("ok", 0) for v in self.states.values()),
             "statuses": {k: dict(v.statuses) for k, v in self.states.items()},
             "repaired": {k: dict(v.repaired) for k, v in self.states.items()},
             "findings": {k: {status: {"run": c.run} for status, c in v.findings.items()}
@@ -165,6 +202,7 @@ class LayerFindings:
             "verdict": self.verdict,
             "verdict_detail": self.detail,
             "confirmations": [c.to_dict(names) for c in self.confirmations],
+            "counterexample": None if counter is None else counter.to_dict(names),
             "reproduced": self._reproduced(),
             "polish": self.polish,
             "history": {k: v.history for k, v in self.states.items()},
@@ -183,54 +221,69 @@ class LayerFindings:
         return {"source": bounds.source, "bounds": bounds.to_dict()}
 
 
+def _not_ok(states: dict[str, MethodState]) -> str:
+    counts: dict[str, int] = {}
+    for state in states.values():
+        for status, n in state.statuses.items():
+            counts[status] = counts.get(status, 0) + n
+    return ", ".join(f"{n} {status}" for status, n in sorted(counts.items()))
+
+
 def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings:
-    """Confirm the best candidates above 1 (both methods' runs), and give the verdict."""
+    """The worst case (the largest objective of either method), run again; the best
+    candidates above ratio 1 (of both methods) confirmed; and the verdict."""
     spec = search.spec
-    pool = sorted([c for s in states.values() for c in s.top], key=lambda c: -c.ratio)
+    space = search.space
+    names = [f.name for f in space.scenario.followers]
+    bests = [st.best for st in states.values() if st.best is not None]
+    if not bests:  # no run finished ok: nothing was measured, so there is no verdict
+        runs = sum(st.runs for st in states.values())
+        detail = (f"no run of the {len(states)} method(s) finished ok ({runs} runs: "
+                  f"{_not_ok(states)}), so nothing was measured; see the statuses and the "
+                  "advice of `ccdt run` on one of them (e.g. simulation.max_steps)")
+        return LayerFindings(search.layer, search, states, [], None, None, "inconclusive",
+                             detail)
+    worst = max(bests, key=lambda c: c.objective)
+    pool = sorted([c for st in states.values() for c in st.top], key=lambda c: -c.ratio)
     confirmations: list[Confirmation] = []
-    above = [c for c in pool if c.ratio > 1.0][: spec.confirm]
-    for c in above:
+    for c in [c for c in pool if c.ratio > 1.0][: spec.confirm]:
         confirmations.append(confirm(search, c))
         if confirmations[-1].persistence == "ultimate":
             break
-    names = [f.name for f in search.space.scenario.followers]
     persistent = [c for c in confirmations if c.persistence == "ultimate" and c.ratio > 1]
-    best = states["search"].best
+    counterexample = None
     if persistent:
-        c = persistent[0]
+        c = counterexample = persistent[0]
         verdict = "falsified"
         detail = (f"{names[c.follower]} ends at {c.ratio:.4g} x its bound e_bar at "
-                  f"t_final and at {c.long_ratio:.4g} x over {c.long_horizon:g} s "
-                  f"({c.candidate.method}, run {c.candidate.run})")
-        worst, worst_result = c.scenario, c.result
+                  f"t_final, and {names[c.long_follower]} at {c.long_ratio:.4g} x over "
+                  f"{c.long_horizon:g} s ({c.candidate.method}, run {c.candidate.run})")
+    elif not confirmations and pool and pool[0].ratio > 1.0:
+        verdict = "unconfirmed"
+        detail = (f"the worst ratio {pool[0].ratio:.4g} exceeds 1 at t_final, but no "
+                  "candidate was re-run over the long horizon (search.confirm = 0)")
+    elif confirmations:
+        verdict = "transient"
+        detail = ("the worst ratio exceeds 1 at t_final but not over the long horizon: "
+                  + "; ".join(f"{c.ratio:.4g} -> {c.long_ratio:.4g} ({c.persistence})"
+                              for c in confirmations))
     else:
-        worst = worst_result = None
-        top = pool[0] if pool else None
-        if confirmations:
-            worst, worst_result = confirmations[0].scenario, confirmations[0].result
-        elif top is not None:
-            space = search.space
-            worst = space.checked_scenario_of(*top.decode(space))
-            worst_result = run(worst, check=False, layer=search.layer)
-        if not confirmations and top is not None and top.ratio > 1.0:
-            verdict = "unconfirmed"
-            detail = (f"the worst ratio {top.ratio:.4g} exceeds 1 at t_final, but no "
-                      "candidate was re-run over the long horizon (search.confirm = 0)")
-        elif confirmations:
-            verdict = "transient"
-            detail = ("the worst ratio exceeds 1 at t_final but not over the long horizon: "
-                      + "; ".join(f"{c.ratio:.4g} -> {c.long_ratio:.4g} ({c.persistence})"
-                                  for c in confirmations))
-        else:
-            verdict = "held"
-            runs = sum(s.runs for s in states.values())
-            ratio = max((c.ratio for c in pool), default=math.nan)
-            detail = (f"no admissible case exceeded e_bar in {runs} runs; the worst ratio "
-                      f"is {ratio:.4g}")
-    if best is None:
+        verdict = "held"
+        runs = sum(st.runs for st in states.values())
+        ratio = max((c.ratio for c in pool), default=math.nan)
+        detail = (f"no admissible case exceeded e_bar in {runs} runs; the worst ratio "
+                  f"is {ratio:.4g}")
+    if states["search"].best is None:
         detail += "; no candidate of the search was ok"
-    return LayerFindings(search.layer, search, states, confirmations, worst, verdict, detail,
-                         worst_result)
+    # The worst case's own scenario and run (its confirmation's when it was confirmed).
+    confirmed = next((c for c in confirmations if c.candidate is worst), None)
+    if confirmed is not None:
+        worst_scenario, worst_result = confirmed.scenario, confirmed.result
+    else:
+        worst_scenario = space.checked_scenario_of(*worst.decode(space))
+        worst_result = run(worst_scenario, check=False, layer=search.layer)
+    return LayerFindings(search.layer, search, states, confirmations, worst, worst_scenario,
+                         verdict, detail, worst_result, counterexample)
 
 
 @dataclasses.dataclass
@@ -246,7 +299,8 @@ class FalsifyResult:
             states, the confirmations, the worst scenario and the verdict
             ("falsified", "transient", "held" or "unconfirmed"), in `spec.layers` order.
         timings: Seconds: `search_s`, `compile_s`, `host_s`, `confirm_s`, `wall_s`;
-            and `host_fraction` (`host_s` / `search_s`, None without a search).
+            `host_fraction` (`host_s` / `search_s`, None without a search); `runs`
+            (made by this call) and `resumed_runs` (loaded by ``resume``).
         out: The directory the report was saved to (set by `save`); None before.
     """
 
@@ -259,20 +313,31 @@ class FalsifyResult:
     def first(self) -> LayerFindings:
         return self.layers[self.spec.layers[0]]
 
-    def reproduce(self, out: Path | None = None) -> str:
+    def reproduce(self, out: Path | None = None) -> str | None:
+        """The command that runs the first layer's worst case again; None when the
+        search found none (no run finished ok)."""
+        findings = self.first
+        if findings.worst_scenario is None:
+            return None
         where = out or self.out or Path(".")
-        return f"ccdt run {Path(where) / 'worst_scenario.toml'}"
+        layer = "" if findings.layer == "twin" else f" --layer {findings.layer}"
+        return f"ccdt run {Path(where) / 'worst_scenario.toml'}{layer}"
+
+    @property
+    def conclusive(self) -> bool:
+        """Whether every layer has a verdict (some run of it finished ok)."""
+        return all(f.verdict != "inconclusive" for f in self.layers.values())
 
     def summary(self) -> dict:
         """The JSON object of ``falsify.json`` and ``--json``: the first layer's keys at
         the top, every layer under `layers`."""
         layers = {k: v.summary() for k, v in self.layers.items()}
         top = dict(layers[self.spec.layers[0]])
-        searched = sum(v["runs"] + v["random_runs"] for v in layers.values())
+        made = self.timings.get("runs")  # made by this call, not resumed
         top.update({
             "name": self.spec.name,
             "scenario": self.spec.scenario,
-            "runs_per_s": searched / self.timings["search_s"] if self.timings.get(
+            "runs_per_s": made / self.timings["search_s"] if made and self.timings.get(
                 "search_s") else None,
             "timings": self.timings,
             "reproduce": self.reproduce(),
@@ -283,17 +348,33 @@ class FalsifyResult:
 
     def save(self, out: str | Path, *, figures: bool = True) -> dict:
         """Write ``falsify.json``, ``worst_scenario.toml`` (the first layer's worst case;
-        ``worst_scenario_<layer>.toml`` for every layer) and, with `figures`,
+        ``worst_scenario_<layer>.toml`` for every layer), ``counterexample_scenario.toml``
+        (and ``_<layer>``) when a layer was falsified, and, with `figures`,
         ``figures/search_history.png`` and ``figures/worst_case.png``."""
         out = Path(out)
         self.out = out
         out.mkdir(parents=True, exist_ok=True)
+        first = self.spec.layers[0]
         for k, findings in self.layers.items():
-            if findings.worst_scenario is not None:
-                text = scenario_to_toml(findings.worst_scenario)
-                (out / f"worst_scenario_{k}.toml").write_text(text)
-                if k == self.spec.layers[0]:
-                    (out / "worst_scenario.toml").write_text(text)
+            files = {"worst_scenario": findings.worst_scenario,
+                     "counterexample_scenario": None if findings.counterexample is None
+                     else findings.counterexample.scenario}
+            for stem, scenario in files.items():
+                if scenario is None:
+                    continue
+                # its own description, not the base scenario's (whose DoS it replaced)
+                candidate = (findings.worst if stem == "worst_scenario"
+                             else findings.counterexample.candidate)
+                what = "worst case" if stem == "worst_scenario" else "counterexample"
+                scenario = override_scenario(scenario, {"description": (
+                    f"the {what} of `ccdt falsify` {self.spec.name} ({k} layer, "
+                    f"{candidate.method} run {candidate.run}) on {self.spec.scenario}: "
+                    f"{len(scenario.dos.intervals)} explicit DoS intervals, its attacks and "
+                    "initial states")})
+                text = scenario_to_toml(scenario)
+                (out / f"{stem}_{k}.toml").write_text(text)
+                if k == first:
+                    (out / f"{stem}.toml").write_text(text)
         summary = self.summary()
         (out / "falsify.json").write_text(json.dumps(summary, indent=2) + "\n")
         if figures:

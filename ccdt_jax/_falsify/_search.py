@@ -84,6 +84,14 @@ def _strategy(size: int, popsize: int, seed: int) -> CMAEvolutionStrategy:
          "tolstagnation": 10**9, "tolfunhist": 0.0})
 
 
+def settling_objective(settling_time, t_final: float):
+    """The "settling_time" objective: the leader-model observers' settling time, and
+    twice the horizon for a run that never settles in it (+inf, which no ranking or
+    JSON holds): above every run that settles, so the search keeps it as the worst."""
+    settling_time = np.asarray(settling_time, dtype=float)
+    return np.where(np.isposinf(settling_time), 2.0 * t_final, settling_time)
+
+
 @dataclasses.dataclass
 class Candidate:
     """One run of a search: its parts' coordinates, and how it went."""
@@ -277,7 +285,8 @@ class LayerSearch:
             "bound_ratio": ratio,
             "bound": np.where(ok, np.max(np.where(ok[:, None], bound, -np.inf), axis=1),
                               np.nan),
-            "settling_time": np.where(ok, metrics["leader_model_settling_time"], np.nan),
+            "settling_time": np.where(ok, settling_objective(
+                metrics["leader_model_settling_time"], self.space.t_final), np.nan),
             "effort": np.where(ok, np.max(np.where(ok[:, None], metrics["control_effort"],
                                                    -np.inf), axis=1), np.nan),
         }[self.spec.objective]
@@ -400,8 +409,15 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
     state_path = None if out is None else Path(out) / "state.pkl"
     saved = None
     if resume and state_path is not None and state_path.exists():
-        with open(state_path, "rb") as fh:
-            saved = pickle.load(fh)
+        try:
+            with open(state_path, "rb") as fh:
+                saved = pickle.load(fh)
+            if not isinstance(saved, dict) or "states" not in saved:
+                raise ValueError("not a search state")
+        except Exception as exc:  # a truncated, corrupt or foreign file: no traceback
+            raise ScenarioError(f"--resume: {state_path} cannot be read ({type(exc).__name__}"
+                                f": {exc}); remove it to start the search again, or use a "
+                                "new --out") from None
         if saved.get("fingerprint") != spec.fingerprint():
             raise ScenarioError(f"--resume: {state_path} holds another search (its spec "
                                 "differs); use a new --out or drop --resume")
@@ -411,6 +427,11 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
                                             for layer, search in layers.items()}
     wall = time.perf_counter()
     generations = spec.generations
+
+    def runs_made() -> int:
+        return sum(s.runs for layer_states in states.values() for s in layer_states.values())
+
+    resumed_runs = runs_made()
     try:
         for layer, search in layers.items():
             layer_states = states[layer]
@@ -438,5 +459,8 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
         for search in layers.values():
             if search.engine is not None:
                 search.engine.close()
-    timings = {"wall_s": time.perf_counter() - wall}
+    # runs_per_s counts only the runs this call made, in the time it took (a resumed
+    # search's earlier runs took time this call did not measure)
+    timings = {"wall_s": time.perf_counter() - wall, "runs": runs_made() - resumed_runs,
+               "resumed_runs": resumed_runs}
     return layers, states, timings

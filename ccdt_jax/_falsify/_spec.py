@@ -50,8 +50,10 @@ class FalsifySpec:
             first; None keeps the scenario's ``[[fdi]]`` and ``[[camouflage]]``.
         objective: What the search maximizes: "bound_ratio" (max_i measured tail
             bound_i / ē_i, default), "bound" (max_i bound_i), "settling_time" (of the
-            leader-model observers) or "effort" (max_i ∫‖u_i‖² dt).
-        budget: Runs per layer and per method (the search, and random sampling).
+            leader-model observers; a run that never settles in t_final scores
+            2 × t_final, above every run that does) or "effort" (max_i ∫‖u_i‖² dt).
+        budget: Runs per layer and per method (the search, and random sampling),
+            rounded up to whole generations (`runs_per_method`).
         seed: The seed of CMA-ES and of random sampling.
         intervals: K, the number of DoS attack intervals in [0, t_final] of every
             candidate schedule (fixed, so every candidate runs the same compiled
@@ -149,6 +151,13 @@ class FalsifySpec:
         if self.attack is not None and self.attack not in ATTACKS:
             raise ScenarioError(f"attack must be one of {', '.join(ATTACKS)}, "
                                 f"got {self.attack!r}")
+        if self.attack is not None and "single" not in layers:
+            raise ScenarioError(f"attack = {self.attack!r} reaches only the single layer (CPL "
+                                "attacks never reach the twin layer): add layer = "
+                                "[\"twin\", \"single\"], or drop attack")
+        if Path(self.name).name != self.name or self.name in (".", ".."):
+            raise ScenarioError(f"name must be a plain name (it names the output directory "
+                                f"falsify_out/NAME), got {self.name!r}")
         _choice(self.objective, OBJECTIVES, "objective")
         _choice(self.admissible, ADMISSIBLE, "search.admissible")
         for key in ("budget", "intervals", "schedules", "variants", "confirm"):
@@ -199,6 +208,12 @@ class FalsifySpec:
     @property
     def runs_per_generation(self) -> int:
         return self.schedules * self.variants
+
+    @property
+    def runs_per_method(self) -> int:
+        """The runs each method makes on each layer: `budget` rounded up to whole
+        generations."""
+        return self.generations * self.runs_per_generation
 
     @property
     def generations(self) -> int:
@@ -280,4 +295,5 @@ def load_falsify_spec(source: str | Path) -> FalsifySpec:
             or a bad value.
     """
     return load_spec_file(source, "falsification", lambda s: FalsifySpec(scenario=s),
-                          spec_from_dict)
+                          spec_from_dict, is_spec=lambda d: "scenario" in d or bool(
+                              (_TOP_KEYS - {"name", "set"}) & d.keys()))

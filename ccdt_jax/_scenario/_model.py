@@ -26,6 +26,9 @@ from ._validate import MAX_SEED, _matrix, _positive, _vector
 #: The loosest relative tolerance a solve takes: at 10 % the adaptive steps control no
 #: digit, and a run could pass its convergence verdict with meaningless numbers.
 MAX_RTOL = 0.1
+#: The tightest ``simulation.rtol``: float64 carries about 16 digits, and the
+#: convergence verdict solves again at a tenth of it (by default).
+MIN_RTOL = 1e-13
 #: The range of a gain (μ1, μ2, μ3, ω, α̃1): within it μ² and 1/μ² stay finite and
 #: normal in double precision (Theorem 2's P̄2 scales as 1/μ2²). One rule for a run and
 #: a sweep axis.
@@ -385,7 +388,8 @@ class SimulationSettings:
         t_final: the horizon, in seconds (> 0; default 30).
         dt_output: the spacing of the saved times 0, dt, 2dt, ..., t_final, in seconds
             (default 0.01); at most `MAX_SAVED_TIMES` (200,001) saved times.
-        rtol: the relative tolerance of the adaptive solve (default 1e-8), below 0.1.
+        rtol: the relative tolerance of the adaptive solve (default 1e-8), in
+            [1e-13, 0.1).
         atol: the absolute tolerance of the adaptive solve (default 1e-8).
         max_steps: the solver's step budget (default 200,000); reaching it is reported
             (status "max_steps_reached"), never hidden.
@@ -440,6 +444,10 @@ class SimulationSettings:
             raise ScenarioError(f"simulation.rtol must be below {MAX_RTOL:g} (a relative "
                                 f"tolerance of 10 % controls no digit of the solution), got "
                                 f"{self.rtol:g}")
+        if self.rtol < MIN_RTOL:
+            raise ScenarioError(f"simulation.rtol must be at least {MIN_RTOL:g} (the verdict's "
+                                "second solve tightens it further, and float64 resolves "
+                                f"about 1e-16), got {self.rtol:g}")
         if isinstance(self.max_steps, bool) or int(self.max_steps) != self.max_steps:
             raise ScenarioError(f"simulation.max_steps must be an integer, got {self.max_steps!r}")
         if int(self.max_steps) < 1:

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomli_w
 from numpy.typing import ArrayLike
 
 from .._errors import MALFORMED_INPUT, ScenarioError
@@ -31,6 +30,7 @@ from ._model import (
     Scenario,
     SimulationSettings,
 )
+from ._toml_writer import dumps as toml_text
 
 
 def _keys(cls) -> set[str]:
@@ -312,9 +312,10 @@ def scenario_to_toml(scenario: Scenario) -> str:
         scenario: the scenario to write.
 
     Returns:
-        The TOML text of `scenario_to_dict`'s tables.
+        The TOML text of `scenario_to_dict`'s tables, each matrix a list of rows, one
+        row per line (`ccdt_jax._scenario._toml_writer`); it reads back exactly.
     """
-    return tomli_w.dumps(scenario_to_dict(scenario))
+    return toml_text(scenario_to_dict(scenario))
 
 
 def _read_toml(text: str, where: str) -> dict:
@@ -461,12 +462,12 @@ def _set_path(node: Any, path: tuple[str, ...], value: Any, key: str, depth: int
                 raise ScenarioError(f"--set {key}: '{'.'.join(path[:depth])}' is empty")
             children = node
         else:
-            try:
-                children = [node[int(part)]]
-            except (ValueError, IndexError):
+            # 0 .. len-1 only: a negative index (-1, the last) is refused, as sweeps do
+            if not part.isdigit() or int(part) >= len(node):
                 raise ScenarioError(
-                    f"--set {key}: '{part}' is not an index into a list of {len(node)}"
-                ) from None
+                    f"--set {key}: '{part}' is not an index into a list of {len(node)} "
+                    f"(0 to {len(node) - 1})")
+            children = [node[int(part)]]
     else:
         if part == "*" and part not in node:
             raise ScenarioError(f"--set {key}: '{'.'.join(path[:depth]) or key}' is not a "
@@ -485,17 +486,32 @@ def override_scenario(scenario: Scenario, overrides) -> Scenario:
 
     Args:
         scenario: the scenario to change; it is not modified.
-        overrides (dict | Iterable[str]): ``{key: value}`` or ``key=value`` strings,
-            keyed as in `apply_overrides`.
+        overrides (dict | Iterable[str] | None): ``{key: value}`` or ``key=value``
+            strings, keyed as in `apply_overrides`; None: none.
 
     Returns:
         A new, validated scenario.
 
     Raises:
+        TypeError: `overrides` is neither a mapping nor an iterable of strings.
         ScenarioError: an override is invalid, or the changed tables are not a valid
             scenario.
     """
+    if overrides is None:
+        overrides = {}
+    elif isinstance(overrides, str) or not isinstance(overrides, dict) and not all(
+            isinstance(o, str) for o in _iterable(overrides)):
+        raise TypeError("overrides must be a {key: value} mapping or a list of 'key=value' "
+                        f"strings, got {overrides!r}")
     return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), overrides))
+
+
+def _iterable(value) -> list:
+    try:
+        return list(value)
+    except TypeError:
+        raise TypeError(f"overrides must be a {{key: value}} mapping or a list of "
+                        f"'key=value' strings, got {value!r}") from None
 
 
 def spec_header(data: dict, known_keys: set[str], kind: str,
@@ -535,6 +551,10 @@ def load_spec_file(source: str | Path, kind: str, defaults, from_dict, *,
         raise ScenarioError(f"no {kind} spec or scenario named {text!r}")
     data = read_toml_file(path, f"{kind} spec")
     if not is_spec(data):
+        if "leaders" not in data and "followers" not in data:  # neither one nor the other
+            raise ScenarioError(
+                f"{path} is neither a {kind} spec (it has no 'scenario' key, e.g. scenario = "
+                f"\"example1\") nor a scenario file (no [leaders] or [[followers]] tables)")
         return defaults(text)  # a scenario file: the defaults
     return from_dict(data, base_dir=path.parent)
 

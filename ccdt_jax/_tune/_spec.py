@@ -8,11 +8,12 @@ scenario name and uses the defaults below.
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .._errors import ScenarioError
-from .._scenario import check_keys, load_spec_file, spec_header
+from .._scenario import MAX_SEED, check_keys, load_spec_file, spec_header
 
 _SPEC_KEYS = {"name", "scenario", "set", "tune", "optimizer"}
 
@@ -123,18 +124,27 @@ class TuneSpec:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ScenarioError(f"tune.{key} must be a positive integer, got {value!r}")
-        if self.checkpoints is not None and (not isinstance(self.checkpoints, int)
+        if self.checkpoints is not None and (isinstance(self.checkpoints, bool)
+                                             or not isinstance(self.checkpoints, int)
                                              or self.checkpoints < 1):
             raise ScenarioError(f"tune.checkpoints must be a positive integer, "
                                 f"got {self.checkpoints!r}")
+        # Finite, all but max_wall_s (inf: no time limit): an infinite tolerance,
+        # sharpness or weight trains on nothing and would report "tuned" gains.
         for key in ("sharpness", "learning_rate", "max_wall_s", "rtol", "atol"):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
-                raise ScenarioError(f"tune.{key} must be a positive number, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0 \
+                    or (key != "max_wall_s" and not math.isfinite(value)):
+                where = "optimizer.learning_rate" if key == "learning_rate" else f"tune.{key}"
+                raise ScenarioError(f"{where} must be a finite positive number, got {value!r}")
+        if self.rtol < 1e-14:
+            raise ScenarioError(f"tune.rtol must be >= 1e-14 (float64 resolves no finer), got "
+                                f"{self.rtol!r}")
         for key in ("effort_weight", "effort_budget", "budget_penalty", "convergence_tol"):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int | float) or value < 0:
-                raise ScenarioError(f"tune.{key} must be a number >= 0, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int | float) or value < 0 \
+                    or not math.isfinite(value):
+                raise ScenarioError(f"tune.{key} must be a finite number >= 0, got {value!r}")
         try:
             low, high = (float(v) for v in self.attack_scale)
         except (TypeError, ValueError):
@@ -148,9 +158,14 @@ class TuneSpec:
         except (TypeError, ValueError):
             raise ScenarioError(f"tune.heldout_seeds must be a list of integer seeds or a "
                                 f"count, got {self.heldout_seeds!r}") from None
-        if not isinstance(self.train_seed, int) or self.train_seed < 0:
-            raise ScenarioError(f"tune.train_seed must be an integer >= 0, "
-                                f"got {self.train_seed!r}")
+        bad = [s for s in heldout if not 0 <= s <= MAX_SEED]
+        if bad:
+            raise ScenarioError(f"tune.heldout_seeds must be integers in [0, {MAX_SEED}] (as "
+                                f"`ccdt run --seed` takes), got {bad}")
+        if isinstance(self.train_seed, bool) or not isinstance(self.train_seed, int) \
+                or not 0 <= self.train_seed <= MAX_SEED - self.batch_size:
+            raise ScenarioError(f"tune.train_seed must be an integer in [0, "
+                                f"{MAX_SEED} - batch_size], got {self.train_seed!r}")
         if not heldout:
             raise ScenarioError("tune.heldout_seeds must name at least one seed")
         train = set(range(self.train_seed, self.train_seed + self.batch_size))
@@ -192,9 +207,10 @@ def spec_from_dict(data: dict, *, base_dir: Path | None = None) -> TuneSpec:
         if key in optimizer:
             kwargs[key] = optimizer.pop(key)
     rate = kwargs.get("learning_rate", 1.0)
-    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0:
-        raise ScenarioError(f"[optimizer] learning_rate must be a positive number, got "
-                            f"{rate!r}")
+    if isinstance(rate, bool) or not isinstance(rate, int | float) or not rate > 0 \
+            or not math.isfinite(rate):
+        raise ScenarioError(f"[optimizer] learning_rate must be a finite positive number, "
+                            f"got {rate!r}")
     return TuneSpec(scenario=scenario, overrides=overrides,
                     name=str(data.get("name", "")), optimizer_options=optimizer,
                     **kwargs, **tune)

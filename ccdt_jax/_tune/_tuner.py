@@ -57,6 +57,19 @@ def make_optimizer(spec: TuneSpec) -> optax.GradientTransformation:
     if not isinstance(optimizer, optax.GradientTransformation):
         raise ScenarioError(f"optax.{spec.optimizer} is not an optimizer (it returned "
                             f"{type(optimizer).__name__})")
+    # Some options fail only when used (b1 = "x" in arithmetic): one step on three
+    # numbers, before any solve, says so instead of a traceback after the first gradient.
+    try:
+        probe = jnp.zeros(3)
+        updates, _ = optimizer.update(jnp.ones(3), optimizer.init(probe), probe)
+        finite = bool(jnp.all(jnp.isfinite(updates)))
+    except Exception as exc:
+        raise ScenarioError(f"optimizer {spec.optimizer!r} fails with its options "
+                            f"{spec.optimizer_options}: {type(exc).__name__}: {exc}") from None
+    if not finite:
+        raise ScenarioError(f"optimizer {spec.optimizer!r} with its options "
+                            f"{spec.optimizer_options} (learning rate {spec.learning_rate:g}) "
+                            "gives a non-finite step on a unit gradient")
     return optimizer
 
 
@@ -317,9 +330,13 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
                 objective = Objective(jnp.asarray(terms.soft_bound), jnp.asarray(terms.effort),
                                       *weights)
             grad_norm = float(optax.tree.norm(grads))
+            # A failed step (non-finite loss) measured nothing: its terms are NaN (null in
+            # the JSON), never a number that looks like a result.
+            failed = not np.isfinite(loss)
             record = {"step": step, "loss": loss,
-                      "largest_soft_bound": float(np.max(terms.soft_bound)),
-                      "mean_effort": float(np.mean(terms.effort)),
+                      "largest_soft_bound": math.nan if failed
+                      else float(np.max(terms.soft_bound)),
+                      "mean_effort": math.nan if failed else float(np.mean(terms.effort)),
                       **_gains_dict(problem, variables),
                       "grad_norm": grad_norm, "num_steps": int(np.max(terms.num_steps)),
                       "step_s": step_s}
