@@ -356,16 +356,16 @@ class FalsifyResult:
         out.mkdir(parents=True, exist_ok=True)
         first = self.spec.layers[0]
         for k, findings in self.layers.items():
-            files = {"worst_scenario": findings.worst_scenario,
-                     "counterexample_scenario": None if findings.counterexample is None
-                     else findings.counterexample.scenario}
-            for stem, scenario in files.items():
-                if scenario is None:
-                    continue
+            files: list[tuple[str, str, Scenario, Candidate]] = []
+            if findings.worst_scenario is not None and findings.worst is not None:
+                files.append(("worst_scenario", "worst case", findings.worst_scenario,
+                              findings.worst))
+            if findings.counterexample is not None:
+                files.append(("counterexample_scenario", "counterexample",
+                              findings.counterexample.scenario,
+                              findings.counterexample.candidate))
+            for stem, what, scenario, candidate in files:
                 # its own description, not the base scenario's (whose DoS it replaced)
-                candidate = (findings.worst if stem == "worst_scenario"
-                             else findings.counterexample.candidate)
-                what = "worst case" if stem == "worst_scenario" else "counterexample"
                 scenario = override_scenario(scenario, {"description": (
                     f"the {what} of `ccdt falsify` {self.spec.name} ({k} layer, "
                     f"{candidate.method} run {candidate.run}) on {self.spec.scenario}: "

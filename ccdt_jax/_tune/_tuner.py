@@ -62,7 +62,7 @@ def make_optimizer(spec: TuneSpec) -> optax.GradientTransformation:
     try:
         probe = jnp.zeros(3)
         updates, _ = optimizer.update(jnp.ones(3), optimizer.init(probe), probe)
-        finite = bool(jnp.all(jnp.isfinite(updates)))
+        finite = bool(np.all(np.isfinite(np.asarray(jax.tree_util.tree_leaves(updates)))))
     except Exception as exc:
         raise ScenarioError(f"optimizer {spec.optimizer!r} fails with its options "
                             f"{spec.optimizer_options}: {type(exc).__name__}: {exc}") from None
