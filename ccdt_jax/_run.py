@@ -355,8 +355,14 @@ def _unconverged_hint(scenario: Scenario, verification: dict | None) -> str:
     else:
         what = (f"the second solve at rtol {verification['rtol']:.3g} ended "
                 f"{verification['second_solve']!r}" if verification else "no second solve")
+    sim = scenario.simulation
+    default = type(sim).__dataclass_fields__["verify_tolerance"].default
+    if sim.verify_tolerance < default:  # the user asked for more than the default
+        return (f"{what}; simulation.verify_tolerance is {sim.verify_tolerance:g} (default "
+                f"{default:g}): tighten simulation.rtol and atol until both solves agree to "
+                "it, or loosen it")
     growth = float(np.max(np.linalg.eigvals(np.asarray(scenario.leaders.S)).real))
-    if growth > 0 and scenario.simulation.coordinates == "original":
+    if growth > 0 and sim.coordinates == "original":
         return (f"{what}; the leaders grow like exp({growth:.3g} t), so in the original "
                 "coordinates the errors are differences of large numbers: set "
                 "simulation.coordinates = 'error'")

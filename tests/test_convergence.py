@@ -250,3 +250,16 @@ def test_tune_and_compare_refuse_the_error_coordinates():
     with pytest.raises(cj.ScenarioError, match="the tuner trains"):
         cj.tune(cj.TuneSpec(scenario="example1", overrides=("t_final=1",
                                                             "coordinates='error'")))
+
+
+def test_the_unconverged_advice_names_a_tolerance_the_user_tightened():
+    """Issue 32, questionable: with verify_tolerance = 1e-12 the advice recommended
+    error coordinates, whatever made the two solves differ."""
+    from ccdt_jax._run import _unconverged_hint
+
+    verification = {"worst_metric": "control_effort", "worst_gap": 3.0, "rtol": 1e-9}
+    tight = cj.load_scenario("example1", ["verify_tolerance=1e-12"])
+    assert "verify_tolerance is 1e-12 (default 0.001)" in _unconverged_hint(tight,
+                                                                           verification)
+    default = cj.load_scenario("example1")
+    assert "simulation.coordinates = 'error'" in _unconverged_hint(default, verification)

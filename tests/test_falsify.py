@@ -591,3 +591,22 @@ def test_the_budget_is_rounded_up_to_whole_generations_and_the_log_says_so(
     err = capsys.readouterr().err
     assert "8 runs per method (1 generations of 2 DoS schedules x 4 variants; budget 1 " \
            "rounded up to whole generations)" in err
+
+
+def test_the_reproduce_line_of_a_single_layer_search_names_the_layer():
+    """Issue 32, questionable: `ccdt run worst_scenario.toml` ran the twin layer."""
+    from pathlib import Path
+
+    import jax
+
+    from ccdt_jax._falsify._result import FalsifyResult, LayerFindings
+    from ccdt_jax._falsify._search import LayerSearch
+
+    spec = cj.FalsifySpec(**{**SMALL, "layers": ("single",), "attack": "composite",
+                             "overrides": ("simulation.t_final=2",)})
+    search = LayerSearch(spec, "single", jax.local_devices()[:1])
+    worst = _candidate(search, 0.5, 0.5, 0, 3)
+    scenario = search.space.checked_scenario_of(*worst.decode(search.space))
+    findings = LayerFindings("single", search, {}, [], worst, scenario, "held", "")
+    result = FalsifyResult(spec, {"single": findings}, {})
+    assert result.reproduce(Path("out")) == "ccdt run out/worst_scenario.toml --layer single"
