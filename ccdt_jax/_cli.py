@@ -893,7 +893,8 @@ def _set_cpu_devices(count: int | None) -> None:
 
     from ._device_pool import default_device_count
 
-    count = count or default_device_count() or os.cpu_count() or 1
+    default = default_device_count()  # a bad CCDT_DEVICES is an error, --devices or not
+    count = count or default or os.cpu_count() or 1
     try:
         jax.config.update("jax_num_cpu_devices", int(count))
     except Exception:  # the backend is already up (in-process callers): keep its devices
@@ -917,14 +918,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ccdt: error: {exc}", file=sys.stderr)
         return 2
     if args.command in ("sweep", "tune", "falsify"):
-        from ._device_pool import default_device_count
         from ._errors import ScenarioError
 
         try:
-            default_device_count()
-        except ScenarioError as exc:
+            _set_cpu_devices(args.devices)
+        except ScenarioError as exc:  # CCDT_DEVICES
             return _fail(args, str(exc), 2)
-        _set_cpu_devices(args.devices)
     try:
         with _HELD:
             return args.func(args)

@@ -35,7 +35,7 @@ from .._scenario import (
     scenario_to_toml,
 )
 from ._admissible import continued, report
-from ._search import Candidate, LayerSearch, MethodState, settling_objective
+from ._search import Candidate, LayerSearch, MethodState
 from ._spec import FalsifySpec
 
 
@@ -118,19 +118,17 @@ def confirm(search: LayerSearch, candidate: Candidate) -> Confirmation:
                         short)
 
 
-def objective_of_run(result: RunResult, objective: str, error_bounds) -> float | None:
-    """A finished run's score by `objective`, as the search scores its runs
-    (`LayerSearch.scores`); None when the run is not ``ok``."""
+def objective_of_run(search: LayerSearch, result: RunResult) -> float | None:
+    """A finished run's objective, scored as the search scores its runs (by
+    `LayerSearch.scores`, on a batch of one); None when the run is not ``ok``."""
     if not result.ok:
         return None
     m = result.metrics
-    bound = np.asarray(m.measured_ultimate_bound, dtype=float)
-    value = {"bound_ratio": lambda: np.max(bound / np.asarray(error_bounds, dtype=float)),
-             "bound": lambda: np.max(bound),
-             "settling_time": lambda: settling_objective(m.leader_model_settling_time,
-                                                         result.scenario.simulation.t_final),
-             "effort": lambda: np.max(np.asarray(m.control_effort, dtype=float))}[objective]()
-    return float(value)
+    metrics = {name: np.asarray(getattr(m, name), dtype=float)[None]
+               for name in ("measured_ultimate_bound", "control_effort",
+                            "leader_model_settling_time")}
+    objective, _, _ = search.scores(metrics, np.zeros(1, dtype=int))
+    return float(objective[0])
 
 
 @dataclasses.dataclass
@@ -166,8 +164,7 @@ class LayerFindings:
             return None
         ratio = _ratio(result)[0] if result.ok else None
         return {"status": result.status, "ratio": ratio,
-                "objective": objective_of_run(result, self.search.spec.objective,
-                                              self.search.error_bounds),
+                "objective": objective_of_run(self.search, result),
                 "bounds": np.asarray(result.metrics.measured_ultimate_bound).tolist()}
 
     def summary(self) -> dict:

@@ -499,19 +499,17 @@ def override_scenario(scenario: Scenario, overrides) -> Scenario:
     """
     if overrides is None:
         overrides = {}
-    elif isinstance(overrides, str) or not isinstance(overrides, dict) and not all(
-            isinstance(o, str) for o in _iterable(overrides)):
-        raise TypeError("overrides must be a {key: value} mapping or a list of 'key=value' "
-                        f"strings, got {overrides!r}")
+    elif not isinstance(overrides, dict):
+        # a list once (a generator is read here, not consumed by the check)
+        try:
+            items = None if isinstance(overrides, str) else list(overrides)
+        except TypeError:
+            items = None
+        if items is None or not all(isinstance(o, str) for o in items):
+            raise TypeError("overrides must be a {key: value} mapping or a list of "
+                            f"'key=value' strings, got {overrides!r}")
+        overrides = items
     return scenario_from_dict(apply_overrides(scenario_to_dict(scenario), overrides))
-
-
-def _iterable(value) -> list:
-    try:
-        return list(value)
-    except TypeError:
-        raise TypeError(f"overrides must be a {{key: value}} mapping or a list of "
-                        f"'key=value' strings, got {value!r}") from None
 
 
 def spec_header(data: dict, known_keys: set[str], kind: str,
