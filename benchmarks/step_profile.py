@@ -50,7 +50,7 @@ from ccdt_jax import SweepSpec, prepare_sweep as prepare
 from ccdt_jax._batch._blocks import block_inputs
 from ccdt_jax._batch._engine import block_field, solve_block
 from ccdt_jax._dynamics import BlockState, lane_vector_field
-from ccdt_jax._dynamics._lanes import run_rates, shared_rates
+from ccdt_jax._dynamics._lanes import SharedTerms, run_rates, shared_rates
 from ccdt_jax._dynamics._vector_field import control_signals
 from ccdt_jax._outputs import observe_lanes, observe_trajectory
 from ccdt_jax._simulate import solve_lanes
@@ -196,9 +196,13 @@ def step_costs(scenario_name, block, repeats, horizon=5.0, dt=0.01):
         return BlockState(d_shared, jax.tree_util.tree_map(jnp.zeros_like, y.runs))
 
     def runs_only(t, y, a):
-        link = jnp.ones((a[0].shared_lanes,))
+        # What the run lanes read of the shared rates, without computing them (original
+        # coordinates: no residuals; every link up).
+        q = a[0].S.shape[0]
+        terms = SharedTerms(jnp.ones((a[0].shared_lanes,)),
+                            y.shared.leader_model_estimate[:, :q], None, (), ())
         return BlockState(jax.tree_util.tree_map(jnp.zeros_like, y.shared),
-                          run_rates(t, y, a[0], link))
+                          run_rates(t, y, a[0], terms))
 
     def solver_run(field, solver, dense):
         saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: observe_lanes(y, a[0]))

@@ -173,20 +173,37 @@ class LaneObservation(eqx.Module):
 
 
 def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
-    """The `LaneObservation` of a block state (the lane form of [`observe`][ccdt_jax.observe])."""
+    """The `LaneObservation` of a block state (the lane form of [`observe`][ccdt_jax.observe]),
+    in the block's coordinates (`LaneParams.coordinates`): in the error coordinates the
+    errors are read off the state, e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with
+    C_iΠ_i = R), never formed as differences of large numbers."""
     N, B = params.adjacency.shape[0], params.batch_size
     read = params.read_shared
     shared, runs = state.shared, state.runs
-    leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)
-    target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_output))
+    error = params.error_coordinates
     upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    upsilon_error = shared.leader_model_estimate - upsilon[None, :, :, None]
+    upsilon_error = (shared.leader_model_estimate if error
+                     else shared.leader_model_estimate - upsilon[None, :, :, None])
+    if error:
+        zeta = runs.state_estimate + read(
+            jnp.einsum("ik,kaL->iaL", params.containment_weights, shared.leader_states))
+    else:
+        zeta = runs.state_estimate
+        leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)
+        target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_output))
     e_squared, eps_norm, energy = jnp.zeros((N, B)), jnp.zeros((N, B)), jnp.zeros((N, B))
     for group, gs, Y in zip(params.groups, runs.groups, shared.regulator_solution_estimate):
         idx, n = np.asarray(group.index), group.state_size
-        output = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state)
-        e_squared = e_squared.at[idx].set(jnp.sum((output - target[idx]) ** 2, axis=1))
-        eps = gs.plant_state - per_lane_matvec(read(Y)[:, :n], runs.state_estimate[idx])
+        Y = read(Y)
+        if error:
+            eps = gs.plant_state
+            e = (jnp.einsum("gpn,gnb->gpb", group.C,
+                            eps + per_lane_matvec(Y[:, :n], zeta[idx]))
+                 + jnp.einsum("pq,gqb->gpb", params.R, runs.state_estimate[idx]))
+        else:
+            eps = gs.plant_state - per_lane_matvec(Y[:, :n], zeta[idx])
+            e = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state) - target[idx]
+        e_squared = e_squared.at[idx].set(jnp.sum(e**2, axis=1))
         eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
         energy = energy.at[idx].set(gs.control_energy)
     return LaneObservation(

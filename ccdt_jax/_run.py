@@ -26,6 +26,7 @@ from ._dynamics import (
     build_error_params,
     build_initial_state,
     build_params,
+    check_error_coordinates,
     error_coordinates_vector_field,
     single_layer_vector_field,
     to_error_coordinates,
@@ -225,7 +226,7 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
         if layer != "twin":
             raise ScenarioError("simulation.coordinates = 'error' integrates the twin "
                                 "layer; the single layer runs in the original coordinates")
-        _check_regulator_solutions(scenario, design)
+        check_error_coordinates(scenario, design)
         solve_params = build_error_params(scenario, params)
         solve_y0 = to_error_coordinates(y0, solve_params)
         field_, observed_coordinates = error_coordinates_vector_field, "error"
@@ -367,19 +368,6 @@ def _unconverged_hint(scenario: Scenario, verification: dict | None) -> str:
                 "coordinates the errors are differences of large numbers: set "
                 "simulation.coordinates = 'error'")
     return f"{what}; tighten simulation.rtol and atol, or shorten t_final"
-
-
-def _check_regulator_solutions(scenario: Scenario, design: Design) -> None:
-    """The error coordinates need the exact solution Y_i of EQ10 (it need not be unique)."""
-    S, R = np.asarray(scenario.leaders.S), np.asarray(scenario.leaders.R)
-    for f, d in zip(scenario.followers, design.followers):
-        residual = max(np.max(np.abs(f.A @ d.Pi + f.B @ d.Gamma - d.Pi @ S)),
-                       np.max(np.abs(f.C @ d.Pi - R)))
-        if residual > 1e-9 * max(1.0, np.max(np.abs(d.Pi))):
-            raise ScenarioError(
-                f"simulation.coordinates = 'error': the regulator equations of follower "
-                f"{f.name} have no exact solution (residual {residual:.3g}), which the error "
-                "coordinates are taken against; use coordinates = 'original'")
 
 
 def _floats(values) -> list:

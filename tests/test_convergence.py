@@ -149,13 +149,16 @@ def test_bad_convergence_settings_are_refused(override, message):
         cj.load_scenario("example1", [override])
 
 
-def test_the_single_layer_and_sweeps_refuse_the_error_coordinates():
+def test_the_single_layer_refuses_the_error_coordinates_and_twin_sweeps_take_them():
     scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
     with pytest.raises(cj.ScenarioError, match="twin layer"):
         cj.run(scenario, layer="single")
-    with pytest.raises(cj.ScenarioError, match="sweeps integrate the original"):
-        cj.prepare_sweep(cj.SweepSpec(scenario="example1", name="s", grid={"seed": (0, 1)},
-                                      overrides=("t_final=1", "coordinates='error'")))
+    spec = dict(scenario="example1", name="s", grid={"seed": (0, 1)},
+                overrides=("t_final=1", "coordinates='error'"))
+    with pytest.raises(cj.ScenarioError, match="integrates the twin layer"):
+        cj.prepare_sweep(cj.SweepSpec(**spec, layers=("single",), attack="composite"))
+    ctx = cj.prepare_sweep(cj.SweepSpec(**spec))  # issue 33: the engine's lanes take them
+    assert ctx.scenario.simulation.coordinates == "error"
 
 
 def _verdict_sweep(tmp_path, name, omegas):
@@ -243,13 +246,18 @@ def test_a_tail_longer_than_half_the_horizon_has_no_trend():
     assert result.summary()["bound_trend"] == ["unknown"] * 4
 
 
-def test_tune_and_compare_refuse_the_error_coordinates():
+def test_compare_refuses_the_error_coordinates_and_the_tuner_takes_them():
+    """compare runs the single layer, which has no single-run error-coordinate form yet;
+    the tuner trains on the engine's lanes, which have (issue 33; its numbers are checked
+    in tests/test_tune.py)."""
     scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
     with pytest.raises(cj.ScenarioError, match="single-layer baseline"):
         cj.compare(scenario, "fdi")
-    with pytest.raises(cj.ScenarioError, match="the tuner trains"):
-        cj.tune(cj.TuneSpec(scenario="example1", overrides=("t_final=1",
-                                                            "coordinates='error'")))
+    from ccdt_jax._tune._tuner import build_problem
+
+    problem = build_problem(cj.TuneSpec(scenario="example1",
+                                        overrides=("t_final=1", "coordinates='error'")))
+    assert problem.setup.coordinates == "error"
 
 
 def test_the_unconverged_advice_names_a_tolerance_the_user_tightened():

@@ -610,3 +610,24 @@ def test_the_reproduce_line_of_a_single_layer_search_names_the_layer():
     findings = LayerFindings("single", search, {}, [], worst, scenario, "held", "")
     result = FalsifyResult(spec, {"single": findings}, {})
     assert result.reproduce(Path("out")) == "ccdt run out/worst_scenario.toml --layer single"
+
+
+@pytest.mark.slow
+def test_a_search_in_error_coordinates_runs_polishes_and_reproduces(tmp_path, capsys):
+    """Issue 33: falsify's search, its random competitor, its gradient stage and its
+    confirmations in error coordinates (the polished initial states are the plant's own
+    x_i, changed to ε_i inside the differentiated solve)."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY_TOML.replace('set = ["simulation.t_final=2"]',
+                                      'set = ["simulation.t_final=2", '
+                                      '"simulation.coordinates=\'error\'"]'))
+    out = tmp_path / "out"
+    code = main(["falsify", str(path), "--json", "--polish", "1", "--out", str(out),
+                 "--no-figures"])
+    s = json.loads(capsys.readouterr().out)
+    assert code == 0, s
+    assert s["verdict"] in ("held", "transient", "falsified")
+    assert np.isfinite(s["polish"]["history"][0]["soft_ratio_before"])
+    assert s["reproduced"]["objective"] == pytest.approx(s["worst_objective"], rel=1e-3)
+    worst = cj.load_scenario(out / "worst_scenario.toml")
+    assert worst.simulation.coordinates == "error"

@@ -8,6 +8,11 @@ import numpy as np
 import pytest
 
 import ccdt_jax as cj
+from ccdt_jax._dynamics import (
+    build_error_params,
+    error_coordinates_vector_field,
+    to_error_coordinates,
+)
 from ccdt_jax._dynamics._lanes import (
     from_block_state,
     lane_params,
@@ -189,3 +194,110 @@ def test_lane_single_layer_field_matches_the_single_run_one(name, configuration)
                 for a, b in zip(jax.tree_util.tree_leaves(mine),
                                 jax.tree_util.tree_leaves(plain)):
                     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def _has_exact_regulator_solutions(scenario) -> bool:
+    design = cj.synthesize(scenario)
+    S, R = np.asarray(scenario.leaders.S), np.asarray(scenario.leaders.R)
+    return all(np.max(np.abs(f.A @ d.Pi + f.B @ d.Gamma - d.Pi @ S)) < 1e-9
+               and np.max(np.abs(f.C @ d.Pi - R)) < 1e-9
+               for f, d in zip(scenario.followers, design.followers))
+
+
+def _error_lane_params(scenario, batch, configuration, **kwargs):
+    from ccdt_jax._dynamics._error_coordinates import target_coupling_under_attack
+
+    T = target_coupling_under_attack(scenario, np.asarray(batch.containment_weights))
+    return lane_params(batch, np.array(configuration), coordinates="error",
+                       target_coupling_under_attack=T, **kwargs)
+
+
+@pytest.mark.parametrize("name", ["example2", "attack_library"])
+@pytest.mark.parametrize("configuration", [(0, 0, 0, 0), (0, 0, 1, 2, 1, 2)])
+def test_lane_field_in_error_coordinates_is_the_single_run_error_field(name, configuration):
+    """The lanes in error coordinates (Υ̃, Ỹ, ζ̃, ε) against the single-run
+    error_coordinates_vector_field, run by run; the attack library's scenario has DoS on
+    some links only, so the target's coupling under attack (T x) is exercised."""
+    from ccdt_jax._dynamics._lanes import to_error_lanes
+
+    scenario = {"example2": lambda: cj.load_scenario("example2"),
+                "attack_library": lambda: attack_library_scenario(5)}[name]()
+    assert _has_exact_regulator_solutions(scenario)
+    singles, states, batch = _block_of_runs(scenario, configuration)
+    params = _error_lane_params(scenario, batch, configuration)
+    assert params.error_coordinates
+    assert (params.target_coupling_under_attack is None) == bool(batch.dos_cuts_every_link)
+    original = lane_params(batch, np.array(configuration))
+    y = to_error_lanes(to_block_state(_stack(states), np.array(configuration)), original)
+    field = jax.jit(lane_vector_field)
+    for t in (0.2, 0.5, 1.3, 2.6):  # some under DoS, some not
+        got = from_block_state(field(t, y, params), params)
+        want = []
+        for r in range(len(configuration)):
+            ep = build_error_params(scenario, singles[r])
+            want.append(error_coordinates_vector_field(
+                t, to_error_coordinates(states[r], ep), ep))
+        for a, b in zip(jax.tree_util.tree_leaves(got),
+                        jax.tree_util.tree_leaves(_stack(want))):
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11)
+
+
+@pytest.mark.parametrize("layer", ["twin", "single"])
+def test_error_lane_rates_are_the_change_of_variables_of_the_original_ones(layer):
+    """Both layers, the single layer's FDI and camouflage included: d/dt of the error
+    coordinates, from the original lanes' rates by the chain rule (dΥ̃ = dΥ̂, dỸ = dŶ,
+    dζ̃ = dζ − W dx_k, dε = dx − dΠ̂ ζ − Π̂ dζ), is what the error lanes compute."""
+    from ccdt_jax._dynamics._lanes import from_error_lanes, per_lane_matvec, to_error_lanes
+
+    base = attack_library_scenario(4)
+    scenario = cj.with_attack(base, "composite")[0] if layer == "single" else base
+    configuration = (0, 1, 1, 0)
+    _, states, batch = _block_of_runs(scenario, configuration)
+    kwargs = {}
+    attackers = None
+    if layer == "single":
+        attacks, x0 = cj.build_cpl_attacks(scenario)
+        kwargs["cpl_attacks"] = eqx.tree_at(lambda a: a.camouflage_S,
+                                            _stack([attacks] * len(configuration)),
+                                            attacks.camouflage_S)
+        attackers = jnp.asarray(np.stack([x0 * (1 + r) for r in range(len(configuration))]))
+    original = lane_params(batch, np.array(configuration), **kwargs)
+    params = _error_lane_params(scenario, batch, configuration, **kwargs)
+    y = to_block_state(_stack(states), np.array(configuration), attacker_states=attackers)
+    y_error = to_error_lanes(y, original)
+    back = from_error_lanes(y_error, params)
+    for a, b in zip(jax.tree_util.tree_leaves(back), jax.tree_util.tree_leaves(y)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    read = original.read_shared
+    for t in (0.2, 0.5, 1.3):
+        d = lane_vector_field(t, y, original)
+        got = lane_vector_field(t, y_error, params)
+        d_target = jnp.einsum("ik,kaL->iaL", original.containment_weights,
+                              d.shared.leader_states)
+        np.testing.assert_allclose(got.runs.state_estimate,
+                                   d.runs.state_estimate - read(d_target),
+                                   rtol=1e-10, atol=1e-10)
+        for k, group in enumerate(original.groups):
+            members, n = np.asarray(group.index), group.state_size
+            zeta = y.runs.state_estimate[members]
+            d_eps = (d.runs.groups[k].plant_state
+                     - per_lane_matvec(read(d.shared.regulator_solution_estimate[k])[:, :n],
+                                       zeta)
+                     - per_lane_matvec(read(y.shared.regulator_solution_estimate[k])[:, :n],
+                                       d.runs.state_estimate[members]))
+            np.testing.assert_allclose(got.runs.groups[k].plant_state, d_eps,
+                                       rtol=1e-10, atol=1e-10)
+            for name in ("adaptive_gain", "control_energy"):
+                np.testing.assert_allclose(getattr(got.runs.groups[k], name),
+                                           getattr(d.runs.groups[k], name),
+                                           rtol=1e-11, atol=1e-11)
+            np.testing.assert_allclose(got.shared.regulator_solution_estimate[k],
+                                       d.shared.regulator_solution_estimate[k],
+                                       rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(got.shared.leader_model_estimate,
+                                   d.shared.leader_model_estimate, rtol=1e-11, atol=1e-11)
+        for a, b in zip(jax.tree_util.tree_leaves((got.shared.leader_states,
+                                                   got.shared.attacker_states)),
+                        jax.tree_util.tree_leaves((d.shared.leader_states,
+                                                   d.shared.attacker_states))):
+            np.testing.assert_array_equal(a, b)

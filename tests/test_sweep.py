@@ -442,3 +442,51 @@ def test_schedules_that_switch_a_different_number_of_times_share_one_program():
               for i in inputs]
     assert jax.tree_util.tree_structure(inputs[0]) == jax.tree_util.tree_structure(inputs[1])
     assert shapes[0] == shapes[1]
+
+
+def test_a_sweep_in_error_coordinates_equals_single_runs_in_them(tmp_path):
+    """The engine's lanes in error coordinates (issue 33): each run equals `cj.run` in error
+    coordinates, and, where the original coordinates are accurate (a short horizon), the
+    original coordinates' sweep."""
+    spec = _spec(overrides=SHORT + ("coordinates=error",), grid={"seed": (0, 1, 2, 3)},
+                 block_size=4, chunk_size=4)
+    ds = run_sweep(spec, tmp_path / "e", progress=False).dataset
+    assert set(ds["status"].values) == {"ok"}
+    original = run_sweep(_spec(grid={"seed": (0, 1, 2, 3)}, block_size=4, chunk_size=4),
+                         tmp_path / "o", progress=False).dataset
+    for key, value in _numbers(ds).items():
+        np.testing.assert_allclose(value, _numbers(original)[key], rtol=1e-4, err_msg=key)
+    ctx = prepare(spec)
+    scenario, _ = scenario_for_run(ctx, 2)
+    assert scenario.simulation.coordinates == "error"
+    single = cj.run(scenario)
+    np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=2),
+                               single.metrics.measured_ultimate_bound, rtol=1e-4)
+    np.testing.assert_allclose(ds["control_effort"].sel(run=2), single.metrics.control_effort,
+                               rtol=1e-5)
+
+
+def test_a_single_layer_sweep_in_error_coordinates_is_refused_before_any_run(tmp_path):
+    spec = _spec(overrides=SHORT + ("coordinates=error",), layers=("twin", "single"),
+                 attack="composite")
+    with pytest.raises(cj.ScenarioError, match="integrates the twin layer"):
+        run_sweep(spec, tmp_path / "x", progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_example1_at_120_s_sweeps_in_error_coordinates_and_equals_ccdt_run(tmp_path):
+    """Issue 33's horizon: at 120 s Example 1's leaders have grown by e^60, past what the
+    original coordinates can carry (every run ends max_steps_reached there); in error
+    coordinates every run is ok, verdict included, and equals its single run."""
+    spec = _spec(overrides=("t_final=120", "coordinates=error"), grid={"seed": (0, 5)},
+                 block_size=2, chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "long", progress=False).dataset
+    assert set(ds["status"].values) == {"ok"}
+    for index, seed in enumerate((0, 5)):
+        single = cj.run(cj.load_scenario("example1", ["t_final=120", "coordinates=error"]),
+                        seed=seed)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=index),
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+    ratio = ds["measured_ultimate_bound"] / ds["theoretical_bound"]
+    assert float(ratio.max()) < 1.0  # Example 1's bound holds at the ultimate horizon

@@ -73,7 +73,8 @@ def test_gradient_matches_central_differences_on_example2():
 
     def loss(log_mu):
         variables = eqx.tree_at(lambda v: v.log_mu, problem.variables, log_mu)
-        params = training_lanes(apply_variables(variables, problem.setup), problem.slopes)
+        params = training_lanes(apply_variables(variables, problem.setup), problem.slopes,
+                                problem.setup)
         return run_losses(run_terms(params, y0, problem.setup), objective)[0]
 
     x = problem.variables.log_mu
@@ -230,3 +231,20 @@ def test_a_failed_step_shows_no_number(monkeypatch):
     from ccdt_jax._results import finite_or_none
 
     assert finite_or_none(last["largest_soft_bound"]) is None  # null in the JSON
+
+
+def test_the_tuner_trains_in_error_coordinates_with_the_same_terms():
+    """Issue 33: `ccdt tune` accepts simulation.coordinates = "error"; where the original
+    coordinates are accurate (3 s) the training runs' terms are the same in both."""
+    terms = {}
+    for coordinates in ("original", "error"):
+        spec = TuneSpec(scenario="example1", batch_size=2,
+                        overrides=("t_final=3", f"coordinates={coordinates}"))
+        problem = build_problem(spec)
+        assert problem.setup.coordinates == coordinates
+        terms[coordinates] = ShardedBatch(problem, problem.devices[:1]).terms(
+            problem.variables)
+    for name in ("soft_bound", "effort"):
+        np.testing.assert_allclose(getattr(terms["error"], name),
+                                   getattr(terms["original"], name), rtol=1e-5, err_msg=name)
+    assert not np.any(terms["error"].failed)

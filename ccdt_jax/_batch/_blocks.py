@@ -22,7 +22,9 @@ from .._dynamics import (
     group_attack_arrays,
     lane_params,
     representatives,
+    target_coupling_under_attack,
     to_block_state,
+    to_error_lanes,
 )
 from ._context import SweepContext, gain_G, run_cpl_attacks, run_values, too_stiff
 from ._spec import AXES, LANE_AXES
@@ -107,12 +109,18 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     )
     batch = eqx.tree_at(lambda p: p.groups, batch, _block_attacks(ctx, rows))
     cpl, attackers = _block_cpl_attacks(ctx, rows)
-    params = lane_params(batch, configuration, shared, cpl)
+    coordinates = ctx.scenario.simulation.coordinates
+    params = lane_params(
+        batch, configuration, shared, cpl, coordinates=coordinates,
+        target_coupling_under_attack=target_coupling_under_attack(
+            ctx.scenario, np.asarray(base.containment_weights)))
     states = [build_initial_state(ctx.scenario if r.scenario is None else r.scenario, base,
                                   r.seed) for r in rows]
     # to_block_state takes attacker_states through jnp.asarray: numpy is fine there.
     y0 = to_block_state(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *states),
                         configuration, shared, attackers)
+    if params.error_coordinates:
+        y0 = to_error_lanes(y0, params)
     stiff = np.array([too_stiff(ctx, r) for r in rows])
     run_active = ~stiff
     inputs = BlockInputs(params, y0, jnp.asarray(run_active),

@@ -15,7 +15,13 @@ import jax
 import numpy as np
 
 from .._design import Design, synthesize, theorem_G
-from .._dynamics import ClosedLoopParams, CPLAttackParams, build_cpl_attacks, build_params
+from .._dynamics import (
+    ClosedLoopParams,
+    CPLAttackParams,
+    build_cpl_attacks,
+    build_params,
+    check_error_coordinates,
+)
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
 from .._solvers import SOLVERS
@@ -175,8 +181,9 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
 
     Raises:
         ScenarioError: For a sweep over `engine.max_runs` without `force`, a `scenario`
-            given with overrides, ``simulation.coordinates`` other than "original", a
-            bad DoS schedule or CPL value, or a single-layer sweep without a CPL attack,
+            given with overrides, ``simulation.coordinates = "error"`` without an exact
+            solution of EQ10 or with the single layer, a bad DoS schedule or CPL value, or
+            a single-layer sweep without a CPL attack,
             before any compute starts.
     """
     check_run_budget(spec, force=force)
@@ -187,12 +194,14 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
                             "spec's overrides to it first")
     elif spec.attack not in (None, "scenario"):
         scenario, _ = with_attack(scenario, spec.attack)
-    if scenario.simulation.coordinates != "original":
-        raise ScenarioError(
-            f"simulation.coordinates = {scenario.simulation.coordinates!r}: sweeps integrate "
-            "the original coordinates (the engine's lanes); run the error coordinates one "
-            "run at a time with ccdt run, or set coordinates = 'original'")
     design = synthesize(scenario)
+    if scenario.simulation.coordinates == "error":
+        check_error_coordinates(scenario, design)
+        if spec.single_layer:
+            raise ScenarioError(
+                "simulation.coordinates = 'error' integrates the twin layer; the single "
+                "layer runs in the original coordinates (sweep with layer = 'twin', or set "
+                "coordinates = 'original')")
     table = spec.run_table(default_seed=scenario.initial.seed)
     t_final = scenario.simulation.t_final
     dos_keys = [k for k in DOS_AXES if k in table]

@@ -7,20 +7,24 @@ from ._error_coordinates import (
     ErrorCoordinatesState as ErrorCoordinatesState,
     ErrorGroupState as ErrorGroupState,
     build_error_params as build_error_params,
+    check_error_coordinates as check_error_coordinates,
     error_coordinates_vector_field as error_coordinates_vector_field,
     error_signals as error_signals,
+    target_coupling_under_attack as target_coupling_under_attack,
     to_error_coordinates as to_error_coordinates,
 )
 from ._lanes import (
     BlockState as BlockState,
     LaneCPLAttacks as LaneCPLAttacks,
     LaneParams as LaneParams,
+    from_error_lanes as from_error_lanes,
     lane_params as lane_params,
     lane_vector_field as lane_vector_field,
     per_lane_matvec as per_lane_matvec,
     read_shared as read_shared,
     representatives as representatives,
     to_block_state as to_block_state,
+    to_error_lanes as to_error_lanes,
 )
 from ._params import (
     ClosedLoopParams as ClosedLoopParams,

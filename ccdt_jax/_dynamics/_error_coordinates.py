@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import Array, Float, Scalar
+from .._errors import ScenarioError
 from .._scenario import Scenario
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState
@@ -99,6 +100,20 @@ def target_coupling_under_attack(scenario: Scenario, weights: np.ndarray) -> np.
     dk = scenario.graph.pinning * (1.0 - cut_g)
     degree = d.sum(axis=1) + dk.sum(axis=1)
     return d @ weights - degree[:, None] * weights + dk
+
+
+def check_error_coordinates(scenario: Scenario, design) -> None:
+    """Raise `ScenarioError` unless every follower's regulator equations (EQ10) have an exact
+    solution (it need not be unique): the error coordinates are taken against it."""
+    S, R = np.asarray(scenario.leaders.S), np.asarray(scenario.leaders.R)
+    for f, d in zip(scenario.followers, design.followers):
+        residual = max(np.max(np.abs(f.A @ d.Pi + f.B @ d.Gamma - d.Pi @ S)),
+                       np.max(np.abs(f.C @ d.Pi - R)))
+        if residual > 1e-9 * max(1.0, np.max(np.abs(d.Pi))):
+            raise ScenarioError(
+                f"simulation.coordinates = 'error': the regulator equations of follower "
+                f"{f.name} have no exact solution (residual {residual:.3g}), which the error "
+                "coordinates are taken against; use coordinates = 'original'")
 
 
 def build_error_params(scenario: Scenario, params: ClosedLoopParams) -> ErrorCoordinatesParams:

@@ -30,8 +30,19 @@ read no per-run state, so they live on the shared lanes (camouflage is then part
 configuration); FDI on the estimators' data and camouflage's c_il(x_l − ζ_i) are per run.
 The twin layer is the single layer with no CPL attack (`LaneCPLAttacks` absent).
 
-The lane field is tested against the single-run fields (both layers) to 1e-12, with one
-and with several shared lanes.
+**Coordinates.** Each state is held as its deviation from a reference, chosen statically
+(`LaneParams.coordinates`). In the original coordinates the reference is zero: the fields
+hold Υ̂_i, Ŷ_i, ζ_i and x_i. In the error coordinates it is the exact one: the fields hold
+Υ̃_i = Υ̂_i − Υ, Ỹ_i = Ŷ_i − Y_i (Y_i the exact solution of EQ10), ζ̃_i = ζ_i − Σ_k W_ik x_k
+and, in place of x_i, the tracking error ε_i = x_i − Π̂_iζ_i (EQ58); the leaders and the
+attackers keep their own states. Every error is then a state or a sum of products of a
+small number with a large one, never a difference of two large ones, so the errors keep
+their relative precision while unstable leaders grow (see
+``_dynamics/_error_coordinates.py`` for the derivation). One set of equations serves both:
+the terms that a zero reference removes are left out statically.
+
+The lane field is tested against the single-run fields (both layers, both coordinate
+systems) to 1e-12, with one and with several shared lanes.
 """
 
 from __future__ import annotations
@@ -51,6 +62,8 @@ from ._vector_field import adaptive_gain_rate, attack_waveform, neighbour_disagr
 
 #: How run lanes read their shared lane.
 SHARING_MODES = ("broadcast", "gather", "identity")
+#: The coordinates a block's state can be held in (see the module's text).
+COORDINATES = ("original", "error")
 
 
 class LaneGroup(FollowerGroup):
@@ -104,11 +117,23 @@ class LaneParams(ClosedLoopParams):
     - `sharing` (static): "broadcast" (S = 1), "identity" (S = B, run r reads lane r)
       or "gather".
     - `cpl_attacks`: the CPL attacks on single-layer runs, or None (every run twin layer).
+    - `coordinates` (static): "original" or "error", what the block's state holds (see the
+      module's text).
+    - `target_coupling_under_attack` (N, M), in error coordinates when DoS cuts only some
+      links: T with c_i(Σ_k W_ik x_k) = Σ_k T_ik x_k while DoS is on (that coupling is
+      exactly zero while it is off); None otherwise.
     """
 
     configuration: Int[Array, " B"] = eqx.field(kw_only=True)
     sharing: str = eqx.field(static=True, default="identity", kw_only=True)
     cpl_attacks: LaneCPLAttacks | None = eqx.field(default=None, kw_only=True)
+    coordinates: str = eqx.field(static=True, default="original", kw_only=True)
+    target_coupling_under_attack: Float[Array, "N M"] | None = eqx.field(default=None,
+                                                                          kw_only=True)
+
+    @property
+    def error_coordinates(self) -> bool:
+        return self.coordinates == "error"
 
     @property
     def batch_size(self) -> int:
@@ -212,7 +237,9 @@ def representatives(configuration: np.ndarray, shared_lanes: int) -> np.ndarray:
 
 def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None,
                 shared_lanes: int | None = None,
-                cpl_attacks: CPLAttackParams | None = None) -> LaneParams:
+                cpl_attacks: CPLAttackParams | None = None, *,
+                coordinates: str = "original",
+                target_coupling_under_attack: ArrayLike | None = None) -> LaneParams:
     """Lane layout of params whose per-run leaves carry a leading batch axis.
 
     **Arguments:**
@@ -230,7 +257,16 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
       camouflage-weight leaves carry a leading batch axis (zero for twin-layer runs;
       runs on one lane must have the same camouflage weights) and whose `camouflage_S`
       is shared. Default: every run twin layer.
+    - `coordinates`: "original" or "error" (see the module's text); the error coordinates
+      need the groups' exact `regulator_solution` and, when DoS cuts only some links,
+      `target_coupling_under_attack` (N, M) (see `LaneParams`).
     """
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates must be one of {COORDINATES}, got {coordinates!r}")
+    needs_target = coordinates == "error" and not batch.dos_cuts_every_link
+    if needs_target and target_coupling_under_attack is None:
+        raise ValueError("the error coordinates of a DoS that cuts only some links need "
+                         "target_coupling_under_attack")
     B = int(np.shape(batch.mu2)[0])
     configuration = np.arange(B) if configuration is None else np.asarray(configuration)
     S = int(configuration.max()) + 1 if shared_lanes is None else int(shared_lanes)
@@ -263,6 +299,9 @@ def lane_params(batch: ClosedLoopParams, configuration: np.ndarray | None = None
         sharing=sharing_mode(configuration, S),
         cpl_attacks=None if cpl_attacks is None else _lane_cpl_attacks(
             cpl_attacks, batch, first),
+        coordinates=coordinates,
+        target_coupling_under_attack=(jnp.asarray(target_coupling_under_attack)
+                                      if needs_target else None),
     )
 
 
@@ -339,6 +378,59 @@ def from_block_state(block: BlockState, params: LaneParams) -> ClosedLoopState:
                            state_estimate=runs(block.runs.state_estimate), groups=groups)
 
 
+def _upsilon(params: LaneParams) -> Float[Array, "pq q"]:
+    return jnp.concatenate([params.S, params.R], axis=0)
+
+
+def _containment_target(params: LaneParams, leader_states) -> Float[Array, "N q S"]:
+    """Σ_k W_ik x_k of every follower, per shared lane (EQ13's target of ζ_i)."""
+    return jnp.einsum("ik,kaL->iaL", params.containment_weights, leader_states)
+
+
+def to_error_lanes(block: BlockState, params: LaneParams) -> BlockState:
+    """A block state held in the original coordinates, in the error coordinates: the
+    exact change of variables of the module's text (Υ̃, Ỹ, ζ̃ and ε_i in place of x_i)."""
+    read = params.read_shared
+    shared, runs = block.shared, block.runs
+    zeta = runs.state_estimate
+    groups = []
+    for group, gs, Y in zip(params.groups, runs.groups, shared.regulator_solution_estimate):
+        members, n = np.asarray(group.index), group.state_size
+        eps = gs.plant_state - per_lane_matvec(read(Y)[:, :n], zeta[members])
+        groups.append(RunGroupLaneState(eps, gs.adaptive_gain, gs.control_energy))
+    return BlockState(
+        SharedLaneState(
+            leader_states=shared.leader_states,
+            leader_model_estimate=(shared.leader_model_estimate
+                                   - _upsilon(params)[None, :, :, None]),
+            regulator_solution_estimate=tuple(
+                Y - g.regulator_solution[..., None]
+                for g, Y in zip(params.groups, shared.regulator_solution_estimate)),
+            attacker_states=shared.attacker_states),
+        RunLaneState(zeta - read(_containment_target(params, shared.leader_states)),
+                     tuple(groups)))
+
+
+def from_error_lanes(block: BlockState, params: LaneParams) -> BlockState:
+    """The inverse of `to_error_lanes`: a block state in the error coordinates, in the
+    original ones (x_i = ε_i + Π̂_iζ_i: large numbers again, for checks and plots)."""
+    read = params.read_shared
+    shared, runs = block.shared, block.runs
+    Y_hat = tuple(Y + g.regulator_solution[..., None]
+                  for g, Y in zip(params.groups, shared.regulator_solution_estimate))
+    zeta = runs.state_estimate + read(_containment_target(params, shared.leader_states))
+    groups = []
+    for group, gs, Y in zip(params.groups, runs.groups, Y_hat):
+        members, n = np.asarray(group.index), group.state_size
+        x = gs.plant_state + per_lane_matvec(read(Y)[:, :n], zeta[members])
+        groups.append(RunGroupLaneState(x, gs.adaptive_gain, gs.control_energy))
+    return BlockState(
+        SharedLaneState(shared.leader_states,
+                        shared.leader_model_estimate + _upsilon(params)[None, :, :, None],
+                        Y_hat, shared.attacker_states),
+        RunLaneState(zeta, tuple(groups)))
+
+
 def _shared_matmul(M, X):
     """Σ_j M[g, i, j] X[g, j, ..., L]: one dot per group, the lanes as its long axis."""
     return jnp.einsum("gij,gj...->gi...", M, X)
@@ -376,29 +468,30 @@ def lane_attack(t, group: LaneGroup) -> Float[Array, "g m B"]:
     return value + (waveform if waveform.ndim == value.ndim else waveform[..., None])
 
 
-def lane_control(t, group: LaneGroup, x, Y, rho, zeta, omega):
-    """ε_i, ‖B_iᵀP_iε_i‖, χ̂_i, u_i and χ_i of a group for every run (EQ58–EQ65).
+def lane_control(t, group: LaneGroup, eps, Gamma, rho, zeta, omega):
+    """‖B_iᵀP_iε_i‖, χ̂_i, K_iε_i, u_i = Γ̂_iζ_i + K_iε_i − χ̂_i and χ_i of a group for every
+    run (EQ58–EQ65), from its tracking error ε_i.
 
-    `Y` is the group's [Π̂_i; Γ̂_i] as the run lanes read it (lane axis 1 or B).
+    `Gamma` is the group's Γ̂_i as the run lanes read it (lane axis 1 or B).
     """
-    n = group.state_size
-    Pi, Gamma = Y[:, :n], Y[:, n:]
-    eps = x - per_lane_matvec(Pi, zeta)
     s_vec = jnp.einsum("gnm,gnb->gmb", group.PB, eps)
     s_norm = jnp.sqrt(jnp.sum(s_vec**2, axis=1))
     chi_hat = s_vec * (rho / (s_norm + omega[None, :]))[:, None, :]
-    u = per_lane_matvec(Gamma, zeta) + jnp.einsum("gmn,gnb->gmb", group.K, eps) - chi_hat
-    return eps, s_norm, chi_hat, u, lane_attack(t, group)
+    K_eps = jnp.einsum("gmn,gnb->gmb", group.K, eps)
+    u = per_lane_matvec(Gamma, zeta) + K_eps - chi_hat
+    return s_norm, chi_hat, K_eps, u, lane_attack(t, group)
 
 
 def _coupling(params: LaneParams, link, values, pinned_of):
     """Σ_j d_ij(t)(v_j − v_i) + Σ_k d_ik(t)(v_k − v_i) with `link` (1 − DoS) per lane.
 
     The couplings are linear in the link weights: the links DoS cuts are scaled by the
-    per-lane link state, the others (with `dos.edges`) are always up.
+    per-lane link state, the others (with `dos.edges`) are always up. `pinned_of(P)` is
+    Σ_k P_ik v_k, or None where the leaders' values are zero (a deviation's).
     """
     def part(A, P):
-        return neighbour_disagreement(A, P, values, pinned_of(P))
+        pinned = pinned_of(P)
+        return neighbour_disagreement(A, P, values, 0.0 if pinned is None else pinned)
 
     lanes = (1,) * (values.ndim - 1) + (-1,)
     if params.dos_cuts_every_link:
@@ -409,28 +502,53 @@ def _coupling(params: LaneParams, link, values, pinned_of):
             + part(params.adjacency - cut_A, params.pinning - cut_P))
 
 
+class SharedTerms(eqx.Module):
+    """What the run lanes read of the shared lanes' rates, per shared lane.
+
+    - `link` (S,): 1 − DoS.
+    - `S_hat` (N, q, q, S): Ŝ_i; `S_error`: Ŝ_i − S in error coordinates (None otherwise).
+    - Per group, in error coordinates (empty otherwise): `residual`, E1 = A_iΠ̂_i +
+      B_iΓ̂_i − Π̂_iŜ_i of EQ48, and `Pi_rate`, Π̂_i', both (g, n, q, S).
+    """
+
+    link: Float[Array, " S"]
+    S_hat: Float[Array, "N q q S"]
+    S_error: Float[Array, "N q q S"] | None
+    residual: tuple[Float[Array, "g n q S"], ...]
+    Pi_rate: tuple[Float[Array, "g n q S"], ...]
+
+
 def shared_rates(t, shared: SharedLaneState,
-                 params: LaneParams) -> tuple[SharedLaneState, Array]:
-    """d/dt of the shared lanes: leaders (EQ1), observers (EQ15), solvers (EQ48)."""
+                 params: LaneParams) -> tuple[SharedLaneState, SharedTerms]:
+    """d/dt of the shared lanes: leaders (EQ1), observers (EQ15), solvers (EQ48), in the
+    block's coordinates; and what the run lanes read of them (`SharedTerms`)."""
     q = params.S.shape[0]
+    error = params.error_coordinates
     link = 1.0 - jax.vmap(under_attack, in_axes=(None, 1))(t, params.dos_switch_times)
-    upsilon = jnp.concatenate([params.S, params.R], axis=0)
+    upsilon = _upsilon(params)
     d_leaders = jnp.einsum("ab,kbL->kaL", params.S, shared.leader_states)
-    U = shared.leader_model_estimate  # (N, p+q, q, S)
+    U = shared.leader_model_estimate  # (N, p+q, q, S): Υ̂_i, or Υ̃_i
+    # The leaders' Υ pinned against Υ̂_i; against Υ̃_i the pinned value Υ − Υ is zero.
     coupling = _coupling(
         params, link, U,
-        lambda P: P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
+        lambda P: None if error
+        else P.sum(axis=1)[:, None, None, None] * upsilon[None, :, :, None])
     cpl = params.cpl_attacks
     x_c = shared.attacker_states
     d_attackers = None if x_c is None else jnp.zeros_like(x_c)
     if cpl is not None and x_c is not None:
-        # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i).
-        coupling = coupling + (cpl.camouflage_model
-                               - cpl.camouflage_total[:, None, None, :] * U)
+        # Camouflage in the single layer's observers: Σ_l c_il([S_l; R] − Υ̂_i), with
+        # Υ̂_i = Υ + Υ̃_i in error coordinates.
+        model = cpl.camouflage_model
+        if error:
+            model = model - cpl.camouflage_total[:, None, None, :] * upsilon[None, :, :, None]
+        coupling = coupling + (model - cpl.camouflage_total[:, None, None, :] * U)
         d_attackers = jnp.einsum("cab,cbL->caL", cpl.camouflage_S, x_c)
     dU = params.mu1[None, None, None, :] * coupling
-    S_hat, R_hat = U[:, :q], U[:, q:]
-    d_Y = []
+    S_error = U[:, :q] if error else None
+    S_hat = params.S[None, :, :, None] + U[:, :q] if error else U[:, :q]
+    R_hat = U[:, q:]  # R̂_i, or R̃_i
+    d_Y, residuals, Pi_rates = [], [], []
     for group, Y in zip(cast(tuple[LaneGroup, ...], params.groups),
                         shared.regulator_solution_estimate):
         members = np.asarray(group.index)
@@ -438,26 +556,51 @@ def shared_rates(t, shared: SharedLaneState,
         Sh, Rh = S_hat[members], R_hat[members]
         # EQ48 as two shared products with M_i: E = M_iŶ − [Π̂Ŝ; R̂] and
         # Ŷ' = −μ3(M_iᵀE − [E1Ŝᵀ; 0]) (see regulator_solver_rate for the derivation).
-        E = _shared_matmul(group.M, Y) - jnp.concatenate(
-            [per_lane_matmul(Y[:, :n], Sh), Rh], axis=1)
+        # In error coordinates (Ŷ = Y + Ỹ, Ŝ = S + S̃, M_iY = [ΠS; R] by EQ10):
+        # E = M_iỸ − [Π̃Ŝ + ΠS̃; R̃].
+        top = per_lane_matmul(Y[:, :n], Sh)
+        if error:
+            Pi = group.regulator_solution[:, :n]
+            top = top + _shared_matmul(Pi, cast(Array, S_error)[members])
+        E = _shared_matmul(group.M, Y) - jnp.concatenate([top, Rh], axis=1)
         correction = per_lane_matmul_transposed(E[:, :n], Sh)
         zeros = jnp.zeros((correction.shape[0], Y.shape[1] - n) + correction.shape[2:])
-        d_Y.append(-params.mu3[None, None, None, :] * (
+        rate = -params.mu3[None, None, None, :] * (
             _shared_matmul(jnp.swapaxes(group.M, 1, 2), E)
-            - jnp.concatenate([correction, zeros], axis=1)))
-    return SharedLaneState(d_leaders, dU, tuple(d_Y), d_attackers), link
+            - jnp.concatenate([correction, zeros], axis=1))
+        d_Y.append(rate)
+        if error:
+            residuals.append(E[:, :n])
+            Pi_rates.append(rate[:, :n])
+    terms = SharedTerms(link, S_hat, S_error, tuple(residuals), tuple(Pi_rates))
+    return SharedLaneState(d_leaders, dU, tuple(d_Y), d_attackers), terms
 
 
-def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneState:
-    """d/dt of the run lanes: estimators (EQ200), controllers (EQ58–EQ65), plants."""
+def run_rates(t, state: BlockState, params: LaneParams, terms: SharedTerms) -> RunLaneState:
+    """d/dt of the run lanes: estimators (EQ200), controllers (EQ58–EQ65), plants (or
+    tracking errors), in the block's coordinates."""
     q = params.S.shape[0]
+    error = params.error_coordinates
     read = params.read_shared
     shared = state.shared
-    S_hat = read(shared.leader_model_estimate[:, :q])  # (N, q, q, 1 or B)
-    link = read(shared_link)
-    zeta = state.runs.state_estimate  # (N, q, B)
-    coupling = _coupling(params, link, zeta, lambda P: read(
-        jnp.einsum("ik,kaL->iaL", P, shared.leader_states)))
+    S_hat = read(terms.S_hat)  # (N, q, q, 1 or B)
+    link = read(terms.link)
+    z_state = state.runs.state_estimate  # (N, q, B): ζ_i, or ζ̃_i
+    if error:
+        target = read(jnp.einsum("ik,kaL->iaL", params.containment_weights,
+                                 shared.leader_states))  # Σ_k W_ik x_k
+        zeta = target + z_state
+        # c_i(ζ) = c_i(ζ̃) + c_i(Σ_k W_ik x_k); the second is zero while DoS is off (the
+        # definition of W) and when it cuts every link, T x otherwise.
+        coupling = _coupling(params, link, z_state, lambda P: None)
+        T = params.target_coupling_under_attack
+        if T is not None:
+            coupling = coupling + (1.0 - link)[None, None, :] * read(
+                jnp.einsum("ik,kaL->iaL", T, shared.leader_states))
+    else:
+        zeta = z_state
+        coupling = _coupling(params, link, zeta, lambda P: read(
+            jnp.einsum("ik,kaL->iaL", P, shared.leader_states)))
     cpl = params.cpl_attacks
     if cpl is not None and shared.attacker_states is not None:
         # The single layer's estimators: camouflage's Σ_l c_il(x_l − ζ_i).
@@ -465,22 +608,51 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
         coupling = (coupling + read(attackers)
                     - read(cpl.camouflage_total)[:, None, :] * zeta)
     G_coupling = sum(params.G[None, :, b, :] * coupling[:, None, b, :] for b in range(q))
-    d_zeta = per_lane_matvec(S_hat, zeta) + params.mu2[None, None, :] * G_coupling
-    if cpl is not None:
+
+    def with_fdi(x):
         # FDI on the received estimates, through μ2 G (see LaneCPLAttacks): the links DoS
         # cuts carry it only while they are up.
-        d_zeta = d_zeta + link[None, None, :] * (cpl.fdi_bias + cpl.fdi_slope * t)
+        if cpl is None:
+            return x
+        x = x + link[None, None, :] * (cpl.fdi_bias + cpl.fdi_slope * t)
         if cpl.fdi_bias_uncut is not None:
-            d_zeta = d_zeta + cpl.fdi_bias_uncut + cpl.fdi_slope_uncut * t
+            x = x + cpl.fdi_bias_uncut + cpl.fdi_slope_uncut * t
+        return x
+
+    coupled = params.mu2[None, None, :] * G_coupling
+    if error:  # ζ̃' = Ŝζ̃ + S̃ Σ_k W_ik x_k + (ζ' − Ŝζ)
+        drive = with_fdi(coupled)  # ζ_i' − Ŝ_iζ_i
+        d_zeta = (per_lane_matvec(S_hat, z_state) + drive
+                  + per_lane_matvec(read(cast(Array, terms.S_error)), target))
+    else:
+        drive = None
+        d_zeta = with_fdi(per_lane_matvec(S_hat, zeta) + coupled)
     d_groups = []
-    for group, gs, Y in zip(cast(tuple[LaneGroup, ...], params.groups), state.runs.groups,
-                            shared.regulator_solution_estimate):
+    for k, (group, gs, Y) in enumerate(zip(cast(tuple[LaneGroup, ...], params.groups),
+                                           state.runs.groups,
+                                           shared.regulator_solution_estimate)):
         members = np.asarray(group.index)
-        eps, s_norm, chi_hat, u, attack = lane_control(
-            t, group, gs.plant_state, read(Y), gs.adaptive_gain, zeta[members], params.omega)
-        d_x = _shared_matmul(group.A, gs.plant_state) + _shared_matmul(group.B, u + attack)
+        n = group.state_size
+        Y_hat = read(Y)
+        if error:
+            Y_hat = group.regulator_solution[..., None] + Y_hat
+            eps = gs.plant_state
+        else:
+            eps = gs.plant_state - per_lane_matvec(Y_hat[:, :n], zeta[members])
+        s_norm, chi_hat, K_eps, u, attack = lane_control(
+            t, group, eps, Y_hat[:, n:], gs.adaptive_gain, zeta[members], params.omega)
+        if error:
+            # ε' = A_iε + B_i(K_iε − χ̂_i + χ_i) + E1ζ_i − Π̂_i(ζ_i' − Ŝ_iζ_i) − Π̂_i'ζ_i
+            d_plant = (_shared_matmul(group.A, eps)
+                       + _shared_matmul(group.B, K_eps - chi_hat + attack)
+                       + per_lane_matvec(read(terms.residual[k]), zeta[members])
+                       - per_lane_matvec(Y_hat[:, :n], cast(Array, drive)[members])
+                       - per_lane_matvec(read(terms.Pi_rate[k]), zeta[members]))
+        else:
+            d_plant = (_shared_matmul(group.A, gs.plant_state)
+                       + _shared_matmul(group.B, u + attack))
         d_groups.append(RunGroupLaneState(
-            plant_state=d_x,
+            plant_state=d_plant,
             adaptive_gain=adaptive_gain_rate(s_norm, params.omega[None, :],
                                              params.dbar[None, :]),
             control_energy=jnp.sum(u**2, axis=1),
@@ -489,7 +661,8 @@ def run_rates(t, state: BlockState, params: LaneParams, shared_link) -> RunLaneS
 
 
 def lane_vector_field(t, state: BlockState, params: LaneParams) -> BlockState:
-    """[`vector_field`][ccdt_jax.vector_field] for a block of runs: the shared lanes once per
-    configuration, the run lanes once per run; t is the block's (scalar) time."""
-    d_shared, link = shared_rates(t, state.shared, params)
-    return BlockState(d_shared, run_rates(t, state, params, link))
+    """[`vector_field`][ccdt_jax.vector_field] for a block of runs, in the block's coordinates
+    (`LaneParams.coordinates`): the shared lanes once per configuration, the run lanes once
+    per run; t is the block's (scalar) time."""
+    d_shared, terms = shared_rates(t, state.shared, params)
+    return BlockState(d_shared, run_rates(t, state, params, terms))

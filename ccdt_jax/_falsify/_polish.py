@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._batch import block_inputs
-from .._dynamics import group_followers
+from .._dynamics import from_error_lanes, group_followers, to_error_lanes
 from .._tune import TuningSetup, run_terms
 from ._search import Candidate, LayerSearch
 from ._space import Decoded
@@ -54,6 +54,8 @@ def polish(search: LayerSearch, best: Candidate, steps: int, *, progress: bool =
                                                             chunk_size=1))
     inputs, _ = block_inputs(one, np.array([0]))
     params, y0 = inputs.params, inputs.y0
+    if params.error_coordinates:  # the polished initial states are the plant's own
+        y0 = from_error_lanes(y0, params)
     sim = ctx.scenario.simulation
     ts = np.asarray(sim.output_times)
     setup = TuningSetup(params=ctx.params, mu_floor=jnp.zeros(3),
@@ -77,7 +79,8 @@ def polish(search: LayerSearch, best: Candidate, steps: int, *, progress: bool =
                         for g, x in zip(runs.groups, point.plant))
         runs = eqx.tree_at(lambda r: (r.groups, r.state_estimate), runs,
                            (rgroups, point.estimate * width))
-        return p, eqx.tree_at(lambda y: y.runs, y0, runs)
+        y = eqx.tree_at(lambda y: y.runs, y0, runs)
+        return p, to_error_lanes(y, p) if p.error_coordinates else y
 
     @eqx.filter_jit
     def value_and_grad(point):

@@ -65,6 +65,8 @@ class TuningSetup(eqx.Module):
     - `tail_times`: saved times of the tail window (the last one is t_final).
     - `rtol`, `atol`, `max_steps`, `checkpoints`, `solver`: the training solve (the
       solver is the scenario's ``simulation.solver``).
+    - `coordinates` (static), `target_coupling_under_attack`: the coordinates the training
+      runs are integrated in (``simulation.coordinates``; see `LaneParams`).
     """
 
     params: ClosedLoopParams
@@ -78,6 +80,8 @@ class TuningSetup(eqx.Module):
     max_steps: int = eqx.field(static=True)
     checkpoints: int | None = eqx.field(static=True)
     solver: str = eqx.field(static=True, default=DEFAULT_SOLVER)
+    coordinates: str = eqx.field(static=True, default="original")
+    target_coupling_under_attack: Float[Array, "N M"] | None = None
 
 
 def gains_of(variables: TuningVariables, setup: TuningSetup) -> Float[Array, " 3"]:
@@ -108,10 +112,11 @@ def apply_variables(variables: TuningVariables, setup: TuningSetup) -> ClosedLoo
     return params
 
 
-def training_lanes(params: ClosedLoopParams,
-                   slopes: tuple[Float[Array, "B g m"], ...]) -> LaneParams:
+def training_lanes(params: ClosedLoopParams, slopes: tuple[Float[Array, "B g m"], ...],
+                   setup: TuningSetup) -> LaneParams:
     """A block of training runs in lane layout: `params` for every run, with each run's
-    actuation-attack slopes (EQ9), all on one shared lane (traced, differentiable)."""
+    actuation-attack slopes (EQ9), all on one shared lane (traced, differentiable), in the
+    setup's coordinates."""
     B = slopes[0].shape[0]
 
     def each(x):
@@ -124,7 +129,8 @@ def training_lanes(params: ClosedLoopParams,
                                (s, each(group.attack_offset)))
                    for group, s in zip(params.groups, slopes))
     batch = eqx.tree_at(lambda p: p.groups, batch, groups)
-    return lane_params(batch, np.zeros(B, dtype=int), 1)
+    return lane_params(batch, np.zeros(B, dtype=int), 1, coordinates=setup.coordinates,
+                       target_coupling_under_attack=setup.target_coupling_under_attack)
 
 
 class RunTerms(eqx.Module):

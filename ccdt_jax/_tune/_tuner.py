@@ -23,7 +23,15 @@ import optax
 
 from .._design import Design, synthesize
 from .._device_pool import DevicePool, local_devices, padded_block
-from .._dynamics import ClosedLoopState, build_initial_state, build_params, to_block_state
+from .._dynamics import (
+    ClosedLoopState,
+    build_initial_state,
+    build_params,
+    check_error_coordinates,
+    target_coupling_under_attack,
+    to_block_state,
+    to_error_lanes,
+)
 from .._errors import ScenarioError, SolveError
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
@@ -103,10 +111,9 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
     """Validate and set up a tuning problem (no gradient is taken yet), its training
     blocks spread over the first `devices` local devices (`local_devices`)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
-    if scenario.simulation.coordinates != "original":
-        raise ScenarioError("the tuner trains in the original coordinates (the engine's lanes):"
-                            " set simulation.coordinates = 'original'")
     design = synthesize(scenario)
+    if scenario.simulation.coordinates == "error":
+        check_error_coordinates(scenario, design)
     params = build_params(scenario, design)
     notes = []
     floor = _gain_floor(design, spec.enforce_theorem_bounds)
@@ -123,7 +130,11 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
         tail_times=jnp.asarray(ts[ts >= sim.tail_start]), rtol=jnp.asarray(spec.rtol),
         atol=jnp.asarray(spec.atol), sharpness=float(spec.sharpness),
         G_scales_with_mu2=design.G_source == "theorem", max_steps=spec.max_steps,
-        checkpoints=spec.checkpoints, solver=sim.solver,
+        checkpoints=spec.checkpoints, solver=sim.solver, coordinates=sim.coordinates,
+        target_coupling_under_attack=(
+            jnp.asarray(target_coupling_under_attack(
+                scenario, np.asarray(params.containment_weights)))
+            if sim.coordinates == "error" and not params.dos_cuts_every_link else None),
     )
     log_q = log_r = None
     if spec.tune_lqr_weights:
@@ -161,7 +172,7 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
 
 
 def _block_terms(variables: TuningVariables, setup: TuningSetup, y0, slopes) -> RunTerms:
-    params = training_lanes(apply_variables(variables, setup), slopes)
+    params = training_lanes(apply_variables(variables, setup), slopes, setup)
     return run_terms(params, y0, setup)
 
 
@@ -210,6 +221,9 @@ class ShardedBatch:
             y0 = to_block_state(jax.tree_util.tree_map(lambda a: a[padded], problem.y0),
                                 np.zeros(block, dtype=int), 1)
             slopes = tuple(s[padded] for s in problem.slopes)
+            if problem.setup.coordinates == "error":
+                y0 = to_error_lanes(y0, training_lanes(problem.setup.params, slopes,
+                                                       problem.setup))
             self.placed.append(jax.device_put((problem.setup, y0, slopes, jnp.asarray(weight)),
                                               self.devices[d]))
 
