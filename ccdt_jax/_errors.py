@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from ._run import RunResult
+from typing import Any
 
 
 class ScenarioError(ValueError):
@@ -32,7 +29,9 @@ class SolveError(RuntimeError):
             far); set only where ``ccdt_jax.run(check=True)`` raises, absent otherwise.
     """
 
-    result: RunResult  # the partial result; set only where ccdt_jax.run(check=True) raises
+    # The partial `RunResult`, set only where ccdt_jax.run(check=True) raises. Typed Any:
+    # this bottom module names no module above it, not even for type checking.
+    result: Any
 
 
 class SweepInterrupted(KeyboardInterrupt):

@@ -246,3 +246,49 @@ def test_no_tracked_file_outside_docs_is_a_binary_over_1_mb():
             if b"\0" in handle.read(8192):
                 large.append(f"{name} ({path.stat().st_size / 2**20:.1f} MiB)")
     assert not large, f"binaries over 1 MB tracked outside docs/: {large}"
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Every module of ccdt_jax (dotted name) and the package modules it imports relatively,
+    at any depth: function-level (lazy) imports and TYPE_CHECKING blocks included."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    files = {}
+    for path in (root / "ccdt_jax").rglob("*.py"):
+        parts = path.relative_to(root).with_suffix("").parts
+        files[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph: dict[str, set[str]] = {name: set() for name in files}
+    for name, path in files.items():
+        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not (isinstance(node, ast.ImportFrom) and node.level):
+                continue
+            base = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+            target = ".".join(base + ([node.module] if node.module else []))
+            names = [f"{target}.{a.name}" for a in node.names]
+            graph[name] |= {t for t in [target, *names] if t in files
+                            and files[t].name != "__init__.py"}
+    return graph
+
+
+def test_no_module_imports_a_module_that_imports_it_back():
+    """Issue 33, item 4: no circle in the package's modules, lazy and TYPE_CHECKING imports
+    included (a package's __init__, which only re-exports, is not a module here)."""
+    graph = _package_imports()
+    assert graph["ccdt_jax._batch._sequential"], "the import graph was not read"
+    state: dict[str, int] = {}
+
+    def visit(module, path):
+        state[module] = 1
+        for other in sorted(graph[module]):
+            assert state.get(other) != 1, " -> ".join(path + [other])
+            if other not in state:
+                visit(other, path + [other])
+        state[module] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not graph["ccdt_jax._errors"], graph["ccdt_jax._errors"]  # the bottom names none

@@ -12,6 +12,7 @@ from ._context import (
 )
 from ._distributed import run_sweep_dask as run_sweep_dask
 from ._engine import BlockEngine as BlockEngine
+from ._single_runs import scenario_for_run as scenario_for_run
 from ._spec import (
     AXES as AXES,
     CPL_AXIS_FIELDS as CPL_AXIS_FIELDS,
@@ -21,4 +22,4 @@ from ._spec import (
 from ._stop import StopRule as StopRule, parse_until as parse_until
 from ._store import SweepResult as SweepResult, left_out as left_out, to_grid as to_grid
 from ._strength import attack_strength_summary as attack_strength_summary
-from ._sweep import run_sweep as run_sweep, scenario_for_run as scenario_for_run
+from ._sweep import run_sweep as run_sweep

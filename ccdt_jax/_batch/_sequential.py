@@ -32,6 +32,7 @@ from .._statistics import stop_estimates
 from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext, run_values
 from ._engine import BlockEngine
+from ._single_runs import write_trajectories
 from ._spec import SweepSpec
 from ._store import (
     SweepResult,
@@ -43,7 +44,6 @@ from ._store import (
     verification_summary,
     write_chunk,
 )
-from ._sweep import write_trajectories
 
 
 def checkpoints(spec: SweepSpec) -> list[int]:
