@@ -19,6 +19,7 @@ from ._dynamics import (
     ErrorCoordinatesParams,
     ErrorCoordinatesState,
     LaneParams,
+    containment_target,
     control_signals,
     error_signals,
     per_lane_matvec,
@@ -185,8 +186,7 @@ def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
     upsilon_error = (shared.leader_model_estimate if error
                      else shared.leader_model_estimate - upsilon[None, :, :, None])
     if error:
-        zeta = runs.state_estimate + read(
-            jnp.einsum("ik,kaL->iaL", params.containment_weights, shared.leader_states))
+        zeta = runs.state_estimate + read(containment_target(params, shared.leader_states))
     else:
         zeta = runs.state_estimate
         leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)

@@ -10,6 +10,7 @@ import pytest
 import ccdt_jax as cj
 from ccdt_jax._dynamics import (
     build_error_params,
+    check_error_coordinates,
     error_coordinates_vector_field,
     to_error_coordinates,
 )
@@ -196,14 +197,6 @@ def test_lane_single_layer_field_matches_the_single_run_one(name, configuration)
                     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
 
 
-def _has_exact_regulator_solutions(scenario) -> bool:
-    design = cj.synthesize(scenario)
-    S, R = np.asarray(scenario.leaders.S), np.asarray(scenario.leaders.R)
-    return all(np.max(np.abs(f.A @ d.Pi + f.B @ d.Gamma - d.Pi @ S)) < 1e-9
-               and np.max(np.abs(f.C @ d.Pi - R)) < 1e-9
-               for f, d in zip(scenario.followers, design.followers))
-
-
 def _error_lane_params(scenario, batch, configuration, **kwargs):
     from ccdt_jax._dynamics._error_coordinates import target_coupling_under_attack
 
@@ -222,7 +215,7 @@ def test_lane_field_in_error_coordinates_is_the_single_run_error_field(name, con
 
     scenario = {"example2": lambda: cj.load_scenario("example2"),
                 "attack_library": lambda: attack_library_scenario(5)}[name]()
-    assert _has_exact_regulator_solutions(scenario)
+    check_error_coordinates(scenario, cj.synthesize(scenario))  # EQ10 solved exactly
     singles, states, batch = _block_of_runs(scenario, configuration)
     params = _error_lane_params(scenario, batch, configuration)
     assert params.error_coordinates

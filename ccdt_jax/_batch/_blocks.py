@@ -113,7 +113,8 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     params = lane_params(
         batch, configuration, shared, cpl, coordinates=coordinates,
         target_coupling_under_attack=target_coupling_under_attack(
-            ctx.scenario, np.asarray(base.containment_weights)))
+            ctx.scenario, np.asarray(base.containment_weights))
+        if coordinates == "error" else None)
     states = [build_initial_state(ctx.scenario if r.scenario is None else r.scenario, base,
                                   r.seed) for r in rows]
     # to_block_state takes attacker_states through jnp.asarray: numpy is fine there.

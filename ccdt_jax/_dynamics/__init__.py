@@ -17,6 +17,7 @@ from ._lanes import (
     BlockState as BlockState,
     LaneCPLAttacks as LaneCPLAttacks,
     LaneParams as LaneParams,
+    containment_target as containment_target,
     from_error_lanes as from_error_lanes,
     lane_params as lane_params,
     lane_vector_field as lane_vector_field,

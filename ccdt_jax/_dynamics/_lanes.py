@@ -382,7 +382,7 @@ def _upsilon(params: LaneParams) -> Float[Array, "pq q"]:
     return jnp.concatenate([params.S, params.R], axis=0)
 
 
-def _containment_target(params: LaneParams, leader_states) -> Float[Array, "N q S"]:
+def containment_target(params: LaneParams, leader_states) -> Float[Array, "N q S"]:
     """Σ_k W_ik x_k of every follower, per shared lane (EQ13's target of ζ_i)."""
     return jnp.einsum("ik,kaL->iaL", params.containment_weights, leader_states)
 
@@ -407,7 +407,7 @@ def to_error_lanes(block: BlockState, params: LaneParams) -> BlockState:
                 Y - g.regulator_solution[..., None]
                 for g, Y in zip(params.groups, shared.regulator_solution_estimate)),
             attacker_states=shared.attacker_states),
-        RunLaneState(zeta - read(_containment_target(params, shared.leader_states)),
+        RunLaneState(zeta - read(containment_target(params, shared.leader_states)),
                      tuple(groups)))
 
 
@@ -418,7 +418,7 @@ def from_error_lanes(block: BlockState, params: LaneParams) -> BlockState:
     shared, runs = block.shared, block.runs
     Y_hat = tuple(Y + g.regulator_solution[..., None]
                   for g, Y in zip(params.groups, shared.regulator_solution_estimate))
-    zeta = runs.state_estimate + read(_containment_target(params, shared.leader_states))
+    zeta = runs.state_estimate + read(containment_target(params, shared.leader_states))
     groups = []
     for group, gs, Y in zip(params.groups, runs.groups, Y_hat):
         members, n = np.asarray(group.index), group.state_size
@@ -587,8 +587,7 @@ def run_rates(t, state: BlockState, params: LaneParams, terms: SharedTerms) -> R
     link = read(terms.link)
     z_state = state.runs.state_estimate  # (N, q, B): ζ_i, or ζ̃_i
     if error:
-        target = read(jnp.einsum("ik,kaL->iaL", params.containment_weights,
-                                 shared.leader_states))  # Σ_k W_ik x_k
+        target = read(containment_target(params, shared.leader_states))
         zeta = target + z_state
         # c_i(ζ) = c_i(ζ̃) + c_i(Σ_k W_ik x_k); the second is zero while DoS is off (the
         # definition of W) and when it cuts every link, T x otherwise.

@@ -134,7 +134,7 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
         target_coupling_under_attack=(
             jnp.asarray(target_coupling_under_attack(
                 scenario, np.asarray(params.containment_weights)))
-            if sim.coordinates == "error" and not params.dos_cuts_every_link else None),
+            if sim.coordinates == "error" else None),
     )
     log_q = log_r = None
     if spec.tune_lqr_weights:
