@@ -51,7 +51,6 @@ from ccdt_jax._batch._blocks import block_inputs
 from ccdt_jax._batch._engine import block_field, solve_block
 from ccdt_jax._dynamics import BlockState, lane_vector_field
 from ccdt_jax._dynamics._lanes import SharedTerms, run_rates, shared_rates
-from ccdt_jax._dynamics._vector_field import control_signals
 from ccdt_jax._outputs import observe_lanes, observe_trajectory
 from ccdt_jax._simulate import solve_lanes
 
@@ -324,10 +323,10 @@ def tolerances(scenario_name, block, rtols=(1e-6, 1e-7, 1e-8), reference=1e-11):
 def compensator_rate(t, y, params):
     """The stiff part: −B_iχ̂_i in the plant rates, zero elsewhere."""
     zero = jax.tree_util.tree_map(jnp.zeros_like, y)
+    compensation = cj.observe(t, y, params).compensation  # (N, m_max), NaN-padded
     groups = []
-    for group, state, zero_group in zip(params.groups, y.groups, zero.groups):
-        zeta = y.state_estimate[np.asarray(group.index)]
-        chi_hat = control_signals(t, group, state, zeta, params.omega).compensation
+    for group, zero_group in zip(params.groups, zero.groups):
+        chi_hat = compensation[np.asarray(group.index), :group.input_size]
         groups.append(eqx.tree_at(lambda s: s.plant_state, zero_group,
                                   -jnp.einsum("gnm,gm->gn", group.B, chi_hat)))
     return eqx.tree_at(lambda s: s.groups, zero, tuple(groups))

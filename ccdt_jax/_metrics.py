@@ -41,14 +41,15 @@ def previous_window_max(values: Float[Array, "T ..."], ts: Float[Array, " T"],
                      window_max(values, ts, start, tail_start), -jnp.inf)
 
 
-def settling_time(norms: Float[Array, " T"], ts: Float[Array, " T"], tolerance: Scalar):
-    """The first saved time after which `norms` stays at or below `tolerance`.
+def settling_time(norms: Float[Array, "T ..."], ts: Float[Array, " T"], tolerance: Scalar):
+    """The first saved time after which `norms` stays at or below `tolerance`, per
+    trailing entry.
 
     ts[0] if it never exceeds it; +inf if it is still above at the last saved time.
     """
     above = norms > tolerance
-    index = jnp.arange(ts.shape[0])
-    last_above = jnp.max(jnp.where(above, index, -1))
+    index = jnp.arange(ts.shape[0]).reshape((-1,) + (1,) * (norms.ndim - 1))
+    last_above = jnp.max(jnp.where(above, index, -1), axis=0)
     return jnp.where(
         last_above < 0, ts[0],
         jnp.where(last_above >= ts.shape[0] - 1, jnp.inf,
@@ -63,6 +64,8 @@ class RunMetrics(eqx.Module):
     followers. The measured bounds are compared with ē_i and ε̄_i of `FollowerDesign`
     (Theorem 4).
 
+    In a block (`reduce_metrics` of the engine) every field gains a trailing lane axis.
+
     Attributes:
         measured_ultimate_bound: (N,) max over the tail of ‖e_i(t)‖ (EQ13).
         epsilon_measured_bound: (N,) max over the tail of ‖ε_i(t)‖ (EQ58).
@@ -70,6 +73,7 @@ class RunMetrics(eqx.Module):
             just before the tail (−inf where that window would start before the first
             saved time): whether the bound is still changing.
         max_containment_error: (N,) max over all saved times of ‖e_i(t)‖.
+        final_containment_error: (N,) ‖e_i‖ at the last saved time.
         leader_model_settling_time: () the first saved time after which ‖Υ̃‖ (all
             followers, Frobenius) stays at or below the settling tolerance; the first
             saved time if it never exceeds it, +inf if it is above it at the end.
@@ -80,8 +84,38 @@ class RunMetrics(eqx.Module):
     epsilon_measured_bound: Float[Array, " N"]
     previous_window_bound: Float[Array, " N"]
     max_containment_error: Float[Array, " N"]
+    final_containment_error: Float[Array, " N"]
     leader_model_settling_time: Scalar
     control_effort: Float[Array, " N"]
+
+
+def reduce_metrics(ts, containment_error_norm, tracking_error_norm, leader_model_error_norm,
+                   control_energy, tail_start, settling_tolerance) -> RunMetrics:
+    """The [`RunMetrics`][ccdt_jax.RunMetrics] of norms saved over `ts` (time on axis 0, any
+    trailing axes: a run's followers, or a block's followers and lanes).
+
+    The one reduction of every command: a run's (`run_metrics`), a block's in the
+    engine and the tuner's.
+
+    Args:
+        ts (Array): (T,) the saved times, increasing.
+        containment_error_norm: (T, N, ...) ‖e_i‖ (EQ13).
+        tracking_error_norm: (T, N, ...) ‖ε_i‖ (EQ58).
+        leader_model_error_norm: (T, ...) ‖Υ̂ − Υ‖ over all followers.
+        control_energy: (N, ...) ∫‖u_i‖² dt at the end of the horizon.
+        tail_start, settling_tolerance: as in `run_metrics`.
+    """
+    e = containment_error_norm
+    return RunMetrics(
+        measured_ultimate_bound=tail_max(e, ts, tail_start),
+        epsilon_measured_bound=tail_max(tracking_error_norm, ts, tail_start),
+        previous_window_bound=previous_window_max(e, ts, tail_start),
+        max_containment_error=jnp.max(e, axis=0),
+        final_containment_error=e[-1],
+        leader_model_settling_time=settling_time(leader_model_error_norm, ts,
+                                                 settling_tolerance),
+        control_effort=control_energy,
+    )
 
 
 def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetrics:
@@ -100,17 +134,10 @@ def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetr
     Returns:
         The run's `RunMetrics`, as jax arrays.
     """
-    e_norm = nan_norm(obs.containment_error)
-    eps_norm = nan_norm(obs.tracking_error)
-    upsilon_norm = jnp.sqrt(jnp.sum(obs.leader_model_error**2, axis=(1, 2, 3)))
-    return RunMetrics(
-        measured_ultimate_bound=tail_max(e_norm, ts, tail_start),
-        epsilon_measured_bound=tail_max(eps_norm, ts, tail_start),
-        previous_window_bound=previous_window_max(e_norm, ts, tail_start),
-        max_containment_error=jnp.max(e_norm, axis=0),
-        leader_model_settling_time=settling_time(upsilon_norm, ts, settling_tolerance),
-        control_effort=obs.control_energy[-1],
-    )
+    return reduce_metrics(
+        ts, nan_norm(obs.containment_error), nan_norm(obs.tracking_error),
+        jnp.sqrt(jnp.sum(obs.leader_model_error**2, axis=(1, 2, 3))), obs.control_energy[-1],
+        tail_start, settling_tolerance)
 
 
 #: How much the bound may change from the window before the tail to the tail itself and

@@ -1,10 +1,14 @@
 """Derived signals at the saved times: outputs, errors, control inputs, DoS mask.
 
-Pure functions of (t, state, params), vmapped over time; heterogeneous follower
-sizes are padded with NaN to the largest n_i and m_i.
+One observation, `lane_observation`, of a block's state in its coordinates; a single run
+reads it on its one lane ([`observe`][ccdt_jax.observe]), the engine and the tuner read the
+norms they reduce (`observe_lanes`). Pure functions of (t, state, params), vmapped over
+time; heterogeneous follower sizes are padded with NaN to the largest n_i and m_i.
 """
 
 from __future__ import annotations
+
+from typing import cast
 
 import equinox as eqx
 import jax
@@ -16,12 +20,12 @@ from ._dynamics import (
     BlockState,
     ClosedLoopParams,
     ClosedLoopState,
-    ErrorCoordinatesParams,
-    ErrorCoordinatesState,
+    LaneGroup,
     LaneParams,
     containment_target,
-    control_signals,
-    error_signals,
+    lane_control,
+    one_lane_params,
+    one_lane_state,
     per_lane_matvec,
     under_attack,
 )
@@ -30,8 +34,9 @@ from ._dynamics import (
 class Observation(eqx.Module):
     """What the paper plots, for every follower, at one time (or stacked over time).
 
-    The shapes are those at one time; stacked over time (`RunResult.observation`) every
-    field gains a leading time axis. Axes: N followers, M leaders, p outputs, q leader
+    The shapes are those of one run at one time; stacked over time
+    (`RunResult.observation`) every field gains a leading time axis, and in a block
+    (`lane_observation`) a trailing lane axis. Axes: N followers, M leaders, p outputs, q leader
     states, n_max and m_max the largest n_i and m_i; a follower's entries beyond its own
     n_i or m_i are NaN.
 
@@ -70,57 +75,117 @@ class Observation(eqx.Module):
     under_attack: Scalar
 
 
-def _padded(N, width, dtype=None):
-    return jnp.full((N, width), jnp.nan, dtype=dtype)
+def _lanes_of(x, B: int):
+    return jnp.broadcast_to(x, x.shape[:-1] + (B,))
 
 
-class _GroupSignals(eqx.Module):
-    """One follower group's rows of an [`Observation`][ccdt_jax.Observation] (unpadded)."""
+class _LaneErrors(eqx.Module):
+    """What every observation of a block reads: the errors and the states they come from,
+    in either coordinates (see `lane_errors`)."""
 
-    output: Float[Array, "g p"]
-    containment_error: Float[Array, "g p"]
-    tracking_error: Float[Array, "g n"]
-    plant_state: Float[Array, "g n"]
-    regulator_error: Float[Array, "g nm q"]
-    compensation: Float[Array, "g m"]
-    control_input: Float[Array, "g m"]
-    attack: Float[Array, "g m"]
-    adaptive_gain: Float[Array, " g"]
-    control_energy: Float[Array, " g"]
+    zeta: Float[Array, "N q B"]  # ζ_i
+    state_estimation_error: Float[Array, "N q B"]  # ζ̃_i
+    leader_model_error: Float[Array, "N pq q S"]  # Υ̃_i, per shared lane
+    leader_output: Float[Array, "M p S"]  # y_k = R x_k
+    groups: tuple[dict, ...]  # per group: x, eps, e, Y_hat and Y_error, unpadded
 
 
-def _assemble(t, loop: ClosedLoopParams, rows: list[_GroupSignals], *, leader_states,
-              leader_model_error, state_estimation_error) -> Observation:
-    """The [`Observation`][ccdt_jax.Observation] of every follower from its group's rows, padded
-    with NaN to the largest n_i and m_i."""
-    N = loop.n_followers
-    p, q = loop.R.shape
-    n_max = max(g.state_size for g in loop.groups)
-    m_max = max(g.input_size for g in loop.groups)
-    wide = {"output": jnp.zeros((N, p)), "containment_error": jnp.zeros((N, p)),
-            "tracking_error": _padded(N, n_max), "plant_state": _padded(N, n_max),
-            "regulator_error": jnp.full((N, n_max + m_max, q), jnp.nan),
-            "compensation": _padded(N, m_max), "control_input": _padded(N, m_max),
-            "attack": _padded(N, m_max), "adaptive_gain": jnp.zeros(N),
-            "control_energy": jnp.zeros(N)}
-    for group, row in zip(loop.groups, rows):
-        idx = np.asarray(group.index)
-        for name in wide:
-            value = getattr(row, name)
-            width = value.shape[1] if value.ndim > 1 else None
-            wide[name] = (wide[name].at[idx, :width].set(value) if width
-                          else wide[name].at[idx].set(value))
+def lane_errors(state: BlockState, params: LaneParams) -> _LaneErrors:
+    """The errors of every run lane of a block, the one definition of each.
+
+    In the error coordinates they are read off the state, e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i
+    (EQ13 with C_iΠ_i = R), never formed as differences of large numbers; in the original
+    ones they are e_i = C_ix_i − Σ_k W_ik y_k and ε_i = x_i − Π̂_iζ_i (EQ58).
+    """
+    read = params.read_shared
+    shared, runs = state.shared, state.runs
+    error = params.error_coordinates
+    upsilon = jnp.concatenate([params.S, params.R], axis=0)
+    U = shared.leader_model_estimate
+    target = read(containment_target(params, shared.leader_states))  # Σ_k W_ik x_k
+    if error:
+        z_error = runs.state_estimate
+        zeta = z_error + target
+    else:
+        zeta = runs.state_estimate
+        z_error = zeta - target
+    leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)
+    target_output = None if error else read(
+        jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_output))
+    groups = []
+    for group, gs, Y in zip(cast(tuple[LaneGroup, ...], params.groups), runs.groups,
+                            shared.regulator_solution_estimate):
+        idx, n = np.asarray(group.index), group.state_size
+        Y = read(Y)  # Ŷ_i, or Ỹ_i
+        exact = group.regulator_solution[..., None]
+        Y_hat, Y_error = (exact + Y, Y) if error else (Y, Y - exact)
+        if error:
+            eps = gs.plant_state
+            x = eps + per_lane_matvec(Y_hat[:, :n], zeta[idx])
+            e = (jnp.einsum("gpn,gnb->gpb", group.C,
+                            eps + per_lane_matvec(Y_error[:, :n], zeta[idx]))
+                 + jnp.einsum("pq,gqb->gpb", params.R, z_error[idx]))
+        else:
+            x = gs.plant_state
+            eps = x - per_lane_matvec(Y_hat[:, :n], zeta[idx])
+            e = jnp.einsum("gpn,gnb->gpb", group.C, x) - cast(Array, target_output)[idx]
+        groups.append({"x": x, "eps": eps, "e": e, "Y_hat": Y_hat, "Y_error": Y_error})
+    return _LaneErrors(zeta, z_error, U if error else U - upsilon[None, :, :, None],
+                       leader_output, tuple(groups))
+
+
+def lane_observation(t: Scalar, state: BlockState, params: LaneParams) -> Observation:
+    """The [`Observation`][ccdt_jax.Observation] of every run lane of a block at time t, each
+    field with a trailing lane axis (B), in the block's coordinates
+    (`LaneParams.coordinates`; the errors are `lane_errors`')."""
+    N, B = params.adjacency.shape[0], params.batch_size
+    p, q = params.R.shape
+
+    def per_run(x):  # a shared-lane array as each run lane sees it, (..., B)
+        return _lanes_of(params.read_shared(x), B)
+
+    errors = lane_errors(state, params)
+    n_max = max(g.state_size for g in params.groups)
+    m_max = max(g.input_size for g in params.groups)
+
+    def padded(*shape):
+        return jnp.full((N,) + shape + (B,), jnp.nan)
+
+    wide = {"output": jnp.zeros((N, p, B)), "containment_error": jnp.zeros((N, p, B)),
+            "tracking_error": padded(n_max), "plant_state": padded(n_max),
+            "regulator_error": padded(n_max + m_max, q), "compensation": padded(m_max),
+            "control_input": padded(m_max), "attack": padded(m_max),
+            "adaptive_gain": jnp.zeros((N, B)), "control_energy": jnp.zeros((N, B))}
+    for group, gs, g in zip(cast(tuple[LaneGroup, ...], params.groups), state.runs.groups,
+                            errors.groups):
+        idx, n = np.asarray(group.index), group.state_size
+        _, chi_hat, _, u, attack = lane_control(t, group, g["eps"], g["Y_hat"][:, n:],
+                                                gs.adaptive_gain, errors.zeta[idx],
+                                                params.omega)
+        rows = {"output": jnp.einsum("gpn,gnb->gpb", group.C, g["x"]),
+                "containment_error": g["e"], "tracking_error": g["eps"], "plant_state": g["x"],
+                "regulator_error": _lanes_of(g["Y_error"], B), "compensation": chi_hat,
+                "control_input": u, "attack": _lanes_of(attack, B),
+                "adaptive_gain": gs.adaptive_gain, "control_energy": gs.control_energy}
+        for name, value in rows.items():
+            wide[name] = wide[name].at[idx, :value.shape[1]].set(value) if value.ndim > 2 \
+                else wide[name].at[idx].set(value)
+    attacked = jax.vmap(under_attack, in_axes=(None, 1))(t, params.dos_switch_times)
     return Observation(
-        leader_output=leader_states @ loop.R.T,
-        leader_model_error=leader_model_error,
-        state_estimation_error=state_estimation_error,
-        under_attack=under_attack(t, loop.dos_switch_times),
-        **wide,
-    )
+        leader_output=per_run(errors.leader_output),
+        leader_model_error=per_run(errors.leader_model_error),
+        state_estimation_error=_lanes_of(errors.state_estimation_error, B),
+        under_attack=per_run(attacked), **wide)
 
 
+def _one_lane(observation: Observation) -> Observation:
+    return jax.tree_util.tree_map(lambda x: x[..., 0], observation)
+
+
+@jax.jit
 def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Observation:
-    """The [`Observation`][ccdt_jax.Observation] at time t.
+    """The [`Observation`][ccdt_jax.Observation] of one run at time t (`lane_observation` on
+    one lane).
 
     Args:
         t: the time.
@@ -131,25 +196,8 @@ def observe(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> Obse
     Returns:
         The `Observation` of every follower at `t`, unstacked.
     """
-    upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    target_output = params.containment_weights @ (state.leader_states @ params.R.T)
-    rows = []
-    for group, gs in zip(params.groups, state.groups):
-        idx = np.asarray(group.index)
-        sig = control_signals(t, group, gs, state.state_estimate[idx], params.omega)
-        output = jnp.einsum("gpn,gn->gp", group.C, gs.plant_state)
-        rows.append(_GroupSignals(
-            output=output, containment_error=output - target_output[idx],
-            tracking_error=sig.tracking_error, plant_state=gs.plant_state,
-            regulator_error=gs.regulator_solution_estimate - group.regulator_solution,
-            compensation=sig.compensation, control_input=sig.control_input,
-            attack=sig.attack, adaptive_gain=gs.adaptive_gain,
-            control_energy=gs.control_energy))
-    return _assemble(
-        t, params, rows, leader_states=state.leader_states,
-        leader_model_error=state.leader_model_estimate - upsilon[None],
-        state_estimation_error=(state.state_estimate
-                                - params.containment_weights @ state.leader_states))
+    lanes = one_lane_params(params)
+    return _one_lane(lane_observation(t, one_lane_state(state, lanes), lanes))
 
 
 @eqx.filter_jit
@@ -158,95 +206,42 @@ def observe_trajectory(ts, states: ClosedLoopState, params: ClosedLoopParams) ->
     return jax.vmap(observe, in_axes=(0, 0, None))(ts, states, params)
 
 
+def observe_run(ts, states: BlockState, params: LaneParams) -> Observation:
+    """The `Observation` of a block of one lane at every saved time (the leading axis of
+    `states`), stacked over time as `RunResult.observation` holds it."""
+    return _one_lane(jax.vmap(lane_observation, in_axes=(0, 0, None))(ts, states, params))
+
+
 class LaneObservation(eqx.Module):
     """What a block's metrics need, for every run lane at one time.
 
     - `containment_error_squared`: ‖e_i‖² of EQ13 (N, B).
     - `tracking_error_norm`: ‖ε_i‖ of EQ58 (N, B).
-    - `leader_model_error_norm`: ‖Υ̂ − Υ‖ over all followers, per shared lane (S,).
+    - `leader_model_error_norm`: ‖Υ̂ − Υ‖ over all followers (B,).
     - `control_energy`: ∫₀ᵗ‖u_i‖² dt (N, B).
     """
 
     containment_error_squared: Float[Array, "N B"]
     tracking_error_norm: Float[Array, "N B"]
-    leader_model_error_norm: Float[Array, " S"]
+    leader_model_error_norm: Float[Array, " B"]
     control_energy: Float[Array, "N B"]
 
 
 def observe_lanes(state: BlockState, params: LaneParams) -> LaneObservation:
-    """The `LaneObservation` of a block state (the lane form of [`observe`][ccdt_jax.observe]),
-    in the block's coordinates (`LaneParams.coordinates`): in the error coordinates the
-    errors are read off the state, e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with
-    C_iΠ_i = R), never formed as differences of large numbers."""
+    """The `LaneObservation` of a block state: the norms of `lane_errors` that the metrics
+    reduce."""
     N, B = params.adjacency.shape[0], params.batch_size
-    read = params.read_shared
-    shared, runs = state.shared, state.runs
-    error = params.error_coordinates
-    upsilon = jnp.concatenate([params.S, params.R], axis=0)
-    upsilon_error = (shared.leader_model_estimate if error
-                     else shared.leader_model_estimate - upsilon[None, :, :, None])
-    if error:
-        zeta = runs.state_estimate + read(containment_target(params, shared.leader_states))
-    else:
-        zeta = runs.state_estimate
-        leader_output = jnp.einsum("pq,kqL->kpL", params.R, shared.leader_states)
-        target = read(jnp.einsum("ik,kpL->ipL", params.containment_weights, leader_output))
+    errors = lane_errors(state, params)
     e_squared, eps_norm, energy = jnp.zeros((N, B)), jnp.zeros((N, B)), jnp.zeros((N, B))
-    for group, gs, Y in zip(params.groups, runs.groups, shared.regulator_solution_estimate):
-        idx, n = np.asarray(group.index), group.state_size
-        Y = read(Y)
-        if error:
-            eps = gs.plant_state
-            e = (jnp.einsum("gpn,gnb->gpb", group.C,
-                            eps + per_lane_matvec(Y[:, :n], zeta[idx]))
-                 + jnp.einsum("pq,gqb->gpb", params.R, runs.state_estimate[idx]))
-        else:
-            eps = gs.plant_state - per_lane_matvec(Y[:, :n], zeta[idx])
-            e = jnp.einsum("gpn,gnb->gpb", group.C, gs.plant_state) - target[idx]
-        e_squared = e_squared.at[idx].set(jnp.sum(e**2, axis=1))
-        eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(eps**2, axis=1)))
+    for group, gs, g in zip(params.groups, state.runs.groups, errors.groups):
+        idx = np.asarray(group.index)
+        e_squared = e_squared.at[idx].set(jnp.sum(g["e"] ** 2, axis=1))
+        eps_norm = eps_norm.at[idx].set(jnp.sqrt(jnp.sum(g["eps"] ** 2, axis=1)))
         energy = energy.at[idx].set(gs.control_energy)
+    upsilon_norm = jnp.sqrt(jnp.sum(errors.leader_model_error**2, axis=(0, 1, 2)))
     return LaneObservation(
         containment_error_squared=e_squared,
         tracking_error_norm=eps_norm,
-        leader_model_error_norm=jnp.sqrt(jnp.sum(upsilon_error**2, axis=(0, 1, 2))),
+        leader_model_error_norm=_lanes_of(params.read_shared(upsilon_norm), B),
         control_energy=energy,
     )
-
-
-def observe_error_coordinates(t: Scalar, state: ErrorCoordinatesState,
-                              params: ErrorCoordinatesParams) -> Observation:
-    """The [`Observation`][ccdt_jax.Observation] at time t of a state in error coordinates.
-
-    The errors are read off the state, never formed as differences of large numbers:
-    e_i = C_iε_i + C_iΠ̃_iζ_i + Rζ̃_i (EQ13 with C_iΠ_i = R), ε_i, Υ̃_i, ζ̃_i and Ỹ_i.
-    """
-    loop = params.loop
-    z_err = state.state_estimation_error
-    zeta = loop.containment_weights @ state.leader_states + z_err
-    rows = []
-    for group, gs in zip(loop.groups, state.groups):
-        idx, n = np.asarray(group.index), group.state_size
-        sig = error_signals(t, group, gs, zeta[idx], loop.omega)
-        Pi_err = gs.regulator_error[:, :n, :]
-        Pi_hat = group.regulator_solution[:, :n, :] + Pi_err
-        x = gs.tracking_error + jnp.einsum("gnq,gq->gn", Pi_hat, zeta[idx])
-        e = (jnp.einsum("gpn,gn->gp", group.C, gs.tracking_error)
-             + jnp.einsum("gpn,gnq,gq->gp", group.C, Pi_err, zeta[idx])
-             + z_err[idx] @ loop.R.T)
-        rows.append(_GroupSignals(
-            output=jnp.einsum("gpn,gn->gp", group.C, x), containment_error=e,
-            tracking_error=gs.tracking_error, plant_state=x,
-            regulator_error=gs.regulator_error, compensation=sig.compensation,
-            control_input=sig.control_input, attack=sig.attack,
-            adaptive_gain=gs.adaptive_gain, control_energy=gs.control_energy))
-    return _assemble(t, loop, rows, leader_states=state.leader_states,
-                     leader_model_error=state.leader_model_error,
-                     state_estimation_error=z_err)
-
-
-@eqx.filter_jit
-def observe_error_trajectory(ts, states: ErrorCoordinatesState,
-                             params: ErrorCoordinatesParams) -> Observation:
-    """`observe_error_coordinates` at every saved time."""
-    return jax.vmap(observe_error_coordinates, in_axes=(0, 0, None))(ts, states, params)

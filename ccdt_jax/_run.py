@@ -5,6 +5,7 @@ Data flows one way; this driver composes the pieces and owns no physics.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -12,33 +13,35 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._design import Design, synthesize
 from ._dynamics import (
+    BlockState,
     ClosedLoopParams,
     ClosedLoopState,
-    SingleLayerParams,
-    SingleLayerState,
+    ErrorCoordinatesState,
+    LaneParams,
     build_cpl_attacks,
-    build_error_params,
     build_initial_state,
     build_params,
-    check_error_coordinates,
-    error_coordinates_vector_field,
-    single_layer_vector_field,
-    to_error_coordinates,
-    vector_field,
+    held_state,
+    integration_coordinates,
+    lane_vector_field,
+    one_lane_params,
+    one_lane_state,
+    target_coupling_under_attack,
 )
 from ._errors import ScenarioError, SolveError
 from ._metrics import RunMetrics, bound_trend, run_metrics
-from ._outputs import Observation, observe_error_trajectory, observe_trajectory
+from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
 from ._scenario import Scenario
-from ._simulate import solve, solve_status
-from ._solvers import SOLVERS, solver_named
+from ._simulate import solve_lanes, solve_status
+from ._solvers import DEFAULT_SOLVER, SOLVERS, solver_named
 from ._status import LAYERS, Status
 from ._verdict import converged, convergence_gaps, worst_gap
 
@@ -63,8 +66,8 @@ class RunResult:
             `coordinates`, `result`, `compile_s`, `solve_s`, `wall_s`, `program` and the
             convergence check's record under `verification`.
         final_state: the state at t_final, in the coordinates it was integrated in (an
-            `ErrorCoordinatesState` with ``simulation.coordinates = "error"``; the
-            loop's `ClosedLoopState` for the single layer, without the attackers').
+            `ErrorCoordinatesState` with ``simulation.coordinates = "error"``, a
+            `ClosedLoopState` otherwise; for the single layer without the attackers').
         layer: "twin", the double-layer scheme, or "single", the baseline.
         error: why the run did not finish (None when `status` is "ok").
     """
@@ -77,7 +80,7 @@ class RunResult:
     observation: Observation
     metrics: RunMetrics
     solver_stats: dict = field(default_factory=dict)
-    final_state: ClosedLoopState | None = None
+    final_state: ClosedLoopState | ErrorCoordinatesState | None = None
     layer: str = "twin"
     error: str | None = None
 
@@ -123,35 +126,76 @@ class RunResult:
         return summary
 
 
-def _status(sol: diffrax.Solution, observation: Observation) -> str:
-    finite = all(np.all(np.isfinite(np.asarray(leaf)))
-                 for leaf in jax.tree_util.tree_leaves(sol.ys))
-    return Status.from_code(solve_status(sol.result, finite)).value
+@eqx.filter_jit
+def solve_run(params: LaneParams, y0: BlockState, ts, rtol, atol, *, max_steps: int,
+              solver: diffrax.AbstractSolver | None = None) -> dict:
+    """Integrate one run, a block of one lane, saving its state at every `ts`.
 
+    The block's field is the lane field (the one closed loop), its error norm the
+    engine's (`solve_lanes`).
 
-def _tolerances(sim):
-    # Arrays, not Python floats: filter_jit would bake floats in as static values.
-    return jnp.asarray(sim.rtol), jnp.asarray(sim.atol)
-
-
-def _compiled_solve(params, y0, ts, sim, field=vector_field):
-    """The compiled solve for these shapes, and the seconds spent building it now.
-
-    Compiling ahead of time separates compile time from solve time in the stats; the
-    program cache (``_program_cache``) makes repeated runs of one scenario shape (other
-    seeds, other gains, a new process) skip the trace.
+    **Returns:** a dict: `ts` (the saved times, inf past where the solve stopped),
+    `states` (the block states at `ts`), `final` (the block state at the end), `result`
+    (diffrax's) and `stats` (diffrax's step counts).
     """
-    return compile_program(solve, params, y0, jnp.asarray(ts), *_tolerances(sim),
-                           max_steps=sim.max_steps, field=field,
-                           solver=solver_named(sim.solver))
+    switches = params.dos_switch_times[:, 0]
+    saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)])
+    sol = solve_lanes(lambda t, y, p: lane_vector_field(t, y, p), y0, params, params, saveat,
+                      t0=ts[0], t1=ts[-1], rtol=rtol, atol=atol,
+                      jump_ts=switches if switches.shape[0] else None, max_steps=max_steps,
+                      solver=solver or solver_named(DEFAULT_SOLVER))
+    assert sol.ys is not None and sol.ts is not None  # saveat saves both
+    states, final = sol.ys
+    return {"ts": sol.ts[0], "states": states,
+            "final": jax.tree_util.tree_map(lambda x: x[0], final), "result": sol.result,
+            "stats": {k: sol.stats[k] for k in ("num_steps", "num_accepted_steps",
+                                                 "num_rejected_steps")}}
 
 
-def _observed(ts, states, params, tail_start, settling_tolerance, *, coordinates: str):
-    """The observations of a solve and their [`RunMetrics`][ccdt_jax.RunMetrics], as one program
-    (`coordinates`: "original" or "error", the coordinates `states` are in)."""
-    observe = observe_trajectory if coordinates == "original" else observe_error_trajectory
-    obs = observe(ts, states, params)
-    return obs, run_metrics(ts, obs, tail_start, settling_tolerance)
+@eqx.filter_jit
+def measure_run(params: LaneParams, ts, states: BlockState, final: BlockState, result,
+                tail_start, settling_tolerance) -> dict:
+    """The `observation` (`observe_run`), `metrics` (`run_metrics`) and `status` code of a
+    solve of `solve_run`: a program of its own, so that the solves of every tolerance,
+    step budget and solver of one scenario shape share it."""
+    observation = observe_run(ts, states, params)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x))
+                                for x in jax.tree_util.tree_leaves(final)]))
+    finite = finite & jnp.all(jnp.isfinite(observation.containment_error))
+    return {"observation": observation,
+            "metrics": run_metrics(ts, observation, tail_start, settling_tolerance),
+            "status": solve_status(result, finite)}
+
+
+def _observed_part(params: LaneParams, state: BlockState) -> tuple[LaneParams, BlockState]:
+    """What the observation reads: the single layer's CPL attacks and attackers' states
+    left out, so that both layers share one measure program."""
+    return (dataclasses.replace(params, cpl_attacks=None),
+            eqx.tree_at(lambda s: s.shared.attacker_states, state, None,
+                        is_leaf=lambda x: x is None))
+
+
+def run_lanes(scenario: Scenario, design: Design, params: ClosedLoopParams, y0: ClosedLoopState,
+              layer: str) -> tuple[LaneParams, BlockState]:
+    """A run as a block of one lane: its `LaneParams` and initial `BlockState`, in the
+    scenario's coordinates, with the CPL attacks for the single layer."""
+    coordinates = integration_coordinates(scenario, design)
+    target = None
+    if coordinates == "error":
+        target = target_coupling_under_attack(scenario, np.asarray(params.containment_weights))
+    attacks, attacker_x0 = build_cpl_attacks(scenario) if layer == "single" else (None, None)
+    args = (params, attacks, None if target is None else jnp.asarray(target), y0,
+            None if attacker_x0 is None else jnp.asarray(attacker_x0))
+    # One small program, not a few hundred array operations dispatched one by one (whose
+    # kernels a new process would compile each): the first answer's wait.
+    build, _ = compile_program(_one_lane_run, *args, coordinates=coordinates)
+    return build(*args)
+
+
+def _one_lane_run(params, attacks, target, y0, attacker_x0, *, coordinates):
+    lanes = one_lane_params(params, attacks, coordinates=coordinates,
+                            target_coupling_under_attack=target)
+    return lanes, one_lane_state(y0, lanes, attacker_x0)
 
 
 def _as_scenario(scenario) -> Scenario:
@@ -204,8 +248,7 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
         TypeError: `scenario` is neither a `Scenario` nor a name or path.
         ScenarioError: `layer` is neither "twin" nor "single", `seed` is out of range,
             the scenario cannot be loaded, the design fails (see `synthesize`), or
-            ``simulation.coordinates = "error"`` with the single layer or without an
-            exact solution of EQ10.
+            ``simulation.coordinates = "error"`` without an exact solution of EQ10.
         SolveError: with `check`, the run's status is not "ok".
     """
     scenario = _as_scenario(scenario)
@@ -220,40 +263,32 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     y0 = build_initial_state(scenario, params, seed)
     sim = scenario.simulation
     ts = np.asarray(sim.output_times)
-    field_, solve_params, solve_y0 = vector_field, params, y0
-    observed_coordinates, observe_params = "original", params
-    if sim.coordinates == "error":
-        if layer != "twin":
-            raise ScenarioError("simulation.coordinates = 'error' integrates the twin "
-                                "layer; the single layer runs in the original coordinates")
-        check_error_coordinates(scenario, design)
-        solve_params = build_error_params(scenario, params)
-        solve_y0 = to_error_coordinates(y0, solve_params)
-        field_, observed_coordinates = error_coordinates_vector_field, "error"
-        observe_params = solve_params
-    elif layer == "single":
-        attacks, attacker_x0 = build_cpl_attacks(scenario)
-        field_ = single_layer_vector_field
-        solve_params = SingleLayerParams(params, attacks)
-        solve_y0 = SingleLayerState(y0, jnp.asarray(attacker_x0))
-
-    compiled, compile_s = _compiled_solve(solve_params, solve_y0, ts, sim, field_)
+    lanes, lanes_y0 = run_lanes(scenario, design, params, y0, layer)
+    # Arrays, not Python floats: they are the program's inputs, so other tolerances,
+    # tails and settling tolerances reuse it.
+    inputs = (lanes, lanes_y0, jnp.asarray(ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol))
+    # Compiling ahead of time separates compile time from solve time in the stats; the
+    # program cache (``_program_cache``) makes repeated runs of one scenario shape (other
+    # seeds, other gains, a new process) skip the trace.
+    compiled, compile_s = compile_program(solve_run, *inputs, max_steps=sim.max_steps,
+                                          solver=solver_named(sim.solver))
+    windows = (jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
 
     def solved(rtol, atol):
         start = time.perf_counter()
-        sol = compiled(solve_params, solve_y0, jnp.asarray(ts), jnp.asarray(rtol),
-                       jnp.asarray(atol))
-        jax.block_until_ready(sol.ys)
-        return sol, time.perf_counter() - start
+        out = compiled(*inputs[:3], jnp.asarray(rtol), jnp.asarray(atol))
+        jax.block_until_ready(out)
+        return out, time.perf_counter() - start
 
     def measured(solution):
-        sol, seconds = solution
-        ys = sol.ys.loop if layer == "single" else sol.ys
-        args = (sol.ts, ys, observe_params, jnp.asarray(sim.tail_start),
-                jnp.asarray(sim.settling_tolerance))
-        measure, _ = compile_program(_observed, *args, coordinates=observed_coordinates)
-        obs, mets = jax.tree_util.tree_map(np.asarray, measure(*args))
-        return sol, ys, obs, mets, _status(sol, obs), seconds
+        out, seconds = solution
+        observed, states = _observed_part(lanes, out["states"])
+        _, final = _observed_part(lanes, out["final"])
+        args = (observed, out["ts"], states, final, out["result"]) + windows
+        measure, _ = compile_program(measure_run, *args)
+        out = jax.tree_util.tree_map(np.asarray, {**out, **measure(*args)})
+        out["status"] = Status.from_code(int(out["status"])).value
+        return out, seconds
 
     # The convergence verdict's second solve does not depend on the first: it runs at
     # the same time, in a thread of its own (XLA drops the GIL while it solves), and
@@ -261,7 +296,8 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     factor = sim.verify_rtol_factor
     with ThreadPoolExecutor(max_workers=1) as pool:
         second = pool.submit(solved, sim.rtol * factor, sim.atol * factor)
-        sol, ys, observation, metrics, status, solve_s = measured(solved(sim.rtol, sim.atol))
+        sol, solve_s = measured(solved(sim.rtol, sim.atol))
+        observation, metrics, status = sol["observation"], sol["metrics"], sol["status"]
         verification = None
         if status == Status.OK:
             status, verification = _verify(metrics, measured(second.result()), design, sim)
@@ -270,15 +306,13 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
         # metrics are NaN (null in JSON); its partial trajectories are kept.
         metrics = jax.tree_util.tree_map(lambda a: np.full(np.shape(a), np.nan), metrics)
     stats = {
-        "num_steps": int(sol.stats["num_steps"]),
-        "num_accepted_steps": int(sol.stats["num_accepted_steps"]),
-        "num_rejected_steps": int(sol.stats["num_rejected_steps"]),
+        **{k: int(v) for k, v in sol["stats"].items()},
         "max_steps": sim.max_steps,
         "rtol": sim.rtol,
         "atol": sim.atol,
         "solver": f"{SOLVERS[sim.solver].diffrax_name} + PIDController, DoS switches as "
                   "jump_ts",
-        "coordinates": sim.coordinates,
+        "coordinates": lanes.coordinates,
         "layer": layer,
         "result": status,
         "compile_s": compile_s,
@@ -293,22 +327,24 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     if status != Status.OK:
         reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
         last = float(reached[-1]) if reached.size else float(ts[0])
-        hint = (_unconverged_hint(scenario, verification)
+        hint = (_unconverged_hint(scenario, verification, lanes.coordinates)
                 if status == Status.UNCONVERGED
                 else f"the convergence verdict's second solve, at rtol {verification['rtol']:.3g}"
                 f", used the step budget: raise simulation.max_steps (now {sim.max_steps})"
                 if status == Status.MAX_STEPS_REACHED and verification
                 else f"raise simulation.max_steps (now {sim.max_steps})"
                 if status == Status.MAX_STEPS_REACHED
-                else f"the solver said: {diffrax.RESULTS[sol.result]}"
+                else f"the solver said: {diffrax.RESULTS[int(sol['result'])]}"
                 if status == Status.SOLVER_FAILED else "check the gains and the attack slopes")
         error = (f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
                  f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
                  f"{sim.t_final:.4g} s; {hint}")
     result = RunResult(
-        scenario=scenario, design=design, seed=seed, status=status, ts=np.asarray(sol.ts),
+        scenario=scenario, design=design, seed=seed, status=status, ts=sol["ts"],
         observation=observation, metrics=metrics, solver_stats=stats,
-        final_state=jax.tree_util.tree_map(lambda a: np.asarray(a)[-1], ys), layer=layer,
+        final_state=jax.tree_util.tree_map(
+            np.asarray, compile_program(held_state, sol["final"], lanes)[0](sol["final"], lanes)),
+        layer=layer,
         error=error,
     )
     if check and error is not None:
@@ -322,9 +358,10 @@ def _verify(metrics: RunMetrics, second, design: Design, sim) -> tuple[str, dict
     """The convergence verdict of an "ok" solve: the `second` solve's metrics (at
     tolerances times `sim.verify_rtol_factor`) against the first's (see ``_verdict``)."""
     factor = sim.verify_rtol_factor
-    sol, _, _, check, check_status, seconds = second
+    sol, seconds = second
+    check, check_status = sol["metrics"], sol["status"]
     record = {"rtol": sim.rtol * factor, "atol": sim.atol * factor,
-              "num_steps": int(sol.stats["num_steps"]), "solve_s": seconds,
+              "num_steps": int(sol["stats"]["num_steps"]), "solve_s": seconds,
               "tolerance": sim.verify_tolerance, "second_solve": check_status}
     if check_status != Status.OK:
         record.update(converged=False, worst_metric=None, worst_gap=None)
@@ -348,7 +385,9 @@ _VERIFIED = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containme
              "control_effort", "leader_model_settling_time")
 
 
-def _unconverged_hint(scenario: Scenario, verification: dict | None) -> str:
+def _unconverged_hint(scenario: Scenario, verification: dict | None, coordinates: str) -> str:
+    """What to change when a run is unconverged (`coordinates`: those it was integrated
+    in)."""
     if verification and verification.get("worst_metric"):
         what = (f"a solve at rtol {verification['rtol']:.3g} moved "
                 f"{verification['worst_metric']} by {verification['worst_gap']:.3g} times "
@@ -362,8 +401,8 @@ def _unconverged_hint(scenario: Scenario, verification: dict | None) -> str:
         return (f"{what}; simulation.verify_tolerance is {sim.verify_tolerance:g} (default "
                 f"{default:g}): tighten simulation.rtol and atol until both solves agree to "
                 "it, or loosen it")
-    growth = float(np.max(np.linalg.eigvals(np.asarray(scenario.leaders.S)).real))
-    if growth > 0 and sim.coordinates == "original":
+    growth = scenario.leaders.growth_rate
+    if scenario.leaders.unstable and coordinates == "original":
         return (f"{what}; the leaders grow like exp({growth:.3g} t), so in the original "
                 "coordinates the errors are differences of large numbers: set "
                 "simulation.coordinates = 'error'")
@@ -381,6 +420,7 @@ def run_summary(result: RunResult) -> dict:
         "scenario": result.scenario.name,
         "seed": result.seed,
         "layer": result.layer,
+        "coordinates": result.solver_stats.get("coordinates"),
         "status": result.status,
         "t_final": sim.t_final,
         "tail_window": [sim.tail_start, sim.t_final],

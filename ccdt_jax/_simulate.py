@@ -1,8 +1,10 @@
 """Solves of the closed loop: one run, or one block of runs; diffrax is configured here.
 
-- [`solve`][ccdt_jax.solve]: one run of the single-run vector field (``ccdt run``, held-out checks).
-- `solve_lanes`: one block in lane layout with one shared adaptive step, whose
-  error norm is `BlockNorm` (the sweep engine and the tuner).
+- `solve_lanes`: one block in lane layout with one shared adaptive step, whose error norm
+  is `BlockNorm`: every command's solve (``ccdt run``'s block of one lane, the sweep
+  engine's blocks, the tuner's training block).
+- [`solve`][ccdt_jax.solve]: any field with a single run's signature, for the Python API
+  and the tests (by default `vector_field`, the lane field on one lane).
 
 Both take the scenario's solver (``simulation.solver``) and the one step control of
 `ccdt_jax._solvers`: a PID controller clipped at the DoS switch times.

@@ -10,13 +10,13 @@ import pytest
 
 import ccdt_jax as cj
 from ccdt_jax._cli import main
-from ccdt_jax._dynamics._single_layer import (
+from ccdt_jax._dynamics import (
     SingleLayerParams,
     SingleLayerState,
     build_cpl_attacks,
     single_layer_vector_field,
 )
-from ccdt_jax._dynamics._vector_field import attack_signal
+from ccdt_jax._dynamics._terms import attack_signal
 from ccdt_jax._scenario import scenario_from_dict, scenario_to_dict, scenario_to_toml
 
 from helpers import attack_library_scenario, randomize_state

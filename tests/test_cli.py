@@ -218,7 +218,6 @@ def test_ccdt_devices_caps_the_default_devices_and_a_bad_value_is_one_error(
 
 @pytest.mark.parametrize("argv, message", [
     # issue 32: each used to end in a traceback or a misleading message
-    (["compare", "example1", "--set", "coordinates=error"], "has no error-coordinate form"),
     (["compare", "example1", "--seed", str(2**53 - 2), "--seeds", "3"], "reach above"),
     (["sweep", "example1", "--until", "p_exceed=0.3,max_runs=1000000000000"],
      "max_runs (--until max_runs) is 1000000000000; at most 1000000"),

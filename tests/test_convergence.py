@@ -48,7 +48,7 @@ def test_the_error_coordinates_are_an_exact_change_of_variables(seed):
 
 def test_the_error_coordinates_agree_with_the_original_where_both_are_accurate():
     base = ["t_final=20", "tail=5"]
-    original = cj.run(cj.load_scenario("example1", base))
+    original = cj.run(cj.load_scenario("example1", base + ["coordinates='original'"]))
     error = cj.run(cj.load_scenario("example1", base + ["coordinates='error'"]))
     assert original.ok and error.ok
     e_original = np.sqrt(np.nansum(original.observation.containment_error**2, axis=2))
@@ -94,15 +94,19 @@ def test_the_verdict_passes_the_papers_runs():
 def test_the_verdict_flags_example1_at_60_s_in_the_original_coordinates():
     """Past about 55 s Example 1's states are ~1e13 and float64 cannot resolve its errors:
     the run is unconverged, shows no numbers, and says what to do."""
-    result = cj.run(cj.load_scenario("example1", ["t_final=60", "rtol=1e-8", "atol=1e-8"]),
-                    check=False)
+    original = ["coordinates='original'"]
+    result = cj.run(cj.load_scenario("example1", ["t_final=60", "rtol=1e-8", "atol=1e-8"]
+                                      + original), check=False)
     assert result.status == cj.Status.UNCONVERGED
     assert np.all(np.isnan(result.metrics.measured_ultimate_bound))
     assert result.summary()["measured_ultimate_bound"] == [None] * 4 or np.all(
         np.isnan(result.summary()["measured_ultimate_bound"]))
     assert "coordinates = 'error'" in result.error
     with pytest.raises(cj.SolveError, match="unconverged"):
-        cj.run(cj.load_scenario("example1", ["t_final=60"]))
+        cj.run(cj.load_scenario("example1", ["t_final=60"] + original))
+    # The default ("auto") integrates unstable leaders in error coordinates: ok at 60 s.
+    auto = cj.run(cj.load_scenario("example1", ["t_final=60"]))
+    assert auto.ok and auto.summary()["coordinates"] == "error"
 
 
 @pytest.mark.slow
@@ -116,6 +120,32 @@ def test_the_error_coordinates_converge_past_the_float64_horizon():
     assert summary["bound_trend"] == ["steady"] * 4
     # the ultimate ratio of the long-horizon study (benchmarks/long_horizon.py)
     np.testing.assert_allclose(_ratios(result), [0.3173, 0.7555, 0.5080, 0.5095], atol=2e-4)
+
+
+def test_auto_coordinates_are_error_for_unstable_leaders_and_reported():
+    """Issue 33: simulation.coordinates defaults to "auto": the error coordinates when
+    the leaders grow (Example 1, max Re λ(S) = 0.5) and EQ10 has an exact solution to
+    take them against, the original ones otherwise (Example 2's oscillators, Re λ = 0)."""
+    import dataclasses
+
+    from ccdt_jax._dynamics import integration_coordinates
+
+    one, two = cj.load_scenario("example1"), cj.load_scenario("example2")
+    assert one.simulation.coordinates == two.simulation.coordinates == "auto"
+    assert one.leaders.unstable and not two.leaders.unstable
+    design = cj.synthesize(one)
+    assert integration_coordinates(one, design) == "error"
+    assert integration_coordinates(two, cj.synthesize(two)) == "original"
+    # No exact solution of EQ10: "auto" keeps the original coordinates, "error" refuses.
+    first = design.followers[0]
+    inexact = dataclasses.replace(design, followers=(
+        dataclasses.replace(first, Pi=first.Pi + 1.0),) + tuple(design.followers[1:]))
+    assert integration_coordinates(one, inexact) == "original"
+    with pytest.raises(cj.ScenarioError, match="no exact solution"):
+        integration_coordinates(cj.override_scenario(one, ["coordinates='error'"]), inexact)
+    # Every result says which: a run, a sweep's dataset and JSON.
+    run = cj.run(cj.load_scenario("example1", ["t_final=1"]))
+    assert run.summary()["coordinates"] == run.solver_stats["coordinates"] == "error"
 
 
 def test_a_loose_tolerance_is_unconverged_not_ok():
@@ -149,30 +179,39 @@ def test_bad_convergence_settings_are_refused(override, message):
         cj.load_scenario("example1", [override])
 
 
-def test_the_single_layer_refuses_the_error_coordinates_and_twin_sweeps_take_them():
-    scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
-    with pytest.raises(cj.ScenarioError, match="twin layer"):
-        cj.run(scenario, layer="single")
-    spec = dict(scenario="example1", name="s", grid={"seed": (0, 1)},
-                overrides=("t_final=1", "coordinates='error'"))
-    with pytest.raises(cj.ScenarioError, match="integrates the twin layer"):
-        cj.prepare_sweep(cj.SweepSpec(**spec, layers=("single",), attack="composite"))
-    ctx = cj.prepare_sweep(cj.SweepSpec(**spec))  # issue 33: the engine's lanes take them
-    assert ctx.scenario.simulation.coordinates == "error"
+def test_the_single_layer_runs_in_error_coordinates_as_in_the_original_ones():
+    """Issue 33: the single layer is the lane field with its CPL attacks, in either
+    coordinates. Where the original coordinates are accurate (Example 2's leaders are
+    marginally stable; a short horizon) both give one run, under the composite attack."""
+    scenario, _ = cj.with_attack(cj.load_scenario("example2", ["t_final=4"]), "composite")
+    original = cj.run(scenario, layer="single")
+    error = cj.run(cj.override_scenario(scenario, {"simulation.coordinates": "error"}),
+                   layer="single")
+    assert error.solver_stats["coordinates"] == "error"
+    for name in ("measured_ultimate_bound", "max_containment_error", "control_effort"):
+        # Two solves at rtol 1e-8 of one ODE in two coordinate systems: they agree to
+        # the solves' own accuracy (the effort to about 1e-6).
+        np.testing.assert_allclose(getattr(error.metrics, name),
+                                   getattr(original.metrics, name), rtol=1e-5, err_msg=name)
+    # The CPL attacks reach the single layer: its errors differ from the twin layer's.
+    twin = cj.run(scenario, layer="twin")
+    assert np.max(np.abs(twin.metrics.max_containment_error
+                         - error.metrics.max_containment_error)) > 1e-3
 
 
 def _verdict_sweep(tmp_path, name, omegas):
     spec = cj.SweepSpec(scenario="example1", name=name, block_size=4,
                         grid={"omega": omegas, "seed": (0, 1)},
-                        overrides=("t_final=5", "rtol=1e-6", "atol=1e-6"))
+                        overrides=("t_final=5", "rtol=1e-6", "atol=1e-6",
+                                   "coordinates='original'"))
     return cj.run_sweep(spec, tmp_path / name, progress=False, devices=1)
 
 
 def test_an_unconverged_run_in_a_block_is_stored_as_nan_and_leaves_the_others_alone(tmp_path):
     """ω = 0.001 at rtol 1e-6 does not converge (its bound moves when the tolerance is
-    tightened; tested single runs: gaps 3.4 and 3.1); ω = 0.01 does. In one block the
-    former are flagged and stored as NaN, and the latter keep their numbers, to the
-    verdict's accuracy, as in a sweep of their own."""
+    tightened, in the original coordinates; tested single runs: gaps 3.4 and 3.1); ω = 0.01
+    does. In one block the former are flagged and stored as NaN, and the latter keep their
+    numbers, to the verdict's accuracy, as in a sweep of their own."""
     mixed = _verdict_sweep(tmp_path, "mixed", (0.01, 0.001)).dataset
     alone = _verdict_sweep(tmp_path, "alone", (0.01,)).dataset
     status = mixed["status"].values.astype(str)
@@ -246,13 +285,14 @@ def test_a_tail_longer_than_half_the_horizon_has_no_trend():
     assert result.summary()["bound_trend"] == ["unknown"] * 4
 
 
-def test_compare_refuses_the_error_coordinates_and_the_tuner_takes_them():
-    """compare runs the single layer, which has no single-run error-coordinate form yet;
-    the tuner trains on the engine's lanes, which have (issue 33; its numbers are checked
-    in tests/test_tune.py)."""
+def test_compare_and_the_tuner_take_the_error_coordinates():
+    """Issue 33: both layers of `compare` run in the scenario's coordinates, and the
+    tuner trains on the engine's lanes in them (its numbers are checked in
+    tests/test_tune.py)."""
     scenario = cj.load_scenario("example1", ["t_final=1", "coordinates='error'"])
-    with pytest.raises(cj.ScenarioError, match="single-layer baseline"):
-        cj.compare(scenario, "fdi")
+    result = cj.compare(scenario, "fdi")
+    for layer in (result.twin_layer, result.single_layer):
+        assert layer.ok and layer.solver_stats["coordinates"] == "error"
     from ccdt_jax._tune._tuner import build_problem
 
     problem = build_problem(cj.TuneSpec(scenario="example1",
@@ -267,7 +307,9 @@ def test_the_unconverged_advice_names_a_tolerance_the_user_tightened():
 
     verification = {"worst_metric": "control_effort", "worst_gap": 3.0, "rtol": 1e-9}
     tight = cj.load_scenario("example1", ["verify_tolerance=1e-12"])
-    assert "verify_tolerance is 1e-12 (default 0.001)" in _unconverged_hint(tight,
-                                                                           verification)
+    assert "verify_tolerance is 1e-12 (default 0.001)" in _unconverged_hint(
+        tight, verification, "original")
     default = cj.load_scenario("example1")
-    assert "simulation.coordinates = 'error'" in _unconverged_hint(default, verification)
+    assert "simulation.coordinates = 'error'" in _unconverged_hint(default, verification,
+                                                                   "original")
+    assert "coordinates" not in _unconverged_hint(default, verification, "error")

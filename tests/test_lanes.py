@@ -1,5 +1,7 @@
-"""The block (lane-layout) closed loop is the single-run closed loop, run by run, whether
-its runs share one twin-layer lane, several, or none."""
+"""A block of runs in lane layout is its runs one lane each (`cj.vector_field` and the other
+single-run forms are the lane field on one lane), whether its runs share one twin-layer
+lane, several, or none. The physics itself is checked against the NumPy transcription of
+the paper (tests/test_vector_field.py, tests/test_attacks.py, tests/test_convergence.py)."""
 
 import equinox as eqx
 import jax

@@ -146,12 +146,13 @@ def test_the_cache_of_compiled_solves_is_bounded(monkeypatch):
     # Each compiled program holds memory mappings (a process has vm.max_map_count).
     from ccdt_jax import _program_cache
 
-    # A run uses two programs: its solve, and its observations with their metrics.
-    monkeypatch.setattr(_program_cache, "_COMPILED_KEEP", 2)
+    # A run uses four programs: its block of one lane built, its solve, its observations
+    # with their metrics (one for both layers), and its final state read back.
+    monkeypatch.setattr(_program_cache, "_COMPILED_KEEP", 4)
     scenario = cj.load_scenario("example1", ["t_final=0.5"])
     cj.run(scenario, layer="twin")
-    cj.run(scenario, layer="single")  # another field: another solve (same observations)
-    assert len(_program_cache._COMPILED) == 2
+    cj.run(scenario, layer="single")  # CPL attacks: three other programs, the same measure
+    assert len(_program_cache._COMPILED) == 4
     assert cj.run(scenario, layer="single").solver_stats["compile_s"] == 0.0
 
 

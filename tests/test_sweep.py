@@ -62,6 +62,23 @@ def test_sweep_runs_agree_with_single_runs(tmp_path):
         np.testing.assert_allclose(row["theoretical_bound"], single.design.error_bounds, rtol=1e-12)
 
 
+def test_a_sweep_of_blocks_of_one_is_ccdt_run_to_rounding(tmp_path):
+    """Issue 33: a single run is a block of one lane. A sweep with block_size = 1 steps as
+    `cj.run` does (one run's error norm, one field), so its numbers are the run's to
+    rounding, not to the solver's tolerance as in a block of several."""
+    spec = _spec(grid={"seed": (0, 3)}, block_size=1, chunk_size=2)
+    ds = run_sweep(spec, tmp_path / "one", progress=False).dataset
+    ctx = prepare(spec)
+    for index in range(2):
+        scenario, _ = scenario_for_run(ctx, index)
+        single = cj.run(scenario)
+        row = ds.sel(run=index)
+        for name in ("measured_ultimate_bound", "max_containment_error",
+                     "final_containment_error", "control_effort"):
+            np.testing.assert_allclose(row[name], getattr(single.metrics, name), rtol=1e-10,
+                                       err_msg=name)
+
+
 def test_dos_sweep_axes_change_the_schedule(tmp_path):
     spec = _spec(grid={"dos_duration": (0.2, 1.5), "seed": (0, 1, 2, 3)}, block_size=4,
                  chunk_size=8)
@@ -450,10 +467,14 @@ def test_a_sweep_in_error_coordinates_equals_single_runs_in_them(tmp_path):
     original coordinates' sweep."""
     spec = _spec(overrides=SHORT + ("coordinates=error",), grid={"seed": (0, 1, 2, 3)},
                  block_size=4, chunk_size=4)
-    ds = run_sweep(spec, tmp_path / "e", progress=False).dataset
+    result = run_sweep(spec, tmp_path / "e", progress=False)
+    ds = result.dataset
     assert set(ds["status"].values) == {"ok"}
-    original = run_sweep(_spec(grid={"seed": (0, 1, 2, 3)}, block_size=4, chunk_size=4),
+    assert ds.attrs["coordinates"] == result.stats["coordinates"] == "error"
+    original = run_sweep(_spec(overrides=SHORT + ("coordinates=original",),
+                               grid={"seed": (0, 1, 2, 3)}, block_size=4, chunk_size=4),
                          tmp_path / "o", progress=False).dataset
+    assert original.attrs["coordinates"] == "original"
     for key, value in _numbers(ds).items():
         np.testing.assert_allclose(value, _numbers(original)[key], rtol=1e-4, err_msg=key)
     ctx = prepare(spec)
@@ -466,12 +487,21 @@ def test_a_sweep_in_error_coordinates_equals_single_runs_in_them(tmp_path):
                                rtol=1e-5)
 
 
-def test_a_single_layer_sweep_in_error_coordinates_is_refused_before_any_run(tmp_path):
+def test_a_single_layer_sweep_in_error_coordinates_equals_its_single_runs(tmp_path):
+    """Issue 33: both layers' lanes take the error coordinates; each single-layer run of
+    the sweep equals `cj.run(..., layer="single")` in them."""
     spec = _spec(overrides=SHORT + ("coordinates=error",), layers=("twin", "single"),
-                 attack="composite")
-    with pytest.raises(cj.ScenarioError, match="integrates the twin layer"):
-        run_sweep(spec, tmp_path / "x", progress=False)
-    assert not (tmp_path / "x").exists()
+                 attack="composite", grid={"seed": (0, 1)}, block_size=4, chunk_size=4)
+    ds = run_sweep(spec, tmp_path / "x", progress=False).dataset
+    assert set(ds["status"].values) == {"ok"}
+    ctx = prepare(spec)
+    for index in range(ctx.n_runs):
+        if run_values(ctx, index).layer != "single":
+            continue
+        scenario, _ = scenario_for_run(ctx, index)
+        single = cj.run(scenario, layer="single")
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].sel(run=index),
+                                   single.metrics.measured_ultimate_bound, rtol=1e-6)
 
 
 @pytest.mark.slow

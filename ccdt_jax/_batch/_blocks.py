@@ -109,7 +109,7 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     )
     batch = eqx.tree_at(lambda p: p.groups, batch, _block_attacks(ctx, rows))
     cpl, attackers = _block_cpl_attacks(ctx, rows)
-    coordinates = ctx.scenario.simulation.coordinates
+    coordinates = ctx.coordinates
     params = lane_params(
         batch, configuration, shared, cpl, coordinates=coordinates,
         target_coupling_under_attack=target_coupling_under_attack(

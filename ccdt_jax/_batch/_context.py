@@ -20,7 +20,7 @@ from .._dynamics import (
     CPLAttackParams,
     build_cpl_attacks,
     build_params,
-    check_error_coordinates,
+    integration_coordinates,
 )
 from .._errors import ScenarioError
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
@@ -74,6 +74,8 @@ class SweepContext:
       actuation attacks, the initial-state draw), the scenario of each combination of
       their values (keyed by `run_field_key`), built and validated in
       `prepare`; None otherwise.
+    - `coordinates`: what every block integrates in, "original" or "error"
+      (``simulation.coordinates`` with "auto" resolved: `integration_coordinates`).
     """
 
     spec: SweepSpec
@@ -89,6 +91,7 @@ class SweepContext:
     cpl_attacks: dict | None = None
     runs: tuple[RunValues, ...] | None = None
     run_scenarios: dict | None = None
+    coordinates: str = "original"
 
     @property
     def n_runs(self) -> int:
@@ -182,7 +185,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
     Raises:
         ScenarioError: For a sweep over `engine.max_runs` without `force`, a `scenario`
             given with overrides, ``simulation.coordinates = "error"`` without an exact
-            solution of EQ10 or with the single layer, a bad DoS schedule or CPL value, or
+            solution of EQ10, a bad DoS schedule or CPL value, or
             a single-layer sweep without a CPL attack,
             before any compute starts.
     """
@@ -195,13 +198,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
     elif spec.attack not in (None, "scenario"):
         scenario, _ = with_attack(scenario, spec.attack)
     design = synthesize(scenario)
-    if scenario.simulation.coordinates == "error":
-        check_error_coordinates(scenario, design)
-        if spec.single_layer:
-            raise ScenarioError(
-                "simulation.coordinates = 'error' integrates the twin layer; the single "
-                "layer runs in the original coordinates (sweep with layer = 'twin', or set "
-                "coordinates = 'original')")
+    coordinates = integration_coordinates(scenario, design)
     table = spec.run_table(default_seed=scenario.initial.seed)
     t_final = scenario.simulation.t_final
     dos_keys = [k for k in DOS_AXES if k in table]
@@ -233,7 +230,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
     return SweepContext(spec, scenario, design, build_params(scenario, design), table,
                         scenario.simulation.output_times, jump_count, configuration, shared,
                         rate_factors, _cpl_attacks(spec, scenario, table),
-                        run_scenarios=_run_scenarios(scenario, table))
+                        run_scenarios=_run_scenarios(scenario, table), coordinates=coordinates)
 
 
 def run_field_key(values: dict) -> tuple:

@@ -33,6 +33,7 @@ from ._store import (
     SweepResult,
     layout_of,
     status_counts,
+    sweep_attrs,
     sweep_stats,
     verification_summary,
 )
@@ -188,10 +189,7 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     bar.close()
     consolidate(out)
     dataset = open_results(out)
-    dataset.attrs.update(spec_fingerprint=spec.fingerprint(), scenario=ctx.scenario.name,
-                         sweep=spec.name, block_size=spec.block_size, chunk_size=chunk,
-                         grid_axes=",".join(spec.grid) if not spec.random_runs else "",
-                         point_axes=",".join(spec.point_axes), created_by="ccdt_jax")
+    dataset.attrs.update(sweep_attrs(spec, ctx, block_size=spec.block_size, chunk_size=chunk))
     busy = sum(i["seconds"] for i in infos)
     workers = len(client.scheduler_info().get("workers", {})) or 1
     stats = sweep_stats(

@@ -30,7 +30,7 @@ import numpy as np
 
 from .._device_pool import DevicePool, padded_block
 from .._dynamics import BlockState, lane_vector_field
-from .._metrics import settling_time, tail_max
+from .._metrics import reduce_metrics
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes, solve_status
 from .._solvers import DEFAULT_SOLVER, solver_named
@@ -40,6 +40,9 @@ from ._blocks import BlockInputs, block_inputs
 from ._context import SweepContext, run_values, theoretical_bounds
 from ._spec import is_cpl_axis
 
+#: The `RunMetrics` a sweep keeps of every run.
+METRICS = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
+           "final_containment_error", "leader_model_settling_time", "control_effort")
 #: The integer codes of the run statuses, as the jitted solve returns them.
 OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF, UNCONVERGED = (s.code for s in RUN_STATUSES)
 _DIVERGED_ABOVE = 1e100
@@ -126,18 +129,9 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
                       solver=solver)
     assert sol.ys is not None and sol.ts is not None  # saveat saves both
     obs, final = sol.ys
-    e = obs["e"]
-    settle = jax.vmap(settling_time, in_axes=(1, None, None))(obs["upsilon"], ts,
-                                                              settling_tolerance)
-    settle = jnp.broadcast_to(params.read_shared(settle), (params.batch_size,))
-    metrics = {
-        "measured_ultimate_bound": tail_max(e, ts, tail_start),
-        "epsilon_measured_bound": tail_max(obs["eps"], ts, tail_start),
-        "max_containment_error": jnp.max(e, axis=0),
-        "final_containment_error": e[-1],
-        "leader_model_settling_time": settle,
-        "control_effort": final["energy"][0],
-    }
+    reduced = reduce_metrics(ts, obs["e"], obs["eps"], obs["upsilon"], final["energy"][0],
+                             tail_start, settling_tolerance)
+    metrics = {k: getattr(reduced, k) for k in METRICS}
     finite = jnp.all(jnp.isfinite(metrics["measured_ultimate_bound"]), axis=0)
     finite = finite & final["alive"][0]
     status = solve_status(sol.result, finite)
@@ -400,8 +394,5 @@ class BlockEngine:
 
 
 def _nan_metrics(N: int, B: int) -> dict[str, np.ndarray]:
-    per_follower = ("measured_ultimate_bound", "epsilon_measured_bound",
-                    "max_containment_error", "final_containment_error", "control_effort")
-    metrics: dict[str, np.ndarray] = {k: np.full((N, B), np.nan) for k in per_follower}
-    metrics["leader_model_settling_time"] = np.full(B, np.nan)
-    return metrics
+    return {k: np.full(B if k == "leader_model_settling_time" else (N, B), np.nan)
+            for k in METRICS}

@@ -40,6 +40,7 @@ from ._store import (
     chunk_runs,
     layout_of,
     open_store,
+    sweep_attrs,
     sweep_stats,
     verification_summary,
     write_chunk,
@@ -196,12 +197,9 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
             engine.close()
     bar.close()
     steady_s = time.perf_counter() - steady_start if steady_start is not None else 0.0
-    attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
-             "sweep": spec.name, "block_size": block, "chunk_size": chunk,
-             "grid_axes": ",".join(spec.grid), "point_axes": ",".join(spec.point_axes),
-             "sequential": 1, "created_by": "ccdt_jax"}
     dataset = xr.concat([cell.result() for cell in cells], dim="run")
-    dataset.attrs.update(attrs)
+    dataset.attrs.update(sweep_attrs(spec, ctx, block_size=block, chunk_size=chunk,
+                                     sequential=1))
     write_netcdf(dataset, out / "results.nc")
     kept = set(np.asarray(dataset["run"].values).tolist())
     for index in spec.save_trajectories:

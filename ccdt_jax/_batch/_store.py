@@ -280,6 +280,17 @@ def left_out(dataset: xr.Dataset) -> tuple[int, str]:
     return sum(counts.values()), ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
 
 
+def sweep_attrs(spec, ctx, *, block_size: int, chunk_size: int, **extra) -> dict:
+    """The attributes of a sweep's dataset, for every driver: the spec's fingerprint and
+    name, the scenario, the block and chunk sizes, the axes, and the coordinates every run
+    was integrated in (``simulation.coordinates`` resolved: `SweepContext.coordinates`)."""
+    return {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
+            "sweep": spec.name, "block_size": block_size, "chunk_size": chunk_size,
+            "grid_axes": ",".join(spec.grid) if not spec.random_runs else "",
+            "point_axes": ",".join(spec.point_axes), "coordinates": ctx.coordinates,
+            **extra, "created_by": "ccdt_jax"}
+
+
 def verification_summary(sim, solve_s: float, verify_s: float) -> dict:
     """What the convergence verdict cost: the device seconds of the nominal and the
     verification solves (the `verification` key of a sweep's statistics)."""
@@ -303,6 +314,7 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
     statistics = sweep_statistics(dataset, confidence or DEFAULT_CONFIDENCE)
     return {
         "runs": runs,
+        "coordinates": dataset.attrs.get("coordinates"),
         "computed_runs": computed_runs,
         "wall_s": wall_s,
         "compile_s": compile_s,

@@ -27,6 +27,7 @@ from ._store import (
     combine,
     layout_of,
     open_store,
+    sweep_attrs,
     sweep_stats,
     verification_summary,
     write_chunk,
@@ -138,12 +139,7 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     else:
         steady_s = 0.0
     bar.close()
-    grid_axes = [k for k in spec.grid] if not spec.random_runs else []
-    attrs = {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
-             "sweep": spec.name, "block_size": block, "chunk_size": chunk,
-             "grid_axes": ",".join(grid_axes), "point_axes": ",".join(spec.point_axes),
-             "created_by": "ccdt_jax"}
-    dataset = combine(out, attrs, layout)
+    dataset = combine(out, sweep_attrs(spec, ctx, block_size=block, chunk_size=chunk), layout)
     write_netcdf(dataset, out / "results.nc")
     trajectories = write_trajectories(ctx, out, [i for i in spec.save_trajectories
                                                  if 0 <= i < n_runs])

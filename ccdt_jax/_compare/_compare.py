@@ -124,8 +124,8 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
     `confidence`.
 
     Args:
-        scenario: the validated scenario; ``simulation.coordinates`` must be
-            "original".
+        scenario: the validated scenario (both layers run in its
+            ``simulation.coordinates``).
         attack: the CPL attack: "none", "fdi" (on every link), "camouflage" (an
             attacker on every pinned follower), "composite" (both) or "scenario" (the
             scenario's own `[[fdi]]` and `[[camouflage]]` tables).
@@ -138,18 +138,16 @@ def compare(scenario: Scenario, attack: str = "composite", *, seed: int | None =
         The `CompareResult` of both layers.
 
     Raises:
-        ScenarioError: `seeds` or `confidence` is out of range, the coordinates are
-            "error", `attack` is unknown, "scenario" names no FDI or camouflage table,
-            or the design fails (see `synthesize`).
+        ScenarioError: `seeds` or `confidence` is out of range, the error coordinates
+            have no exact solution of EQ10 to be taken against, `attack` is unknown,
+            "scenario" names no FDI or camouflage table, or the design fails (see
+            `synthesize`).
     """
     from .._statistics import check_confidence
 
     confidence = check_confidence(confidence)
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ScenarioError(f"seeds must be an integer >= 1, got {seeds!r}")
-    if scenario.simulation.coordinates != "original":
-        raise ScenarioError("ccdt compare runs the single-layer baseline, which has no "
-                            "error-coordinate form: set simulation.coordinates = 'original'")
     attacked, description = with_attack(scenario, attack)
     start = attacked.initial.seed if seed is None else seed
     if seeds > 1 and start + seeds - 1 > MAX_SEED:

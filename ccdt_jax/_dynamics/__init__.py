@@ -1,5 +1,6 @@
-"""The jitted physics: parameters and state as equinox Modules, the pure vector fields
-(single run, and a block of runs in lane layout), the DoS switch."""
+"""The jitted physics: parameters and state as equinox Modules, the one closed-loop field
+(a block of runs in lane layout, `_lanes`) and its single-run forms (a block of one lane,
+`_vector_field`), the DoS switch."""
 
 from ._dos import under_attack as under_attack
 from ._error_coordinates import (
@@ -8,17 +9,17 @@ from ._error_coordinates import (
     ErrorGroupState as ErrorGroupState,
     build_error_params as build_error_params,
     check_error_coordinates as check_error_coordinates,
-    error_coordinates_vector_field as error_coordinates_vector_field,
-    error_signals as error_signals,
+    integration_coordinates as integration_coordinates,
     target_coupling_under_attack as target_coupling_under_attack,
-    to_error_coordinates as to_error_coordinates,
 )
 from ._lanes import (
     BlockState as BlockState,
     LaneCPLAttacks as LaneCPLAttacks,
+    LaneGroup as LaneGroup,
     LaneParams as LaneParams,
     containment_target as containment_target,
     from_error_lanes as from_error_lanes,
+    lane_control as lane_control,
     lane_params as lane_params,
     lane_vector_field as lane_vector_field,
     per_lane_matvec as per_lane_matvec,
@@ -42,9 +43,15 @@ from ._single_layer import (
     SingleLayerParams as SingleLayerParams,
     SingleLayerState as SingleLayerState,
     build_cpl_attacks as build_cpl_attacks,
-    single_layer_vector_field as single_layer_vector_field,
 )
 from ._vector_field import (
-    control_signals as control_signals,
+    error_coordinates_vector_field as error_coordinates_vector_field,
+    error_lane_params as error_lane_params,
+    held_state as held_state,
+    one_lane_params as one_lane_params,
+    one_lane_state as one_lane_state,
+    run_state as run_state,
+    single_layer_vector_field as single_layer_vector_field,
+    to_error_coordinates as to_error_coordinates,
     vector_field as vector_field,
 )

@@ -1,8 +1,12 @@
-"""The closed loop for a block of runs, laid out in lanes, with the twin layer shared.
+"""The closed loop, written once: a block of runs laid out in lanes, the twin layer shared.
 
-**Lanes.** `jax.vmap` of [`vector_field`][ccdt_jax.vector_field] puts the batch first and turns
-every small matrix product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly.
-Here the same equations are written for a whole block with the runs as the trailing
+Every command integrates this field: a sweep's block, the tuner's training block, and a
+single run, which is a block of one lane (`ccdt_jax._dynamics._vector_field` gives it the
+single-run signatures of [`vector_field`][ccdt_jax.vector_field]).
+
+**Lanes.** `jax.vmap` of a single-run field puts the batch first and turns every small
+matrix product into a batched dot of tiny matrices, which XLA's CPU backend runs poorly.
+Here the equations are written for a whole block with the runs as the trailing
 ("lane") axis of every array: products with matrices the block shares (A_i, B_i, C_i,
 K_i, P_iB_i, the adjacency) are single dots whose long free axis is the lanes, and
 products of two per-lane quantities (Π̂_iŜ_i, Ŝ_iζ_i, ...) are broadcast-multiply-sums
@@ -41,8 +45,9 @@ their relative precision while unstable leaders grow (see
 ``_dynamics/_error_coordinates.py`` for the derivation). One set of equations serves both:
 the terms that a zero reference removes are left out statically.
 
-The lane field is tested against the single-run fields (both layers, both coordinate
-systems) to 1e-12, with one and with several shared lanes.
+The one-lane field is tested against the plain-NumPy transcription of the paper (both
+layers, and in error coordinates; ``tests/reference_numpy.py``), and a block against its
+runs one lane each to 1e-12, with one and with several shared lanes.
 """
 
 from __future__ import annotations
@@ -58,7 +63,7 @@ from .._custom_types import Array, ArrayLike, Float, Int, Shaped
 from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState, FollowerGroup, FollowerGroupState
 from ._single_layer import CPLAttackParams
-from ._vector_field import adaptive_gain_rate, attack_waveform, neighbour_disagreement
+from ._terms import adaptive_gain_rate, attack_waveform, neighbour_disagreement
 
 #: How run lanes read their shared lane.
 SHARING_MODES = ("broadcast", "gather", "identity")

@@ -11,7 +11,8 @@ unchanged. What each attack adds to follower i's couplings:
   Σ_l c_il([S_l; R] − Υ̂_i) in the observer (the paper's Σ_l c_il(y_l − ȳ_{i,i})); the
   attacker's own link is not cut by DoS.
 
-The twin-layer scheme is [`vector_field`][ccdt_jax.vector_field], which reads none of this.
+The twin-layer scheme is [`vector_field`][ccdt_jax.vector_field], which reads none of this;
+both are the lane field's (`ccdt_jax._dynamics._lanes`), with and without these terms.
 """
 
 from __future__ import annotations
@@ -22,9 +23,7 @@ import numpy as np
 
 from .._custom_types import Array, Float
 from .._scenario import Scenario
-from ._dos import under_attack
 from ._params import ClosedLoopParams, ClosedLoopState
-from ._vector_field import closed_loop_rates
 
 
 class CPLAttackParams(eqx.Module):
@@ -121,39 +120,3 @@ def build_cpl_attacks(scenario: Scenario) -> tuple[CPLAttackParams, np.ndarray]:
     params = CPLAttackParams(jnp.asarray(bias[0]), jnp.asarray(slope[0]), jnp.asarray(bias[1]),
                              jnp.asarray(slope[1]), jnp.asarray(S_c), jnp.asarray(W))
     return params, x0
-
-
-def single_layer_vector_field(t, state: SingleLayerState,
-                              params: SingleLayerParams) -> SingleLayerState:
-    """d(state)/dt of the baseline: `closed_loop_rates` with the CPL attacks added.
-
-    Args:
-        t (float): the time (a scalar array under jit).
-        state: the `SingleLayerState` at `t`.
-        params: the `SingleLayerParams` (diffrax's `args`).
-
-    Returns:
-        The time derivative, a `SingleLayerState`: the loop's rates with the FDI and
-        camouflage terms in its observers (EQ15) and estimators (equation 200), and
-        ẋ_l = S_l x_l for the attackers.
-    """
-    loop, attacks = params.loop, params.attacks
-    attacked = under_attack(t, loop.dos_switch_times)
-    link = 1.0 - attacked
-    x_c = state.attacker_states
-    W = attacks.camouflage_weights
-    weight_total = W.sum(axis=1)
-    upsilon_c = jnp.concatenate(
-        [attacks.camouflage_S, jnp.broadcast_to(loop.R, (x_c.shape[0],) + loop.R.shape)], axis=1
-    )
-    U_hat = state.loop.leader_model_estimate
-    zeta = state.loop.state_estimate
-    observer_injection = (jnp.einsum("ic,cab->iab", W, upsilon_c)
-                          - weight_total[:, None, None] * U_hat)
-    estimator_injection = (link * (attacks.fdi_bias + attacks.fdi_slope * t)
-                           + attacks.fdi_bias_uncut + attacks.fdi_slope_uncut * t
-                           + W @ x_c - weight_total[:, None] * zeta)
-    d_loop = closed_loop_rates(t, state.loop, loop, observer_injection, estimator_injection,
-                               attacked)
-    d_attackers = jnp.einsum("cab,cb->ca", attacks.camouflage_S, x_c)
-    return SingleLayerState(d_loop, d_attackers)

@@ -25,15 +25,14 @@ def check_falsify_spec(spec: FalsifySpec, out: str | Path | None = None,
 
     scenario = load_scenario(spec.scenario, spec.overrides)
     dos_bounds(spec, scenario)
-    for layer in spec.layers:
-        try:
-            long_scenario(scenario, spec.horizon_factor, layer)
-        except ScenarioError as exc:
-            T = scenario.simulation.t_final
-            raise ScenarioError(
-                f"search.horizon_factor = {spec.horizon_factor:g}: the long re-run of the "
-                f"worst cases ({spec.horizon_factor:g} x t_final = "
-                f"{spec.horizon_factor * T:g} s) would not run ({exc})") from None
+    try:
+        long_scenario(scenario, spec.horizon_factor)
+    except ScenarioError as exc:
+        T = scenario.simulation.t_final
+        raise ScenarioError(
+            f"search.horizon_factor = {spec.horizon_factor:g}: the long re-run of the "
+            f"worst cases ({spec.horizon_factor:g} x t_final = "
+            f"{spec.horizon_factor * T:g} s) would not run ({exc})") from None
     if out is not None and not resume:
         held = [name for name in ("falsify.json", "state.pkl") if (Path(out) / name).exists()]
         if held:

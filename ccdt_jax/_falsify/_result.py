@@ -39,10 +39,10 @@ from ._search import Candidate, LayerSearch, MethodState
 from ._spec import FalsifySpec
 
 
-def long_scenario(scenario: Scenario, factor: float, layer: str) -> Scenario:
+def long_scenario(scenario: Scenario, factor: float) -> Scenario:
     """The candidate over `factor` × t_final: the DoS intervals repeated every t_final,
     the attacks continued, the tail window as long as before (at the new end), the step
-    budget scaled; error coordinates for the twin layer when the leaders are unstable."""
+    budget scaled; error coordinates when the leaders are unstable."""
     data = scenario_to_dict(scenario)
     sim = scenario.simulation
     T = sim.t_final
@@ -54,7 +54,7 @@ def long_scenario(scenario: Scenario, factor: float, layer: str) -> Scenario:
     unstable = float(np.max(np.linalg.eigvals(scenario.leaders.S).real)) > 0
     data["simulation"].update(
         t_final=T_long, tail=T - sim.tail_start, max_steps=int(sim.max_steps * math.ceil(factor)),
-        coordinates="error" if (layer == "twin" and unstable) else "original")
+        coordinates="error" if unstable else "original")
     data["simulation"].pop("tail_fraction", None)
     data["name"] = f"{scenario.name}-long"
     return scenario_from_dict(data)
@@ -102,7 +102,7 @@ def confirm(search: LayerSearch, candidate: Candidate) -> Confirmation:
     scenario = space.checked_scenario_of(*candidate.decode(space))
     short = run(scenario, check=False, layer=search.layer)
     ratio, follower = _ratio(short) if short.ok else (math.nan, -1)
-    long = long_scenario(scenario, spec.horizon_factor, search.layer)
+    long = long_scenario(scenario, spec.horizon_factor)
     if short.ok:
         result = run(long, check=False, layer=search.layer)
         long_ratio, long_follower = _ratio(result) if result.ok else (math.nan, -1)
@@ -179,6 +179,8 @@ class LayerFindings:
         counter = self.counterexample
         out = {
             "layer": self.layer,
+            # What the search integrated in (simulation.coordinates, "auto" resolved).
+            "coordinates": self.search.base.coordinates,
             "worst_method": None if worst is None else worst.method,
             "worst_run": None if worst is None else worst.run,
             "worst_objective": None if worst is None else worst.objective,

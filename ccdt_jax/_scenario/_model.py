@@ -89,6 +89,17 @@ class Leaders:
         object.__setattr__(self, "initial_states", x0)
         object.__setattr__(self, "names", names)
 
+    @property
+    def growth_rate(self) -> float:
+        """max Re λ(S): the leaders' exponential growth rate (0 for Example 2's
+        oscillators, 0.5 for Example 1's unstable leaders)."""
+        return float(np.max(np.linalg.eigvals(self.S).real))
+
+    @property
+    def unstable(self) -> bool:
+        """Whether the leaders grow exponentially (max Re λ(S) > 0, beyond rounding)."""
+        return self.growth_rate > 1e-9 * max(1.0, float(np.abs(self.S).max()))
+
     @classmethod
     def from_state_space(cls, system, initial_states, names=()) -> Leaders:
         """Leaders from an autonomous ``control.StateSpace`` (S is its A, R its C; it
@@ -374,7 +385,7 @@ class InitialConditions:
 
 
 #: The state coordinates a run may be integrated in (see SimulationSettings).
-COORDINATES = ("original", "error")
+COORDINATES = ("auto", "original", "error")
 
 #: The most output times a run may save (each holds the whole state, in memory).
 MAX_SAVED_TIMES = 200_001
@@ -401,10 +412,13 @@ class SimulationSettings:
             `t_final`; when given it replaces `tail_fraction` (an ultimate bound asks for
             a window of fixed length late in a long horizon, not a fraction of a short
             one). None (the default) means `tail_fraction` applies.
-        coordinates: "original" (the paper's states, the default) or "error" (the same
-            ODE in error coordinates, which keeps its precision when the leaders are
-            unstable and every state grows; twin layer only; see
-            ``_dynamics/_error_coordinates.py``).
+        coordinates: "auto" (the default), "original" (the paper's states) or "error"
+            (the same ODE in error coordinates, which keeps its precision when the
+            leaders are unstable and every state grows; see
+            ``_dynamics/_error_coordinates.py``). "auto" is "error" when the leaders are
+            unstable (max Re λ(S) > 0) and the regulator equations EQ10 have an exact
+            solution, "original" otherwise; every result reports the choice
+            (`coordinates`).
         verify_rtol_factor: the convergence verdict's tightening, in (0, 1) (default
             0.1). Every run is solved a second time at `rtol` and `atol` times this
             factor; it is "ok" only if the two agree to `verify_tolerance`, otherwise
@@ -429,7 +443,7 @@ class SimulationSettings:
     tail_fraction: float = 1.0 / 3.0
     settling_tolerance: float = 1e-3
     tail: float | None = None
-    coordinates: str = "original"
+    coordinates: str = "auto"
     verify_rtol_factor: float = 0.1
     verify_tolerance: float = 1e-3
     solver: str = DEFAULT_SOLVER

@@ -193,8 +193,12 @@ class TuneResult:
 
     def summary(self, *, tuned_toml: str | None = None) -> dict:
         """The JSON object of ``ccdt tune --json``."""
+        example = self.example_runs.get("paper")
         out = {
             "scenario": self.scenario.name,
+            # What training and the held-out runs integrated in (simulation.coordinates,
+            # "auto" resolved).
+            "coordinates": example.solver_stats.get("coordinates") if example else None,
             "paper_gains": self.gains("paper"),
             "tuned_gains": self.gains("tuned"),
             "heldout_seeds": list(self.spec.heldout_seeds),
@@ -287,7 +291,8 @@ def tune(spec: TuneSpec, *, scenario: Scenario | None = None,
 
     Raises:
         ScenarioError: For bad input (an optimizer that rejects its options,
-            ``simulation.coordinates`` other than "original", no finite theorem bound
+            ``simulation.coordinates = "error"`` without an exact solution of EQ10, no
+            finite theorem bound
             with `enforce_theorem_bounds`), before any compute starts.
         SolveError: When the training solve at the starting gains does not finish.
         TuneInterrupted: On Ctrl-C; it carries the best gains of the steps taken.

@@ -27,7 +27,7 @@ from .._dynamics import (
     ClosedLoopState,
     build_initial_state,
     build_params,
-    check_error_coordinates,
+    integration_coordinates,
     target_coupling_under_attack,
     to_block_state,
     to_error_lanes,
@@ -112,8 +112,7 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
     blocks spread over the first `devices` local devices (`local_devices`)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
     design = synthesize(scenario)
-    if scenario.simulation.coordinates == "error":
-        check_error_coordinates(scenario, design)
+    coordinates = integration_coordinates(scenario, design)
     params = build_params(scenario, design)
     notes = []
     floor = _gain_floor(design, spec.enforce_theorem_bounds)
@@ -130,11 +129,11 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
         tail_times=jnp.asarray(ts[ts >= sim.tail_start]), rtol=jnp.asarray(spec.rtol),
         atol=jnp.asarray(spec.atol), sharpness=float(spec.sharpness),
         G_scales_with_mu2=design.G_source == "theorem", max_steps=spec.max_steps,
-        checkpoints=spec.checkpoints, solver=sim.solver, coordinates=sim.coordinates,
+        checkpoints=spec.checkpoints, solver=sim.solver, coordinates=coordinates,
         target_coupling_under_attack=(
             jnp.asarray(target_coupling_under_attack(
                 scenario, np.asarray(params.containment_weights)))
-            if sim.coordinates == "error" else None),
+            if coordinates == "error" else None),
     )
     log_q = log_r = None
     if spec.tune_lqr_weights:
