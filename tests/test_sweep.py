@@ -470,11 +470,11 @@ def test_a_sweep_in_error_coordinates_equals_single_runs_in_them(tmp_path):
     result = run_sweep(spec, tmp_path / "e", progress=False)
     ds = result.dataset
     assert set(ds["status"].values) == {"ok"}
-    assert ds.attrs["coordinates"] == result.stats["coordinates"] == "error"
+    assert ds.attrs["integration_coordinates"] == result.stats["coordinates"] == "error"
     original = run_sweep(_spec(overrides=SHORT + ("coordinates=original",),
                                grid={"seed": (0, 1, 2, 3)}, block_size=4, chunk_size=4),
                          tmp_path / "o", progress=False).dataset
-    assert original.attrs["coordinates"] == "original"
+    assert original.attrs["integration_coordinates"] == "original"
     for key, value in _numbers(ds).items():
         np.testing.assert_allclose(value, _numbers(original)[key], rtol=1e-4, err_msg=key)
     ctx = prepare(spec)

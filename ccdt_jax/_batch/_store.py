@@ -287,7 +287,8 @@ def sweep_attrs(spec, ctx, *, block_size: int, chunk_size: int, **extra) -> dict
     return {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
             "sweep": spec.name, "block_size": block_size, "chunk_size": chunk_size,
             "grid_axes": ",".join(spec.grid) if not spec.random_runs else "",
-            "point_axes": ",".join(spec.point_axes), "coordinates": ctx.coordinates,
+            # Not "coordinates": netCDF (CF) reserves that attribute for xarray's own use.
+            "point_axes": ",".join(spec.point_axes), "integration_coordinates": ctx.coordinates,
             **extra, "created_by": "ccdt_jax"}
 
 
@@ -314,7 +315,7 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
     statistics = sweep_statistics(dataset, confidence or DEFAULT_CONFIDENCE)
     return {
         "runs": runs,
-        "coordinates": dataset.attrs.get("coordinates"),
+        "coordinates": dataset.attrs.get("integration_coordinates"),
         "computed_runs": computed_runs,
         "wall_s": wall_s,
         "compile_s": compile_s,

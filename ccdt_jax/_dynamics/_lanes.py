@@ -167,7 +167,8 @@ class SharedLaneState(eqx.Module):
 
     leader_states: Float[Array, "M q S"]
     leader_model_estimate: Float[Array, "N pq q S"]
-    regulator_solution_estimate: tuple[Float[Array, "g nm q S"], ...]
+    # per group (g, n+m, q, S): n and m differ between groups
+    regulator_solution_estimate: tuple[Array, ...]
     attacker_states: Float[Array, "C q S"] | None = None
 
 
@@ -361,16 +362,19 @@ def to_block_state(states: ClosedLoopState, configuration: np.ndarray | None = N
     return BlockState(shared, runs)
 
 
-def from_block_state(block: BlockState, params: LaneParams) -> ClosedLoopState:
-    """The single-run states of every run lane, stacked on a leading batch axis."""
+def from_block_state(block: BlockState, params: LaneParams,
+                     lane: int | None = None) -> ClosedLoopState:
+    """The single-run states of every run lane, stacked on a leading batch axis; or, with
+    `lane`, that run lane's state alone (a single run's shapes)."""
     B = params.batch_size
 
-    def per_run(x):  # (..., S) -> (B, ...)
+    def per_run(x):  # (..., S) -> (B, ...), or that lane's (...)
         x = params.read_shared(x)
-        return jnp.moveaxis(jnp.broadcast_to(x, x.shape[:-1] + (B,)), -1, 0)
+        x = jnp.broadcast_to(x, x.shape[:-1] + (B,))
+        return jnp.moveaxis(x, -1, 0) if lane is None else x[..., lane]
 
     def runs(x):
-        return jnp.moveaxis(x, -1, 0)
+        return jnp.moveaxis(x, -1, 0) if lane is None else x[..., lane]
 
     groups = tuple(
         FollowerGroupState(plant_state=runs(g.plant_state),
@@ -519,8 +523,8 @@ class SharedTerms(eqx.Module):
     link: Float[Array, " S"]
     S_hat: Float[Array, "N q q S"]
     S_error: Float[Array, "N q q S"] | None
-    residual: tuple[Float[Array, "g n q S"], ...]
-    Pi_rate: tuple[Float[Array, "g n q S"], ...]
+    residual: tuple[Array, ...]  # per group (g, n, q, S)
+    Pi_rate: tuple[Array, ...]  # per group (g, n, q, S)
 
 
 def shared_rates(t, shared: SharedLaneState,

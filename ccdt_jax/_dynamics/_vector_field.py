@@ -79,61 +79,30 @@ def one_lane_state(state: ClosedLoopState, params: LaneParams,
     return to_error_lanes(block, params) if params.error_coordinates else block
 
 
-def _the_lane(tree):
-    return jax.tree_util.tree_map(lambda x: x[0], tree)
-
-
 def run_state(block: BlockState, params: LaneParams) -> ClosedLoopState:
     """The run's `ClosedLoopState` (original coordinates) of a block of one lane."""
     if params.error_coordinates:
         block = from_error_lanes(block, params)
-    return _the_lane(from_block_state(block, params))
+    return from_block_state(block, params, lane=0)
 
 
-@jax.jit
-def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> ClosedLoopState:
-    """d(state)/dt of the double-layer closed loop: the lane field on one lane.
-
-    Leaders (EQ1); TL observers of the leader model (EQ15) and state estimators
-    (EQ200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
-    controllers (EQ58–EQ65) and plants under actuation attack (EQ2, EQ9).
-
-    Args:
-        t: the time.
-        state: the `ClosedLoopState` at `t`.
-        params: the `ClosedLoopParams` (diffrax's `args`).
-
-    Returns:
-        The time derivative, a `ClosedLoopState` of the same structure; its groups'
-        `control_energy` entries are ‖u_i‖².
-    """
+def _vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> ClosedLoopState:
+    # the implementation of `vector_field`
     lanes = one_lane_params(params)
     # The block layout is linear: the rates of a block move back as its states do.
-    return _the_lane(from_block_state(
-        lane_vector_field(t, one_lane_state(state, lanes), lanes), lanes))
+    return from_block_state(
+        lane_vector_field(t, one_lane_state(state, lanes), lanes), lanes, lane=0)
 
 
-@jax.jit
-def single_layer_vector_field(t, state: SingleLayerState,
+def _single_layer_vector_field(t, state: SingleLayerState,
                               params: SingleLayerParams) -> SingleLayerState:
-    """d(state)/dt of the baseline: the lane field on one lane, with the CPL attacks.
-
-    Args:
-        t (float): the time (a scalar array under jit).
-        state: the `SingleLayerState` at `t`.
-        params: the `SingleLayerParams` (diffrax's `args`).
-
-    Returns:
-        The time derivative, a `SingleLayerState`: the loop's rates with the FDI and
-        camouflage terms in its observers (EQ15) and estimators (equation 200), and
-        ẋ_l = S_l x_l for the attackers.
-    """
+    # the implementation of `single_layer_vector_field`
     lanes = one_lane_params(params.loop, params.attacks)
     rates = lane_vector_field(t, one_lane_state(state.loop, lanes, state.attacker_states),
                               lanes)
     attackers = rates.shared.attacker_states
     return SingleLayerState(
-        _the_lane(from_block_state(rates, lanes)),
+        from_block_state(rates, lanes, lane=0),
         jnp.zeros_like(state.attacker_states) if attackers is None else attackers[..., 0])
 
 
@@ -162,29 +131,90 @@ def error_lane_params(params: ErrorCoordinatesParams) -> LaneParams:
                            target_coupling_under_attack=params.target_coupling_under_attack)
 
 
-@jax.jit
-def to_error_coordinates(state: ClosedLoopState,
+def _to_error_coordinates(state: ClosedLoopState,
                          params: ErrorCoordinatesParams) -> ErrorCoordinatesState:
-    """The error coordinates of a state of the original loop (exact change of variables,
-    `to_error_lanes` on one lane)."""
+    # the implementation of `to_error_coordinates`
     lanes = error_lane_params(params)
-    return _error_layout(_the_lane(from_block_state(one_lane_state(state, lanes), lanes)))
+    return _error_layout(from_block_state(one_lane_state(state, lanes), lanes, lane=0))
 
 
-@jax.jit
-def error_coordinates_vector_field(t: Scalar, state: ErrorCoordinatesState,
+def _error_coordinates_vector_field(t: Scalar, state: ErrorCoordinatesState,
                                    params: ErrorCoordinatesParams) -> ErrorCoordinatesState:
-    """d(state)/dt of the double-layer loop in error coordinates: the lane field on one
-    lane (see ``_dynamics/_error_coordinates.py`` for the change of variables)."""
+    # the implementation of `error_coordinates_vector_field`
     lanes = error_lane_params(params)
     block = to_block_state(jax.tree_util.tree_map(_batched, _loop_layout(state)))
-    return _error_layout(_the_lane(from_block_state(lane_vector_field(t, block, lanes),
-                                                    lanes)))
+    return _error_layout(from_block_state(lane_vector_field(t, block, lanes), lanes,
+                                          lane=0))
 
 
 def held_state(block: BlockState, params: LaneParams) -> ClosedLoopState | ErrorCoordinatesState:
     """The run's state of a block of one lane in the coordinates the block holds it in: a
     `ClosedLoopState`, or an `ErrorCoordinatesState` (the camouflage attackers' states
     are left out)."""
-    state = _the_lane(from_block_state(block, params))
+    state = from_block_state(block, params, lane=0)
     return _error_layout(state) if params.error_coordinates else state
+
+
+# The public single-run forms: plain functions (picklable: the program cache keys a static
+# field by its name) that call their jitted implementations.
+
+_vector_field_jit = jax.jit(_vector_field)
+
+
+def vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> ClosedLoopState:
+    """d(state)/dt of the double-layer closed loop: the lane field on one lane.
+
+    Leaders (EQ1); TL observers of the leader model (EQ15) and state estimators
+    (EQ200), both cut by DoS; CPL regulator-equation solvers (EQ48), adaptive
+    controllers (EQ58–EQ65) and plants under actuation attack (EQ2, EQ9).
+
+    Args:
+        t: the time.
+        state: the `ClosedLoopState` at `t`.
+        params: the `ClosedLoopParams` (diffrax's `args`).
+
+    Returns:
+        The time derivative, a `ClosedLoopState` of the same structure; its groups'
+        `control_energy` entries are ‖u_i‖².
+    """
+    return _vector_field_jit(t, state, params)
+
+
+_single_layer_vector_field_jit = jax.jit(_single_layer_vector_field)
+
+
+def single_layer_vector_field(t, state: SingleLayerState,
+                              params: SingleLayerParams) -> SingleLayerState:
+    """d(state)/dt of the baseline: the lane field on one lane, with the CPL attacks.
+
+    Args:
+        t (float): the time (a scalar array under jit).
+        state: the `SingleLayerState` at `t`.
+        params: the `SingleLayerParams` (diffrax's `args`).
+
+    Returns:
+        The time derivative, a `SingleLayerState`: the loop's rates with the FDI and
+        camouflage terms in its observers (EQ15) and estimators (equation 200), and
+        ẋ_l = S_l x_l for the attackers.
+    """
+    return _single_layer_vector_field_jit(t, state, params)
+
+
+_to_error_coordinates_jit = jax.jit(_to_error_coordinates)
+
+
+def to_error_coordinates(state: ClosedLoopState,
+                         params: ErrorCoordinatesParams) -> ErrorCoordinatesState:
+    """The error coordinates of a state of the original loop (exact change of variables,
+    `to_error_lanes` on one lane)."""
+    return _to_error_coordinates_jit(state, params)
+
+
+_error_coordinates_vector_field_jit = jax.jit(_error_coordinates_vector_field)
+
+
+def error_coordinates_vector_field(t: Scalar, state: ErrorCoordinatesState,
+                                   params: ErrorCoordinatesParams) -> ErrorCoordinatesState:
+    """d(state)/dt of the double-layer loop in error coordinates: the lane field on one
+    lane (see ``_dynamics/_error_coordinates.py`` for the change of variables)."""
+    return _error_coordinates_vector_field_jit(t, state, params)
