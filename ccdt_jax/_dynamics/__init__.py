@@ -50,7 +50,6 @@ from ._vector_field import (
     held_state as held_state,
     one_lane_params as one_lane_params,
     one_lane_state as one_lane_state,
-    run_state as run_state,
     single_layer_vector_field as single_layer_vector_field,
     to_error_coordinates as to_error_coordinates,
     vector_field as vector_field,

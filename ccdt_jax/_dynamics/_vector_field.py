@@ -27,7 +27,6 @@ from ._lanes import (
     BlockState,
     LaneParams,
     from_block_state,
-    from_error_lanes,
     lane_params,
     lane_vector_field,
     to_block_state,
@@ -78,12 +77,6 @@ def one_lane_state(state: ClosedLoopState, params: LaneParams,
                            else _batched(attacker_states))
     return to_error_lanes(block, params) if params.error_coordinates else block
 
-
-def run_state(block: BlockState, params: LaneParams) -> ClosedLoopState:
-    """The run's `ClosedLoopState` (original coordinates) of a block of one lane."""
-    if params.error_coordinates:
-        block = from_error_lanes(block, params)
-    return from_block_state(block, params, lane=0)
 
 
 def _vector_field(t: Scalar, state: ClosedLoopState, params: ClosedLoopParams) -> ClosedLoopState:
