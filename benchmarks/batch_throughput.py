@@ -56,6 +56,7 @@ import numpy as np  # noqa: E402
 import ccdt_jax as cj  # noqa: E402
 from ccdt_jax import SweepSpec, prepare_sweep as prepare  # noqa: E402
 from ccdt_jax._batch._engine import BlockEngine  # noqa: E402
+from ccdt_jax._batch._steady import collect_blocks  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference_numpy import ReferenceLoop, reference_state_from_jax  # noqa: E402
@@ -205,7 +206,7 @@ def engine_row(scenario_name, runs, block, share, devices, check, *, layers=("tw
     start = time.perf_counter()
     pending = [engine.dispatch(np.arange(lo, min(lo + block, runs)))
                for lo in range(0, runs, block)]
-    results = [engine.collect(p) for p in pending]
+    results = collect_blocks(engine, pending)
     elapsed = time.perf_counter() - start
     engine.close()
     first = results[0]

@@ -300,7 +300,7 @@ def tolerances(scenario_name, block, rtols=(1e-6, 1e-7, 1e-8), reference=1e-11):
         tail = (jnp.asarray(ctx.ts), jnp.asarray(rtol), jnp.asarray(rtol),
                 jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
         start = time.perf_counter()
-        metrics, _, steps, _ = jax.block_until_ready(
+        metrics, _, steps, _, _ = jax.block_until_ready(
             solve_block(inputs, *tail, max_steps=sim.max_steps))
         results[rtol] = (metrics, int(steps), time.perf_counter() - start)
     ref = results[reference][0]

@@ -114,6 +114,12 @@ def _print_table(summary: dict) -> None:
                summary["epsilon_theoretical_bound"])
     lo, hi = summary["tail_window"]
     print(f"scenario {summary['scenario']}  seed {summary['seed']}  status {summary['status']}")
+    if summary.get("until") == "steady":
+        steady = summary.get("steady")
+        how = ("steady" if steady else "not steady at max_t_final: the bounds below are the "
+               "last window's, not ultimate bounds" if steady is False else "")
+        print(f"until steady: horizon {summary['horizon']:.4g} s"
+              + (f" ({how})" if how else ""))
     print(f"tail window [{lo:.4g}, {hi:.4g}] s")
     print(f"{'follower':>9} {'max|e_i| tail':>14} {'bound e_i':>11} {'max|eps_i| tail':>16} "
           f"{'bound eps_i':>12}  within  against the window before")
@@ -151,9 +157,11 @@ def _print_table(summary: dict) -> None:
         print(f"convergence: {'converged' if check['converged'] else 'NOT converged'}; "
               f"a solve at rtol {check['rtol']:.3g} ({check['num_steps']} steps, "
               f"{check['solve_s']:.2f} s): {verdict}")
-    if summary["status"] == Status.OK and "growing" in summary["bound_trend"]:
+    if (summary["status"] == Status.OK and "growing" in summary["bound_trend"]
+            and summary.get("until") != "steady"):
         print("the bound is still growing from the window before the tail: the tail "
-              "measures no ultimate bound yet; lengthen t_final")
+              "measures no ultimate bound yet; lengthen t_final, or set "
+              "simulation.until = 'steady'")
 
 
 def _cmd_run(args) -> int:
@@ -182,8 +190,12 @@ def _cmd_run(args) -> int:
         return _fail(args, f"bad scenario: {exc}", 2)
     _enable_compilation_cache()
     n = scenario.n_followers
+    sim = scenario.simulation
+    span = (f"until steady, in windows of {sim.window_length:g} s from {sim.t_final:g} s to "
+            f"at most {sim.max_t_final:g} s" if sim.until == "steady"
+            else f"over {sim.t_final:g} s")
     _log(not quiet, f"{scenario.name}: compiling and solving {n} {_plural(n, 'follower')} "
-                    f"over {scenario.simulation.t_final:g} s")
+                    f"{span}")
     result = run(scenario, design=design, layer=args.layer, check=False)
     error = result.error
     summary = result.save(out, figures=not args.no_figures)
@@ -274,6 +286,7 @@ def _cmd_sweep(args) -> int:
             print(f"convergence verdict: second solves at rtol x {check['rtol_factor']:g} took "
                   f"{100 * check['verify_share']:.0f} % of the solve time; runs whose metrics "
                   f"moved by more than {check['tolerance']:g} are 'unconverged'")
+        _print_horizon(stats)
         _print_bound_ratios(result.dataset, stats["statistics"])
         if stats.get("stop"):
             _print_stop(stats["stop"])
@@ -313,6 +326,19 @@ def _print_bound_ratios(dataset, statistics: dict) -> None:
               "highest upper P(bound > ē_i) are shown); every one is in summary.json")
     if count:
         print(f"  ({count} {_plural(count, 'run')} left out: {why})")
+
+
+def _print_horizon(stats: dict) -> None:
+    """With ``until = "steady"``: how far the runs went, and how many ended steady."""
+    if stats.get("until") != "steady" or not stats.get("horizon"):
+        return
+    h, trends = stats["horizon"], stats["bound_trend_counts"]
+    steady = trends.get("steady", 0)
+    others = ", ".join(f"{v} {k}" for k, v in sorted(trends.items()) if k != "steady")
+    print(f"until steady: horizons {h['min']:g} to {h['max']:g} s (median {h['median']:g}); "
+          f"{steady} {_plural(steady, 'run')} steady"
+          + (f"; {others} at max_t_final: their last windows are not ultimate bounds and are "
+             "left out of the bounds below" if others else ""))
 
 
 def _print_stop(stop: dict) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._custom_types import Array, Float, Scalar
 from ._outputs import Observation
@@ -89,6 +90,15 @@ class RunMetrics(eqx.Module):
     control_effort: Float[Array, " N"]
 
 
+#: The `RunMetrics` a sweep keeps of every run (the variables of its dataset, beside the
+#: theoretical bounds, `horizon`, `bound_trend` and `status`).
+SWEEP_METRICS = ("measured_ultimate_bound", "epsilon_measured_bound", "previous_window_bound",
+                 "max_containment_error", "final_containment_error",
+                 "leader_model_settling_time", "control_effort")
+#: The metrics with one value per run, not one per follower.
+PER_RUN_METRICS = ("leader_model_settling_time",)
+
+
 def reduce_metrics(ts, containment_error_norm, tracking_error_norm, leader_model_error_norm,
                    control_energy, tail_start, settling_tolerance) -> RunMetrics:
     """The [`RunMetrics`][ccdt_jax.RunMetrics] of norms saved over `ts` (time on axis 0, any
@@ -140,20 +150,73 @@ def run_metrics(ts, obs: Observation, tail_start, settling_tolerance) -> RunMetr
         tail_start, settling_tolerance)
 
 
-#: How much the bound may change from the window before the tail to the tail itself and
-#: still be called steady (relative).
-STEADY_WITHIN = 0.01
+def follower_trend(tail_bound, previous_bound, tolerance,
+                theoretical_bound: ArrayLike = 0.0) -> np.ndarray:
+    """Per follower (any leading axes): "steady", "decaying", "growing" or "unknown", from
+    the tail window's bound against the window of the same length before it: steady when
+    they are at most `tolerance` (``simulation.steady_tolerance``) apart, relatively to the
+    larger of the two and the follower's theoretical bound ē_i (so a bound decaying far
+    below ē_i, whose ratio to ē_i no longer moves, is steady; with ē_i = 0, purely
+    relatively)."""
+    now = np.asarray(tail_bound, float)
+    before = np.asarray(previous_bound, float)
+    scale = np.maximum(np.maximum(np.abs(now), np.abs(before)),
+                       np.nan_to_num(np.asarray(theoretical_bound, float), posinf=0.0))
+    with np.errstate(invalid="ignore"):
+        steady = np.abs(now - before) <= tolerance * scale
+        words = np.where(steady, "steady", np.where(now > before, "growing", "decaying"))
+    return np.where(np.isfinite(now) & np.isfinite(before), words, "unknown").astype(object)
 
 
-def bound_trend(tail_bound, previous_bound) -> list[str]:
-    """Per follower: "steady", "decaying" or "growing", from the tail window's bound
-    against the window of the same length before it (STEADY_WITHIN apart at most)."""
-    words = []
-    for now, before in zip(np.asarray(tail_bound, float), np.asarray(previous_bound, float)):
-        if not (np.isfinite(now) and np.isfinite(before)):
-            words.append("unknown")
-        elif abs(now - before) <= STEADY_WITHIN * max(abs(now), abs(before)):
-            words.append("steady")
-        else:
-            words.append("growing" if now > before else "decaying")
-    return words
+def bound_trend(tail_bound, previous_bound, tolerance,
+                theoretical_bound: ArrayLike = 0.0) -> list[str]:
+    """`follower_trend` of one run, as a list (the `bound_trend` of ``ccdt run``)."""
+    return [str(w) for w in follower_trend(tail_bound, previous_bound, tolerance,
+                                           theoretical_bound)]
+
+
+#: The words of a run's `bound_trend` in a sweep (`run_trend`).
+RUN_TRENDS = ("steady", "growing", "unsteady", "unknown")
+
+
+def run_trend(tail_bound, previous_bound, tolerance,
+                theoretical_bound: ArrayLike = 0.0) -> np.ndarray:
+    """Per run (bounds of shape (runs, N)): "steady" when every follower is steady,
+    "growing" when one grows, "unknown" when one cannot tell (a window before 0, or a
+    run that is not ok), "unsteady" otherwise (a bound still decaying)."""
+    words = follower_trend(tail_bound, previous_bound, tolerance, theoretical_bound)
+    if words.ndim == 1:
+        words = words[None]
+    return np.select([np.any(words == "unknown", axis=1), np.any(words == "growing", axis=1),
+                      np.all(words == "steady", axis=1)],
+                     ["unknown", "growing", "steady"], "unsteady").astype(object)
+
+
+def is_steady(tail_bound, previous_bound, tolerance,
+                theoretical_bound: ArrayLike = 0.0) -> np.ndarray:
+    """Per run (bounds (N, ...) with followers first): every follower steady by
+    `follower_trend` (the stop of ``until = "steady"``)."""
+    return np.all(follower_trend(tail_bound, previous_bound, tolerance,
+                                 theoretical_bound) == "steady", axis=0)
+
+
+def extend_metrics(so_far: dict | None, window: dict, window_start: float) -> dict:
+    """The metrics of a horizon extended by one window, from those of the horizon so far
+    and those of the window alone (its `reduce_metrics` with the window's start as
+    `tail_start`): the ultimate bounds and the final values are the window's, the
+    window before it gives `previous_window_bound`, the maxima are the larger, and the
+    settling time is the window's where ‖Υ̃‖ exceeds the tolerance in it, the earlier one
+    otherwise. The control effort is an integral state, so the window's end value is
+    the whole horizon's. Numpy, on the host; any trailing lane axis."""
+    out = {k: np.array(v, dtype=float, copy=True) for k, v in window.items()}
+    if so_far is None:
+        out["previous_window_bound"] = np.full_like(out["measured_ultimate_bound"], -np.inf)
+        return out
+    out["previous_window_bound"] = np.array(so_far["measured_ultimate_bound"], float)
+    out["max_containment_error"] = np.maximum(so_far["max_containment_error"],
+                                              out["max_containment_error"])
+    settle = out["leader_model_settling_time"]
+    before = np.asarray(so_far["leader_model_settling_time"], float)
+    out["leader_model_settling_time"] = np.where(
+        settle > window_start, settle, np.where(np.isinf(before), window_start, before))
+    return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ from ._dynamics import (
     target_coupling_under_attack,
 )
 from ._errors import ScenarioError, SolveError
-from ._metrics import RunMetrics, bound_trend, run_metrics
+from ._metrics import RunMetrics, bound_trend, extend_metrics, is_steady, run_metrics
 from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
 from ._scenario import Scenario
@@ -58,11 +59,13 @@ class RunResult:
             "solver_failed", or "unconverged" (a second solve at tighter tolerances
             moved the metrics by more than ``simulation.verify_tolerance``); the reason
             is in `error`.
-        ts: (T,) the saved times (``simulation.output_times``).
+        ts: (T,) the saved times (``simulation.output_times``; with ``until = "steady"``
+            those of every window, to the run's `horizon`).
         observation: the `Observation` stacked over `ts` (time on axis 0).
         metrics: the `RunMetrics` as numpy arrays; NaN unless `status` is "ok".
         solver_stats: step counts (`num_steps`, `num_accepted_steps`,
-            `num_rejected_steps`), the tolerances and `max_steps`, the solver, `layer`,
+            `num_rejected_steps`; with ``until = "steady"`` over every window), the
+            `horizon`, the tolerances and `max_steps`, the solver, `layer`,
             `coordinates`, `result`, `compile_s`, `solve_s`, `wall_s`, `program` and the
             convergence check's record under `verification`.
         final_state: the state at t_final, in the coordinates it was integrated in (an
@@ -87,6 +90,12 @@ class RunResult:
     @property
     def ok(self) -> bool:
         return self.status == Status.OK
+
+    @property
+    def horizon(self) -> float:
+        """The time the run was integrated to: t_final, or with ``until = "steady"`` the
+        end of its last window."""
+        return float(self.solver_stats.get("horizon", self.scenario.simulation.t_final))
 
     def summary(self) -> dict:
         """The JSON summary printed by ``ccdt run --json``."""
@@ -262,7 +271,9 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     params: ClosedLoopParams = build_params(scenario, design)
     y0 = build_initial_state(scenario, params, seed)
     sim = scenario.simulation
-    ts = np.asarray(sim.output_times)
+    steady = sim.until == "steady"
+    # until = "steady": window after window, each saving at these times shifted.
+    ts = np.asarray(sim.window_times if steady else sim.output_times)
     lanes, lanes_y0 = run_lanes(scenario, design, params, y0, layer)
     # Arrays, not Python floats: they are the program's inputs, so other tolerances,
     # tails and settling tolerances reuse it.
@@ -272,41 +283,56 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     # seeds, other gains, a new process) skip the trace.
     compiled, compile_s = compile_program(solve_run, *inputs, max_steps=sim.max_steps,
                                           solver=solver_named(sim.solver))
-    windows = (jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+    settling = jnp.asarray(sim.settling_tolerance)
 
-    def solved(rtol, atol):
-        start = time.perf_counter()
-        out = compiled(*inputs[:3], jnp.asarray(rtol), jnp.asarray(atol))
-        jax.block_until_ready(out)
-        return out, time.perf_counter() - start
-
-    def measured(solution):
-        out, seconds = solution
+    def solved(rtol, atol, y=lanes_y0, shift=0.0, tail_start=sim.tail_start):
+        """One solve from `y`, its saved times `ts` shifted by `shift`, measured with
+        its tail from `tail_start`."""
+        out = compiled(lanes, y, jnp.asarray(ts + shift), jnp.asarray(rtol), jnp.asarray(atol))
         observed, states = _observed_part(lanes, out["states"])
         _, final = _observed_part(lanes, out["final"])
-        args = (observed, out["ts"], states, final, out["result"]) + windows
+        args = (observed, out["ts"], states, final, out["result"], jnp.asarray(tail_start),
+                settling)
         measure, _ = compile_program(measure_run, *args)
         out = jax.tree_util.tree_map(np.asarray, {**out, **measure(*args)})
+        out.pop("states")
         out["status"] = Status.from_code(int(out["status"])).value
-        return out, seconds
+        return out
+
+    horizon = _Horizon()  # until = "steady": how far the first solve goes
+
+    def solution(rtol, atol, *, first: bool):
+        """The run's solve at `rtol`, `atol` (with until = "steady" window after window:
+        the first solve stops when steady, the second at the first's horizon) and its
+        seconds."""
+        start = time.perf_counter()
+        if not steady:
+            return solved(rtol, atol), time.perf_counter() - start
+        out = _windows(solved, rtol, atol, lanes_y0, sim, horizon, first=first,
+                       error_bounds=np.asarray(design.error_bounds))
+        return out, time.perf_counter() - start
 
     # The convergence verdict's second solve does not depend on the first: it runs at
     # the same time, in a thread of its own (XLA drops the GIL while it solves), and
     # is read only when the first solve is "ok".
     factor = sim.verify_rtol_factor
     with ThreadPoolExecutor(max_workers=1) as pool:
-        second = pool.submit(solved, sim.rtol * factor, sim.atol * factor)
-        sol, solve_s = measured(solved(sim.rtol, sim.atol))
+        second = pool.submit(solution, sim.rtol * factor, sim.atol * factor, first=False)
+        try:
+            sol, solve_s = solution(sim.rtol, sim.atol, first=True)
+        finally:
+            horizon.stop(0)  # (a no-op after a first solve that finished)
         observation, metrics, status = sol["observation"], sol["metrics"], sol["status"]
         verification = None
         if status == Status.OK:
-            status, verification = _verify(metrics, measured(second.result()), design, sim)
+            status, verification = _verify(metrics, second.result(), design, sim)
     if status != Status.OK:
         # A run that did not finish never shows a number that looks like a result: its
         # metrics are NaN (null in JSON); its partial trajectories are kept.
         metrics = jax.tree_util.tree_map(lambda a: np.full(np.shape(a), np.nan), metrics)
     stats = {
         **{k: int(v) for k, v in sol["stats"].items()},
+        "horizon": float(sol["horizon"]) if "horizon" in sol else sim.t_final,
         "max_steps": sim.max_steps,
         "rtol": sim.rtol,
         "atol": sim.atol,
@@ -325,8 +351,9 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     }
     error = None
     if status != Status.OK:
-        reached = ts[np.isfinite(observation.containment_error).all(axis=(1, 2))]
-        last = float(reached[-1]) if reached.size else float(ts[0])
+        saved = np.asarray(sol["ts"])
+        reached = saved[np.isfinite(observation.containment_error).all(axis=(1, 2))]
+        last = float(reached[-1]) if reached.size else float(saved[0])
         hint = (_unconverged_hint(scenario, verification, lanes.coordinates)
                 if status == Status.UNCONVERGED
                 else f"the convergence verdict's second solve, at rtol {verification['rtol']:.3g}"
@@ -338,7 +365,7 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
                 if status == Status.SOLVER_FAILED else "check the gains and the attack slopes")
         error = (f"the solve of scenario {scenario.name!r} ended with status {status!r} after "
                  f"{stats['num_steps']} steps; finite outputs up to t = {last:.4g} s of "
-                 f"{sim.t_final:.4g} s; {hint}")
+                 f"{sim.horizon_limit if steady else sim.t_final:.4g} s; {hint}")
     result = RunResult(
         scenario=scenario, design=design, seed=seed, status=status, ts=sol["ts"],
         observation=observation, metrics=metrics, solver_stats=stats,
@@ -352,6 +379,81 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
         exc.result = result
         raise exc
     return result
+
+
+class _Horizon:
+    """How far the first solve of ``until = "steady"`` has gone, for the second one to
+    follow: window k may be solved once the first solve has gone past window k − 1
+    without stopping; `stop(n)` (the first call counts) ends the horizon at n windows."""
+
+    def __init__(self):
+        self._condition = threading.Condition()
+        self._allowed, self._windows = 1, None
+
+    def allow(self, count: int) -> None:
+        with self._condition:
+            self._allowed = max(self._allowed, count)
+            self._condition.notify_all()
+
+    def stop(self, count: int) -> None:
+        with self._condition:
+            if self._windows is None:
+                self._windows = count
+            self._condition.notify_all()
+
+    def go_on(self, k: int) -> bool:
+        """Wait until window k is known to be part of the horizon (True) or not."""
+        with self._condition:
+            self._condition.wait_for(lambda: self._windows is not None or self._allowed > k)
+            return self._windows is None or k < self._windows
+
+
+def _windows(solved, rtol, atol, y0, sim, horizon: _Horizon, *, first: bool,
+             error_bounds) -> dict:
+    """A solve with ``until = "steady"``: window after window of `sim.window_length` from
+    `y0`, each from where the last stopped, their metrics extended
+    (`extend_metrics`). The `first` solve stops at the first window end at or after
+    t_final where every follower is steady, or at max_t_final, and tells `horizon`; the
+    second (the verdict's) follows it a window behind. **Returns** what `solved`
+    returns for the whole horizon: the saved times and the observation joined, with
+    `horizon` (seconds)."""
+    length = sim.window_length
+    fewest, most = sim.window_counts
+    pieces: list[dict] = []
+    so_far = None
+    y = y0
+    for k in range(most):
+        if not first and not horizon.go_on(k):
+            break
+        out = solved(rtol, atol, y, k * length, k * length)
+        pieces.append(out)
+        if out["status"] != Status.OK:
+            break
+        so_far = extend_metrics(so_far, _as_dict(out["metrics"]), k * length)
+        y = out["final"]
+        if first and k + 1 >= fewest and is_steady(
+                so_far["measured_ultimate_bound"], so_far["previous_window_bound"],
+                sim.steady_tolerance, error_bounds):
+            break
+        if first:
+            horizon.allow(k + 2)
+    if first:
+        horizon.stop(len(pieces))
+    last = pieces[-1]
+
+    def joined(*parts):  # each window's first saved time is the last one's final time
+        return np.concatenate([parts[0]] + [p[1:] for p in parts[1:]])
+
+    return {**last,
+            "ts": joined(*(p["ts"] for p in pieces)),
+            "observation": jax.tree_util.tree_map(joined, *(p["observation"] for p in pieces)),
+            "metrics": RunMetrics(**so_far) if so_far is not None else last["metrics"],
+            "stats": {k: sum(int(p["stats"][k]) for p in pieces) for k in last["stats"]},
+            "horizon": round(len(pieces) * length, 9)}
+
+
+def _as_dict(metrics: RunMetrics) -> dict:
+    return {f.name: getattr(metrics, f.name) for f in dataclasses.fields(metrics)}
 
 
 def _verify(metrics: RunMetrics, second, design: Design, sim) -> tuple[str, dict]:
@@ -416,6 +518,9 @@ def _floats(values) -> list:
 def run_summary(result: RunResult) -> dict:
     """JSON-ready summary of a run (the keys of ``ccdt run --json``)."""
     d, m, sim = result.design, result.metrics, result.scenario.simulation
+    horizon = result.horizon
+    trend = bound_trend(m.measured_ultimate_bound, m.previous_window_bound,
+                        sim.steady_tolerance, d.error_bounds)
     return {
         "scenario": result.scenario.name,
         "seed": result.seed,
@@ -423,10 +528,15 @@ def run_summary(result: RunResult) -> dict:
         "coordinates": result.solver_stats.get("coordinates"),
         "status": result.status,
         "t_final": sim.t_final,
-        "tail_window": [sim.tail_start, sim.t_final],
+        "until": sim.until,
+        "horizon": horizon,
+        "tail_window": [horizon - sim.window_length, horizon],
         "measured_ultimate_bound": _floats(m.measured_ultimate_bound),
         "previous_window_bound": _floats(m.previous_window_bound),
-        "bound_trend": bound_trend(m.measured_ultimate_bound, m.previous_window_bound),
+        "bound_trend": trend,
+        # with until = "steady": whether every follower ended steady (a bound that is
+        # still changing at max_t_final is its last window's, not an ultimate bound)
+        "steady": (all(w == "steady" for w in trend) if result.ok else None),
         "theoretical_bound": _floats(d.error_bounds),
         "epsilon_measured_bound": _floats(m.epsilon_measured_bound),
         "epsilon_theoretical_bound": _floats(d.epsilon_bounds),

@@ -167,7 +167,7 @@ def distribution(values, confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Es
 
 
 def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDENCE,
-                       followers=None, per_follower: bool = True) -> dict:
+                       followers=None, per_follower: bool = True, steady=None) -> dict:
     """The Monte Carlo summary of one group of runs (one grid point of one layer).
 
     **Arguments:**
@@ -175,6 +175,9 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
     - `measured`, `theory`: (runs, followers) measured ultimate bounds and ē_i.
     - `ok`: (runs,) which runs finished `ok`; only they carry numbers.
     - `followers`: their names (default F1, F2, ...).
+    - `steady`: (runs,) with ``until = "steady"``, which runs ended steady: only their
+      bounds are ultimate bounds, so only they carry numbers (`unsteady_runs` counts
+      the ok runs left out); None: every ok run.
 
     **Returns:** a dict of `Estimate` (JSON: `to_json`): `runs`, `ok_runs`,
     `p_not_ok` over every run; then for the worst follower (`worst`: a run exceeds when
@@ -188,7 +191,8 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
     n = int(ok.size)
     names = list(followers) if followers is not None else [
         f"F{i + 1}" for i in range(measured.shape[1])]
-    m, th = measured[ok], theory[ok]
+    counted = ok if steady is None else ok & np.asarray(steady, dtype=bool)
+    m, th = measured[counted], theory[counted]
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = m / th
 
@@ -199,6 +203,7 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
 
     return {
         "runs": n, "ok_runs": int(ok.sum()),
+        **({} if steady is None else {"unsteady_runs": int(np.sum(ok & ~counted))}),
         "p_not_ok": proportion(int(np.sum(~ok)), n, confidence),
         "worst": part(np.any(m > th, axis=1), np.max(ratio, axis=1) if m.size else ratio,
                       np.max(m, axis=1) if m.size else m),
@@ -254,6 +259,9 @@ METHODS = {
     "mean": "Student t (asymptotic)",
     "p_exceed": "over the ok runs: a run exceeds when some follower's measured bound "
                 "exceeds its own e_bar_i",
+    "until_steady": "with until = 'steady', the bounds and p_exceed are over the ok runs "
+                    "that ended steady (their bounds are ultimate bounds); unsteady_runs "
+                    "counts the others",
 }
 
 
@@ -273,6 +281,9 @@ def sweep_statistics(dataset, confidence: float = DEFAULT_CONFIDENCE,
     point_axes = [a for a in point_axes if a in dataset.coords and a != "seed"]
     status = np.asarray(dataset["status"].values).astype(str)
     ok = status == "ok"
+    steady = None
+    if dataset.attrs.get("until") == "steady" and "bound_trend" in dataset:
+        steady = np.asarray(dataset["bound_trend"].values).astype(str) == "steady"
     measured = np.asarray(dataset["measured_ultimate_bound"].values, dtype=float)
     theory = np.asarray(dataset["theoretical_bound"].values, dtype=float)
     followers = [str(f) for f in dataset["follower"].values]
@@ -292,7 +303,8 @@ def sweep_statistics(dataset, confidence: float = DEFAULT_CONFIDENCE,
             groups.append({"point": {a: float(v) for a, v in zip(point_axes, point)},
                            "layer": layer,
                            **outcome_statistics(measured[sel], theory[sel], ok[sel],
-                                                confidence, followers, per_follower)})
+                                                confidence, followers, per_follower,
+                                                None if steady is None else steady[sel])})
     return {"confidence": confidence, "methods": METHODS, "point_axes": list(point_axes),
             "per_follower": per_follower, "groups": to_json(groups)}
 
@@ -345,6 +357,9 @@ def group_line(group: dict) -> str:
     if not group["ok_runs"]:
         return (f"no run finished ok · P(not ok) = "
                 f"{format_percent_interval(group['p_not_ok'])}")
+    if group.get("unsteady_runs") == group["ok_runs"]:
+        return (f"no run ended steady ({group['ok_runs']} ok runs still changing at "
+                "max_t_final): no ultimate bound")
     parts = [f"P(bound > ē_i) = {format_percent_interval(worst['p_exceed'])}"]
     if worst["ratio"]["median"]["estimate"] is not None:
         parts.append(f"ratio median {format_estimate(worst['ratio']['median'])}")

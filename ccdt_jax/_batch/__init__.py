@@ -19,6 +19,7 @@ from ._spec import (
     SweepSpec as SweepSpec,
     load_sweep_spec as load_sweep_spec,
 )
+from ._steady import collect_blocks as collect_blocks
 from ._stop import StopRule as StopRule, parse_until as parse_until
 from ._store import SweepResult as SweepResult, left_out as left_out, to_grid as to_grid
 from ._strength import attack_strength_summary as attack_strength_summary

@@ -37,7 +37,7 @@ class BlockInputs(eqx.Module):
     - `run_active` (B,): runs to integrate; the others (flagged up front, or not part of
       this solve) are frozen at their initial state.
     - `shared_active` (S,): shared lanes that an active run reads.
-    - `jump_ts`: the union of the block's DoS switch times, padded past t_final.
+    - `jump_ts`: the union of the block's DoS switch times, padded past the horizon.
     """
 
     params: LaneParams
@@ -83,7 +83,7 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     indices = np.asarray(indices)
     padded = padded_block(indices, ctx.block_size)
     rows = [run_values(ctx, int(i)) for i in padded]
-    t_final = ctx.scenario.simulation.t_final
+    t_final = ctx.scenario.simulation.horizon_limit
     base = ctx.params
     G_cache: dict[float, np.ndarray] = {}
     Gs = []

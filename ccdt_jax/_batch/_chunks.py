@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .._metrics import PER_RUN_METRICS, SWEEP_METRICS, run_trend
 from .._status import Status
 from ._context import SweepContext, run_values, theoretical_bounds
 from ._engine import BlockEngine
+from ._steady import collect_blocks
 
 
 def dispatch_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray):
@@ -23,15 +25,11 @@ def finish_chunk(ctx: SweepContext, engine: BlockEngine, dispatched,
                  on_block=None) -> xr.Dataset:
     """Wait for a dispatched chunk's blocks and assemble its dataset."""
     indices, pending = dispatched
-    parts = []
-    for p in pending:
-        result = engine.collect(p)
-        parts.append(result)
-        if on_block is not None:
-            on_block(len(result.status))
+    parts = collect_blocks(engine, pending, on_block)
     merged = {k: np.concatenate([p.metrics[k] for p in parts]) for k in parts[0].metrics}
     return chunk_dataset(ctx, indices, merged, np.concatenate([p.status for p in parts]),
-                          np.concatenate([p.num_steps for p in parts]))
+                         np.concatenate([p.num_steps for p in parts]),
+                         np.concatenate([p.horizon for p in parts]))
 
 
 def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
@@ -45,7 +43,12 @@ def compute_chunk(ctx: SweepContext, engine: BlockEngine, indices: np.ndarray,
     return finish_chunk(ctx, engine, dispatch_chunk(ctx, engine, indices), on_block)
 
 
-def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Dataset:
+def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps,
+                  horizon) -> xr.Dataset:
+    """The dataset of the runs `indices`: every metric of `SWEEP_METRICS` (per run and
+    follower, or per run), the theoretical bounds, `bound_ratio`, `horizon` (the time
+    each run reached), `bound_trend` (`run_trend`: "steady", "growing", "unsteady" or
+    "unknown"), `status`, `num_steps` and `dbar`."""
     followers = [f.name for f in ctx.scenario.followers]
     values = [run_values(ctx, int(i)) for i in indices]
     theory, eps_theory = theoretical_bounds(ctx, values)
@@ -53,20 +56,23 @@ def chunk_dataset(ctx: SweepContext, indices, metrics, status, steps) -> xr.Data
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.max(mub / theory, axis=1)
     rf = ("run", "follower")
-    data = {
-        "measured_ultimate_bound": (rf, mub),
+    words = [Status.from_code(s).value for s in status]
+    trend = run_trend(mub, metrics["previous_window_bound"],
+                      ctx.scenario.simulation.steady_tolerance, theory)
+    trend[np.asarray(words) != Status.OK.value] = "unknown"
+    data: dict[str, tuple] = {k: ("run" if k in PER_RUN_METRICS else rf, metrics[k])
+                              for k in SWEEP_METRICS}
+    data.update({
         "theoretical_bound": (rf, theory),
-        "epsilon_measured_bound": (rf, metrics["epsilon_measured_bound"]),
         "epsilon_theoretical_bound": (rf, eps_theory),
-        "max_containment_error": (rf, metrics["max_containment_error"]),
-        "final_containment_error": (rf, metrics["final_containment_error"]),
-        "control_effort": (rf, metrics["control_effort"]),
-        "leader_model_settling_time": ("run", metrics["leader_model_settling_time"]),
         "bound_ratio": ("run", ratio, {"long_name": "max_i measured / theoretical bound"}),
-        "status": ("run", np.array([Status.from_code(s).value for s in status], dtype=object)),
+        "horizon": ("run", np.asarray(horizon, float),
+                    {"units": "s", "long_name": "the time the run was integrated to"}),
+        "bound_trend": ("run", trend),
+        "status": ("run", np.array(words, dtype=object)),
         "num_steps": ("run", steps),
         "dbar": ("run", np.array([v.dbar for v in values])),
-    }
+    })
     coords = {"run": ("run", np.asarray(indices)), "follower": ("follower", followers)}
     for key in ctx.table:
         if key not in data:  # a swept d̄ is each run's d̄: stored once, as the variable

@@ -200,7 +200,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
     design = synthesize(scenario)
     coordinates = integration_coordinates(scenario, design)
     table = spec.run_table(default_seed=scenario.initial.seed)
-    t_final = scenario.simulation.t_final
+    t_final = scenario.simulation.horizon_limit
     dos_keys = [k for k in DOS_AXES if k in table]
     configuration = twin_layer_configurations(table, scenario)
     first_runs = np.unique(configuration, return_index=True)[1]
@@ -228,7 +228,7 @@ def prepare_sweep(spec: SweepSpec, *, force: bool = False,
     phi = max(float(np.linalg.norm(f.Phi, 2)) ** 2 for f in design.followers)
     rate_factors = (psi, phi, psi * float(np.linalg.norm(design.G, 2)))
     return SweepContext(spec, scenario, design, build_params(scenario, design), table,
-                        scenario.simulation.output_times, jump_count, configuration, shared,
+                        solve_times(scenario.simulation), jump_count, configuration, shared,
                         rate_factors, _cpl_attacks(spec, scenario, table),
                         run_scenarios=_run_scenarios(scenario, table), coordinates=coordinates)
 
@@ -419,6 +419,12 @@ def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
     return max(run.mu1 * psi, run.mu3 * phi, run.mu2 * psi_g)
 
 
+def solve_times(sim) -> np.ndarray:
+    """The saved times of one block solve: the output grid to t_final, or with
+    `until = "steady"` the first window's (each window shifts them)."""
+    return sim.window_times if sim.until == "steady" else sim.output_times
+
+
 def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
     """True when the explicit solver could not follow the run's fastest rate within
     `max_steps` steps, by far: λ·T/L > 10·max_steps, L the solver's stability interval
@@ -426,7 +432,8 @@ def too_stiff(ctx: SweepContext, row: RunValues) -> bool:
     flagged, not integrated."""
     sim = ctx.scenario.simulation
     interval = SOLVERS[sim.solver].stability_interval
-    steps_needed = stiffness_estimate(ctx, row) * sim.t_final / interval
+    span = sim.window_length if sim.until == "steady" else sim.t_final  # one solve's
+    steps_needed = stiffness_estimate(ctx, row) * span / interval
     return not steps_needed <= _TOO_STIFF_MARGIN * sim.max_steps
 
 

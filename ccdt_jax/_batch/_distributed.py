@@ -27,7 +27,7 @@ from .._output_lock import output_lock
 from .._status import Status
 from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
-from ._engine import BlockEngine
+from ._engine import BlockEngine, nan_metrics
 from ._spec import SweepSpec, scenario_axes
 from ._store import (
     SweepResult,
@@ -46,9 +46,6 @@ from ._zarr_store import (
     write_region,
 )
 
-_PER_FOLLOWER = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
-                 "final_containment_error", "control_effort")
-
 # Per worker process: the prepared sweep and its compiled engine, by spec fingerprint.
 _WORKER_CACHE: dict = {}
 
@@ -56,9 +53,9 @@ _WORKER_CACHE: dict = {}
 def template(ctx: SweepContext) -> xr.Dataset:
     """Every variable of the sweep's dataset for all runs: NaN, status "pending"."""
     n, N = ctx.n_runs, ctx.scenario.n_followers
-    metrics: dict[str, np.ndarray] = {k: np.full((n, N), np.nan) for k in _PER_FOLLOWER}
-    metrics["leader_model_settling_time"] = np.full(n, np.nan)
-    ds = chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int))
+    metrics = {k: v.T if v.ndim == 2 else v for k, v in nan_metrics(N, n).items()}
+    ds = chunk_dataset(ctx, np.arange(n), metrics, np.zeros(n, dtype=int), np.zeros(n, int),
+                       np.full(n, np.nan))
     return ds.assign(status=("run", np.full(n, Status.PENDING.value, dtype=object)))
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from .._device_pool import DevicePool, padded_block
 from .._dynamics import BlockState, lane_vector_field
-from .._metrics import reduce_metrics
+from .._metrics import PER_RUN_METRICS, SWEEP_METRICS, reduce_metrics
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes, solve_status
 from .._solvers import DEFAULT_SOLVER, solver_named
@@ -41,8 +41,7 @@ from ._context import SweepContext, run_values, theoretical_bounds
 from ._spec import is_cpl_axis
 
 #: The `RunMetrics` a sweep keeps of every run.
-METRICS = ("measured_ultimate_bound", "epsilon_measured_bound", "max_containment_error",
-           "final_containment_error", "leader_model_settling_time", "control_effort")
+METRICS = SWEEP_METRICS
 #: The integer codes of the run statuses, as the jitted solve returns them.
 OK, MAX_STEPS, DIVERGED, SOLVER_FAILED, TOO_STIFF, UNCONVERGED = (s.code for s in RUN_STATUSES)
 _DIVERGED_ABOVE = 1e100
@@ -110,11 +109,13 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
                 *, max_steps: int, solver: diffrax.AbstractSolver | None = None):
     """Integrate one block and reduce it to per-run metrics (shapes (N, B) or (B,)).
 
-    **Returns:** `(metrics, status, num_steps, probe)`: the metrics of every run lane;
-    its status code ([`Status.code`][ccdt_jax.Status]; lanes this solve did not integrate
-    are meaningless); the block's step count; and, per run, the scaled error of a probe
-    step from where the solve stopped, of the size that would cross the horizon in
-    `max_steps / 10` steps (large for the runs that force the block's steps down).
+    **Returns:** `(metrics, status, num_steps, probe, y_end)`: the metrics of every run
+    lane; its status code ([`Status.code`][ccdt_jax.Status]; lanes this solve did not
+    integrate are meaningless); the block's step count; per run, the scaled error of a
+    probe step from where the solve stopped, of the size that would cross the horizon in
+    `max_steps / 10` steps (large for the runs that force the block's steps down); and
+    the block's state where the solve stopped (where the next window of
+    ``until = "steady"`` starts).
 
     `solver` (static): the scenario's (``simulation.solver``; None: the default);
     `benchmarks/step_profile.py` passes its competitors.
@@ -140,7 +141,7 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     t_end = jnp.minimum(sol.ts[1][0], ts[-1] - h)
     norm = BlockNorm(params.configuration, params.sharing)
     probe = _probe(y_end, t_end, args, rtol, atol, norm, solver, h)
-    return metrics, status, sol.stats["num_steps"], probe
+    return metrics, status, sol.stats["num_steps"], probe, y_end
 
 
 def block_identity(ctx: SweepContext, members: np.ndarray) -> tuple | None:
@@ -190,6 +191,7 @@ class BlockResult:
     metrics: dict[str, np.ndarray]  # (n, N) or (n,)
     status: np.ndarray  # (n,) int codes
     num_steps: np.ndarray  # (n,)
+    horizon: np.ndarray  # (n,) the horizon each run reached (NaN unless ok)
 
 
 class BlockEngine:
@@ -210,8 +212,13 @@ class BlockEngine:
         self.devices = self.pool.devices
         sim = ctx.scenario.simulation
         self.max_steps = sim.max_steps
+        # until = "steady": window after window of the tail's length, each a solve of
+        # the same program from where the last one stopped (`_steady.SteadyChain`),
+        # its saved times shifted and all of it the window's tail.
+        self.steady = sim.until == "steady"
+        tail_start = 0.0 if self.steady else sim.tail_start
         self.tail = (jnp.asarray(ctx.ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol),
-                     jnp.asarray(sim.tail_start), jnp.asarray(sim.settling_tolerance))
+                     jnp.asarray(tail_start), jnp.asarray(sim.settling_tolerance))
         # The convergence verdict's second solve: the same program, tighter tolerances.
         factor = sim.verify_rtol_factor
         self.verify_tail = (self.tail[0], jnp.asarray(sim.rtol * factor),
@@ -228,8 +235,8 @@ class BlockEngine:
             {"max_steps": self.max_steps, "solver": solver_named(sim.solver)})
         # Blocks that repeat an earlier one (see dispatch): only in sweeps whose twin-layer
         # runs repeat across the values of CPL axes.
-        self._reuse = ctx.runs is None and Layer.TWIN in ctx.spec.layers and any(
-            is_cpl_axis(k) for k in ctx.table)
+        self._reuse = not self.steady and ctx.runs is None and Layer.TWIN in ctx.spec.layers \
+            and any(is_cpl_axis(k) for k in ctx.table)
         # identity → the block being solved, then its result
         self._by_identity: dict[tuple, _Solving | BlockResult] = {}
         self.reused_runs = 0
@@ -254,12 +261,17 @@ class BlockEngine:
         self.pool.reopen()
 
 
-    def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False):
+    def _launch(self, inputs: BlockInputs, device: int, *, verify: bool = False,
+                window: int = 0):
         """Run the block's solve on `device`, in that device's own thread (`verify`: at
-        the verdict's tighter tolerances; see `DevicePool`)."""
+        the verdict's tighter tolerances; `window`: of ``until = "steady"``, the saved
+        times and the tail shifted by that many window lengths; see `DevicePool`)."""
         import time
 
         tail = self.verify_tail if verify else self.tail
+        if window:
+            shift = window * self.ctx.scenario.simulation.window_length
+            tail = (tail[0] + shift,) + tail[1:3] + (tail[3] + shift,) + tail[4:]
 
         def work():
             start = time.perf_counter()
@@ -333,13 +345,15 @@ class BlockEngine:
         status[ok[check_code[ok] == MAX_STEPS]] = MAX_STEPS
 
     def _resolve(self, launched, todo, inputs, device, metrics, status, *, steps=None,
-                 verify=False):
+                 verify=False, window=0):
         """Collect a block's solve of the runs `todo` into `metrics`, `status` (and
         `steps`), in place. While the block reached max_steps, the runs whose probe step
         fails by far are the ones forcing its steps down: they keep max_steps_reached,
-        and the others are solved again without them (at most _MAX_RESOLVES times)."""
+        and the others are solved again without them (at most _MAX_RESOLVES times).
+        **Returns** the block state where the last solve stopped (that of the runs whose
+        status it set)."""
         for attempt in range(_MAX_RESOLVES + 1):
-            got, code, nsteps, probe = launched.result()
+            got, code, nsteps, probe, y_end = launched.result()
             forcing = np.zeros(len(todo), dtype=bool)
             if len(todo) > 1 and np.any(code[todo] == MAX_STEPS):
                 forcing = ~(probe[todo] <= _FORCES_STEPS_ABOVE)
@@ -351,12 +365,17 @@ class BlockEngine:
             if steps is not None:
                 steps[todo] = int(nsteps)
             if not forcing.any() or len(keep) == 0 or attempt == _MAX_RESOLVES:
-                return
+                return y_end
             todo = keep
-            launched = self._launch(inputs.only(todo), device, verify=verify)
+            launched = self._launch(inputs.only(todo), device, verify=verify, window=window)
+        raise AssertionError("unreachable")
 
     def collect(self, pending: _Solving | _Reused) -> BlockResult:
-        """Wait for a dispatched block and resolve its runs' statuses."""
+        """Wait for a dispatched block and resolve its runs' statuses (with ``until =
+        "steady"``, `_steady.collect_blocks` advances the blocks window by window)."""
+        if self.steady:
+            raise RuntimeError("until = 'steady': collect blocks with "
+                               "ccdt_jax._batch._steady.collect_blocks")
         if isinstance(pending, _Reused):  # the result of the block it repeats
             source = self._by_identity[pending.key]
             return source if isinstance(source, BlockResult) else self.collect(source)
@@ -376,7 +395,7 @@ class BlockEngine:
         n = len(members)
         B = self.ctx.block_size
         N = self.ctx.scenario.n_followers
-        metrics = _nan_metrics(N, B)
+        metrics = nan_metrics(N, B)
         status = np.full(B, TOO_STIFF)
         steps = np.zeros(B, dtype=np.int64)
         if launched is not None:
@@ -384,15 +403,24 @@ class BlockEngine:
                           steps=steps)
         if verifying is not None:
             self._verdict(members, inputs, device, status, metrics, verifying)
-        for k in metrics:
-            metrics[k][..., status != OK] = np.nan
-        metrics = {k: (v[..., :n].T if v.ndim == 2 else v[:n]) for k, v in metrics.items()}
-        return BlockResult(metrics, status[:n], steps[:n])
+        t_final = self.ctx.scenario.simulation.t_final
+        return block_result(metrics, status, steps, np.full(B, t_final), n)
 
     def solve(self, members: np.ndarray) -> BlockResult:
         return self.collect(self.dispatch(members))
 
 
-def _nan_metrics(N: int, B: int) -> dict[str, np.ndarray]:
-    return {k: np.full(B if k == "leader_model_settling_time" else (N, B), np.nan)
-            for k in METRICS}
+def nan_metrics(N: int, B: int) -> dict[str, np.ndarray]:
+    """Every metric of `METRICS` of a block of B runs, NaN: (N, B) or (B,)."""
+    return {k: np.full(B if k in PER_RUN_METRICS else (N, B), np.nan) for k in METRICS}
+
+
+def block_result(metrics, status, steps, horizon, n: int) -> BlockResult:
+    """The `BlockResult` of a block's first `n` lanes (its runs, not its padding): NaN
+    metrics and horizon where the status is not ok, each run on the first axis."""
+    bad = status != OK
+    for k in metrics:
+        metrics[k][..., bad] = np.nan
+    horizon = np.where(bad, np.nan, horizon)
+    metrics = {k: (v[..., :n].T if v.ndim == 2 else v[:n]) for k, v in metrics.items()}
+    return BlockResult(metrics, status[:n], steps[:n], horizon[:n])

@@ -21,6 +21,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import ScenarioError
+from .._metrics import SWEEP_METRICS
 from .._results import atomic_write_text, write_netcdf
 from .._status import Status
 
@@ -126,10 +127,9 @@ def _stderr(message: str) -> None:
 
 
 #: What every chunk file holds (besides the swept axes' coordinates).
-CHUNK_VARIABLES = ("measured_ultimate_bound", "theoretical_bound", "epsilon_measured_bound",
-                   "epsilon_theoretical_bound", "max_containment_error",
-                   "final_containment_error", "control_effort", "leader_model_settling_time",
-                   "bound_ratio", "status", "num_steps", "dbar")
+CHUNK_VARIABLES = SWEEP_METRICS + ("theoretical_bound", "epsilon_theoretical_bound",
+                                   "bound_ratio", "horizon", "bound_trend", "status",
+                                   "num_steps", "dbar")
 
 
 def chunk_problem(out: Path, index: int, layout: dict, *, fingerprint: str | None = None,
@@ -273,6 +273,21 @@ def status_counts(dataset: xr.Dataset) -> dict[str, int]:
     return {str(v): int(c) for v, c in zip(values, counts)}
 
 
+def horizon_summary(dataset: xr.Dataset) -> dict:
+    """How far the runs went: `until` (``simulation.until``), `horizon` (the least, the
+    median and the largest horizon of the ok runs, in seconds) and `bound_trend_counts`
+    (the runs by `bound_trend`; with ``until = "steady"`` only the "steady" ones carry
+    an ultimate bound, the others their last window)."""
+    ok = np.asarray(dataset["status"].values).astype(str) == Status.OK
+    horizon = np.asarray(dataset["horizon"].values, float)[ok]
+    trend, counts = np.unique(np.asarray(dataset["bound_trend"].values).astype(str)[ok],
+                              return_counts=True)
+    return {"until": dataset.attrs.get("until", "t_final"),
+            "horizon": ({"min": float(horizon.min()), "median": float(np.median(horizon)),
+                         "max": float(horizon.max())} if horizon.size else None),
+            "bound_trend_counts": {str(t): int(c) for t, c in zip(trend, counts)}}
+
+
 def left_out(dataset: xr.Dataset) -> tuple[int, str]:
     """How many runs are not `ok` (and so left out of every summary), and why, as
     ``(count, "2 diverged, 1 too_stiff")``."""
@@ -282,9 +297,13 @@ def left_out(dataset: xr.Dataset) -> tuple[int, str]:
 
 def sweep_attrs(spec, ctx, *, block_size: int, chunk_size: int, **extra) -> dict:
     """The attributes of a sweep's dataset, for every driver: the spec's fingerprint and
-    name, the scenario, the block and chunk sizes, the axes, and the coordinates every run
-    was integrated in (``simulation.coordinates`` resolved: `SweepContext.coordinates`)."""
+    name, the scenario, the block and chunk sizes, the axes, the coordinates every run
+    was integrated in (``simulation.coordinates`` resolved: `SweepContext.coordinates`)
+    and how far (``simulation.until``, with ``max_t_final`` and ``steady_tolerance``)."""
+    sim = ctx.scenario.simulation
     return {"spec_fingerprint": spec.fingerprint(), "scenario": ctx.scenario.name,
+            "until": sim.until, "t_final": sim.t_final, "max_t_final": sim.max_t_final,
+            "steady_tolerance": sim.steady_tolerance,
             "sweep": spec.name, "block_size": block_size, "chunk_size": chunk_size,
             "grid_axes": ",".join(spec.grid) if not spec.random_runs else "",
             # Not "coordinates": netCDF (CF) reserves that attribute for xarray's own use.
@@ -316,6 +335,7 @@ def sweep_stats(dataset: xr.Dataset, output: Path, *, runs: int, computed_runs: 
     return {
         "runs": runs,
         "coordinates": dataset.attrs.get("integration_coordinates"),
+        **horizon_summary(dataset),
         "computed_runs": computed_runs,
         "wall_s": wall_s,
         "compile_s": compile_s,

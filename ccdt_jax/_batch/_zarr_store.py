@@ -37,7 +37,8 @@ def done_chunks(out: Path) -> list[int]:
 
 def _for_zarr(dataset: xr.Dataset) -> xr.Dataset:
     """Text variables as fixed-width strings (zarr stores no Python objects)."""
-    dataset = dataset.assign(status=dataset["status"].astype(STATUS_DTYPE))
+    dataset = dataset.assign(status=dataset["status"].astype(STATUS_DTYPE),
+                             bound_trend=dataset["bound_trend"].astype(STATUS_DTYPE))
     if "layer" in dataset.coords:
         dataset = dataset.assign_coords(layer=dataset["layer"].astype(STATUS_DTYPE))
     return dataset
@@ -153,4 +154,5 @@ def consolidate(out: Path) -> None:
 def open_results(out: Path) -> xr.Dataset:
     """The whole store, loaded."""
     dataset = xr.open_zarr(out / STORE, consolidated=False).load()
-    return dataset.assign(status=dataset["status"].astype(str))
+    return dataset.assign(status=dataset["status"].astype(str),
+                          bound_trend=dataset["bound_trend"].astype(str))

@@ -209,7 +209,7 @@ def group_attack_arrays(scenario: Scenario, members) -> dict[str, np.ndarray]:
         return np.stack([f.attack.sinusoid[part] if f.attack.sinusoid is not None
                          else np.zeros(m) for f in fs])
 
-    times, values = _stacked_knots([f.attack for f in fs], scenario.simulation.t_final, m)
+    times, values = _stacked_knots([f.attack for f in fs], scenario.simulation.horizon_limit, m)
     return {"attack_slope": np.stack([f.attack.slope for f in fs]),
             "attack_offset": np.stack([f.attack.offset for f in fs]),
             "attack_amplitude": sine(0), "attack_frequency": sine(1),
@@ -223,7 +223,7 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
     Args:
         scenario: the validated scenario: its leaders, graph, followers' plants and
             actuation attacks (EQ9), gains μ1, μ2, μ3, ω and DoS schedule (switch times
-            up to `simulation.t_final`, and `dos.edges`).
+            up to `simulation.horizon_limit`, and `dos.edges`).
         design: the scenario's `synthesize` result: K_i, P_iB_i, `[Π_i; Γ_i]`, G, d̄ and
             the containment weights.
 
@@ -262,7 +262,7 @@ def build_params(scenario: Scenario, design: Design) -> ClosedLoopParams:
         omega=jnp.asarray(g.omega),
         dbar=jnp.asarray(design.dbar),
         G=jnp.asarray(design.G),
-        dos_switch_times=jnp.asarray(scenario.dos.switch_times(scenario.simulation.t_final)),
+        dos_switch_times=jnp.asarray(scenario.dos.switch_times(scenario.simulation.horizon_limit)),
         containment_weights=jnp.asarray(design.containment_weights),
         groups=tuple(groups),
         dos_adjacency_mask=jnp.asarray(scenario.dos_edge_masks[0]),

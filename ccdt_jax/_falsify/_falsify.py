@@ -25,6 +25,11 @@ def check_falsify_spec(spec: FalsifySpec, out: str | Path | None = None,
 
     scenario = load_scenario(spec.scenario, spec.overrides)
     dos_bounds(spec, scenario)
+    if scenario.simulation.until == "steady" and spec.polish:
+        raise ScenarioError(
+            "search.polish differentiates a solve to a fixed horizon; with simulation.until "
+            "= 'steady' set polish = 0 (--polish 0): the search and its random competitor "
+            "score every candidate at its steady horizon")
     try:
         long_scenario(scenario, spec.horizon_factor)
     except ScenarioError as exc:

@@ -13,7 +13,13 @@ keep their precision as every state grows). A ratio that persists there is
   over the long one (which follower, by how much, under which schedule);
 - ``transient``: the worst ratio exceeds 1 in the window, but not over the long horizon;
 - ``held``: no admissible case exceeded ē_i in the runs made;
-- ``unconfirmed``: the worst ratio exceeds 1, but `confirm` = 0 re-ran nothing.
+- ``unconfirmed``: the worst ratio exceeds 1, but `confirm` = 0 re-ran nothing, or no
+  re-run decided (not ok, or still changing at max_t_final).
+
+With ``simulation.until = "steady"`` every candidate is scored at its own steady
+horizon, so the re-run at the search's horizon is already the long one: a ratio above 1
+there is ``ultimate`` when the run ended steady (or still growing), ``unresolved`` when
+it was still decaying at ``max_t_final``.
 """
 
 from __future__ import annotations
@@ -42,7 +48,11 @@ from ._spec import FalsifySpec
 def long_scenario(scenario: Scenario, factor: float) -> Scenario:
     """The candidate over `factor` × t_final: the DoS intervals repeated every t_final,
     the attacks continued, the tail window as long as before (at the new end), the step
-    budget scaled; error coordinates when the leaders are unstable."""
+    budget scaled; error coordinates when the leaders are unstable. With ``until =
+    "steady"`` the candidate itself: its run already goes on until its bound is steady
+    (its DoS pattern repeated to max_t_final, `SearchSpace.scenario_of`)."""
+    if scenario.simulation.until == "steady":
+        return scenario
     data = scenario_to_dict(scenario)
     sim = scenario.simulation
     T = sim.t_final
@@ -103,6 +113,19 @@ def confirm(search: LayerSearch, candidate: Candidate) -> Confirmation:
     short = run(scenario, check=False, layer=search.layer)
     ratio, follower = _ratio(short) if short.ok else (math.nan, -1)
     long = long_scenario(scenario, spec.horizon_factor)
+    if scenario.simulation.until == "steady":
+        # The run at the steady horizon is the long one: its bound is ultimate when it
+        # ended steady (or still growing above ē_i); one still decaying at max_t_final
+        # decides nothing.
+        summary = short.summary() if short.ok else {}
+        trend = summary.get("bound_trend", [])
+        ended = bool(summary.get("steady")) or (
+            follower >= 0 and trend[follower] == "growing")
+        persistence = ("unresolved" if not (short.ok and math.isfinite(ratio))
+                       else "transient" if ratio <= 1.0
+                       else "ultimate" if ended else "unresolved")
+        return Confirmation(candidate, scenario, short.status, ratio, follower, short.status,
+                            ratio, follower, short.horizon, persistence, short)
     if short.ok:
         result = run(long, check=False, layer=search.layer)
         long_ratio, long_follower = _ratio(result) if result.ok else (math.nan, -1)
@@ -261,6 +284,14 @@ def decide(search: LayerSearch, states: dict[str, MethodState]) -> LayerFindings
         verdict = "unconfirmed"
         detail = (f"the worst ratio {pool[0].ratio:.4g} exceeds 1 at t_final, but no "
                   "candidate was re-run over the long horizon (search.confirm = 0)")
+    elif confirmations and all(c.persistence == "unresolved" for c in confirmations):
+        verdict = "unconfirmed"
+        steady = space.scenario.simulation.until == "steady"
+        detail = ("the worst ratio exceeds 1, but its re-runs decided nothing ("
+                  + ("not ok, or still changing at max_t_final: raise max_t_final"
+                     if steady else "not ok over the long horizon") + "): "
+                  + "; ".join(f"{c.ratio:.4g} ({c.long_status} at {c.long_horizon:g} s)"
+                              for c in confirmations))
     elif confirmations:
         verdict = "transient"
         detail = ("the worst ratio exceeds 1 at t_final but not over the long horizon: "

@@ -42,6 +42,7 @@ from .._batch import (
     RunValues,
     SweepContext,
     SweepSpec,
+    collect_blocks,
     padded_switch_count,
     prepare,
 )
@@ -232,10 +233,12 @@ class LayerSearch:
         lanes = max(len(set(configuration[lo:lo + B].tolist()))
                     for lo in range(0, len(runs), B))
         # Fixed per search (so one program serves every generation): 2K switch times per
-        # searched schedule, or the scenario's own.
-        switches = (2 * self.spec.intervals if self.spec.dos else
-                    self.base.scenario.dos.switch_times(
-                        self.base.scenario.simulation.t_final).shape[0])
+        # searched schedule (per repetition of it to max_t_final with until = "steady"),
+        # or the scenario's own.
+        sim = self.base.scenario.simulation
+        repeats = math.ceil(sim.horizon_limit / sim.t_final - 1e-9)
+        switches = (2 * self.spec.intervals * repeats if self.spec.dos else
+                    self.base.scenario.dos.switch_times(sim.horizon_limit).shape[0])
         share = lanes < B
         spec = dataclasses.replace(self.base.spec, share_twin_layer=share)
         return dataclasses.replace(self.base, spec=spec, runs=tuple(runs),
@@ -265,7 +268,7 @@ class LayerSearch:
         self.engine.ctx = ctx
         pending = [self.engine.dispatch(np.arange(lo, min(lo + B, len(runs))))
                    for lo in range(0, len(runs), B)]
-        results = [self.engine.collect(p) for p in pending]
+        results = collect_blocks(self.engine, pending)
         metrics = {k: np.concatenate([r.metrics[k] for r in results]) for k in
                    results[0].metrics}
         status = np.concatenate([r.status for r in results])

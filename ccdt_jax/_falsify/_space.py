@@ -38,7 +38,7 @@ from .._scenario import (
     scenario_from_dict,
     scenario_to_dict,
 )
-from ._admissible import DoSBounds, repair
+from ._admissible import DoSBounds, continued, repair
 from ._spec import FalsifySpec
 
 
@@ -227,7 +227,13 @@ class SearchSpace:
             followers.append(dataclasses.replace(f, **changes) if changes else f)
         dos = base.dos
         if "intervals" in s:
-            dos = DoSSchedule(intervals=tuple(map(tuple, s["intervals"])), edges=dos.edges)
+            intervals = np.asarray(s["intervals"])
+            sim = base.simulation
+            if sim.until == "steady":  # the pattern of [0, t_final], repeated to max_t_final
+                periods = math.ceil(sim.max_t_final / self.t_final)
+                intervals = continued(intervals, self.t_final, periods)
+                intervals = intervals[intervals[:, 0] < sim.max_t_final]
+            dos = DoSSchedule(intervals=tuple(map(tuple, intervals)), edges=dos.edges)
         fdi = tuple(dataclasses.replace(a, bias=v[f"fdi.{k}.bias"], slope=v[f"fdi.{k}.slope"])
                     if f"fdi.{k}.bias" in v else a for k, a in enumerate(base.fdi))
         camouflage = tuple(dataclasses.replace(c, weights=s[f"camouflage.{k}"])

@@ -390,6 +390,9 @@ COORDINATES = ("auto", "original", "error")
 #: The most output times a run may save (each holds the whole state, in memory).
 MAX_SAVED_TIMES = 200_001
 
+#: How far a run integrates (see SimulationSettings.until).
+UNTIL = ("t_final", "steady")
+
 
 @dataclass(frozen=True)
 class SimulationSettings:
@@ -428,11 +431,22 @@ class SimulationSettings:
             relatively, the settling time to two output steps.
         solver: the ODE solver, a name in `ccdt_jax.SOLVERS` ("tsit5", the default;
             "dopri5"; "dopri8"), for runs, sweeps, tuning and comparison alike.
+        until: "t_final" (the default: integrate to `t_final`) or "steady": integrate
+            window after window of the tail's length (`window_length`) from 0, and stop
+            at the first window end at or after `t_final` where every follower's window
+            maximum of ‖e_i‖ changed by at most `steady_tolerance` from the window
+            before (the bound is then an ultimate bound, Theorem 3's t → ∞), or at
+            `max_t_final`. Every result reports the `horizon` reached.
+        max_t_final: the latest horizon of `until = "steady"`, in seconds (default 600;
+            at least `t_final`).
+        steady_tolerance: how much a follower's window maximum may change, relatively,
+            from one window to the next and still be steady (default 0.005); it also
+            words every run's `bound_trend`.
 
     Raises:
         ScenarioError: a value is out of its range (see each attribute), `tail` exceeds
             `t_final`, `dt_output` exceeds `t_final`, or the output grid would hold more
-            than `MAX_SAVED_TIMES` times.
+            than `MAX_SAVED_TIMES` times (up to `max_t_final` with `until = "steady"`).
     """
 
     t_final: float = 30.0
@@ -447,6 +461,9 @@ class SimulationSettings:
     verify_rtol_factor: float = 0.1
     verify_tolerance: float = 1e-3
     solver: str = DEFAULT_SOLVER
+    until: str = "t_final"
+    max_t_final: float = 600.0
+    steady_tolerance: float = 0.005
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -495,13 +512,30 @@ class SimulationSettings:
             raise ScenarioError(
                 f"simulation.dt_output ({self.dt_output}) exceeds t_final ({self.t_final})"
             )
-        saved = self.t_final / self.dt_output + 1
+        if self.until not in UNTIL:
+            raise ScenarioError(f"simulation.until must be one of {UNTIL}, got {self.until!r}")
+        for name in ("max_t_final", "steady_tolerance"):
+            object.__setattr__(self, name, _positive(getattr(self, name), f"simulation.{name}"))
+        if not self.steady_tolerance < 1:
+            raise ScenarioError(f"simulation.steady_tolerance must be in (0, 1), got "
+                                f"{self.steady_tolerance:g}")
+        if self.until == "steady" and self.max_t_final < self.t_final:
+            raise ScenarioError(f"simulation.max_t_final ({self.max_t_final:g} s) is below "
+                                f"t_final ({self.t_final:g} s), the first horizon of "
+                                "until = 'steady'")
+        if self.until == "steady" and self.dt_output > self.window_length:
+            raise ScenarioError(f"simulation.dt_output ({self.dt_output:g} s) exceeds the "
+                                f"window of until = 'steady' (the tail, "
+                                f"{self.window_length:g} s)")
+        horizon = self.horizon_limit
+        saved = horizon / self.dt_output + 1
         if saved > MAX_SAVED_TIMES:
+            what = "max_t_final" if self.until == "steady" else "t_final"
             raise ScenarioError(
-                f"simulation: t_final = {self.t_final:g} with dt_output = {self.dt_output:g} "
+                f"simulation: {what} = {horizon:g} with dt_output = {self.dt_output:g} "
                 f"asks for {saved:.4g} saved times; at most {MAX_SAVED_TIMES:,} are allowed "
                 "(every one is kept in memory); raise dt_output to at least "
-                f"{self.t_final / (MAX_SAVED_TIMES - 1):.3g}")
+                f"{horizon / (MAX_SAVED_TIMES - 1):.3g}")
 
     @property
     def output_times(self) -> np.ndarray:
@@ -528,6 +562,38 @@ class SimulationSettings:
         if self.tail is not None:
             return self.t_final - self.tail
         return self.t_final * (1.0 - self.tail_fraction)
+
+    @property
+    def window_length(self) -> float:
+        """The tail window's length, in seconds: `tail`, or `tail_fraction` of
+        `t_final`; the window of `until = "steady"` (to 12 digits, so that window ends
+        fall on round times)."""
+        return float(f"{self.t_final - self.tail_start:.12g}")
+
+    @property
+    def horizon_limit(self) -> float:
+        """The latest time a solve of this scenario may reach: `max_t_final` with
+        `until = "steady"`, `t_final` otherwise (what DoS schedules and attack knots
+        are built up to)."""
+        return self.max_t_final if self.until == "steady" else self.t_final
+
+    @property
+    def window_times(self) -> np.ndarray:
+        """The saved times of the first window of `until = "steady"`, 0 to
+        `window_length` at most `dt_output` apart; window k saves at these plus
+        k·`window_length`."""
+        length = self.window_length
+        count = max(1, int(np.ceil(length / self.dt_output - 1e-9)))
+        return np.linspace(0.0, length, count + 1)
+
+    @property
+    def window_counts(self) -> tuple[int, int]:
+        """With `until = "steady"`: the fewest windows (the first window end at or
+        after `t_final`) and the most (the last window end at or before
+        `max_t_final`)."""
+        length = self.window_length
+        first = max(2, int(np.ceil(self.t_final / length - 1e-9)))
+        return first, max(first, int(np.floor(self.max_t_final / length + 1e-9)))
 
 
 @dataclass(frozen=True)
@@ -591,7 +657,7 @@ class Scenario:
         object.__setattr__(self, "followers", followers)
         object.__setattr__(self, "graph", graph)
         # Expanding the schedule raises on an overlap of explicit and periodic intervals.
-        self.dos.intervals_until(self.simulation.t_final)
+        self.dos.intervals_until(self.simulation.horizon_limit)
         self.dos_edge_masks  # unknown names in dos.edges fail here
         object.__setattr__(self, "fdi", tuple(self.fdi))
         object.__setattr__(self, "camouflage", tuple(self.camouflage))

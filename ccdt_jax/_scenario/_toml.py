@@ -291,6 +291,12 @@ def scenario_to_dict(scenario: Scenario) -> dict:
                          "verify_tolerance": s.verify_tolerance, "solver": s.solver}
     if s.tail is not None:
         out["simulation"]["tail"] = s.tail
+    # Written only when they are not the defaults, so that the fingerprints of the sweeps
+    # that never set them stay what they were.
+    defaults = type(s).__dataclass_fields__
+    for key in ("until", "max_t_final", "steady_tolerance"):
+        if getattr(s, key) != defaults[key].default:
+            out["simulation"][key] = getattr(s, key)
     if scenario.fdi:
         out["fdi"] = [{"sender": a.sender, "receiver": a.receiver,
                        "bias": _number_or_list(a.bias),

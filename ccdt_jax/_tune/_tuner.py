@@ -111,6 +111,11 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
     """Validate and set up a tuning problem (no gradient is taken yet), its training
     blocks spread over the first `devices` local devices (`local_devices`)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
+    if scenario.simulation.until == "steady":
+        raise ScenarioError(
+            "ccdt tune trains at a fixed horizon and does not take simulation.until = "
+            "'steady' yet: set t_final to the horizon to train at (the horizon that "
+            "`ccdt run --set until=steady` reports) and tail to its window")
     design = synthesize(scenario)
     coordinates = integration_coordinates(scenario, design)
     params = build_params(scenario, design)
