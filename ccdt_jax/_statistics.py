@@ -213,18 +213,19 @@ def outcome_statistics(measured, theory, ok, confidence: float = DEFAULT_CONFIDE
 
 
 def stop_estimates(names, measured, theory, ok,
-                   confidence: float = DEFAULT_CONFIDENCE) -> dict[str, Estimate]:
+                   confidence: float = DEFAULT_CONFIDENCE, steady=None) -> dict[str, Estimate]:
     """The statistics `names` (of `STOP_STATISTICS`, all for the worst follower) of
-    one group of runs, as `outcome_statistics` would give them; only these are
-    computed (a sequential sweep asks at every check)."""
-    m, th = measured[ok], theory[ok]
+    one group of runs, as `outcome_statistics` would give them (`steady` as there);
+    only these are computed (a sequential sweep asks at every check)."""
+    counted = ok if steady is None else ok & np.asarray(steady, dtype=bool)
+    m, th = measured[counted], theory[counted]
     with np.errstate(divide="ignore", invalid="ignore"):
         worst = {"ratio": np.max(m / th, axis=1) if m.size else np.zeros(0),
                  "bound": np.max(m, axis=1) if m.size else np.zeros(0)}
     out = {}
     for name in names:
         if name == "p_exceed":
-            out[name] = proportion(int(np.sum(np.any(m > th, axis=1))), int(ok.sum()),
+            out[name] = proportion(int(np.sum(np.any(m > th, axis=1))), int(counted.sum()),
                                    confidence)
         elif name == "p_not_ok":
             out[name] = proportion(int(np.sum(~ok)), int(ok.size), confidence)

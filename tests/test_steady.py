@@ -279,3 +279,24 @@ def test_a_steady_search_scores_and_confirms_at_each_candidates_steady_horizon(t
     for c in report["confirmations"]:
         assert c["long_horizon"] <= 15.0 and c["long_ratio"] == c["ratio"]
         assert c["persistence"] in ("ultimate", "transient", "unresolved")
+
+
+def test_a_sequential_steady_sweep_counts_only_the_steady_runs(tmp_path):
+    """With until = "steady" the stop rule's estimates are over the runs that ended
+    steady, as the sweep's summary is: a run still changing at max_t_final has no
+    ultimate bound to count."""
+    from ccdt_jax._batch import StopRule
+
+    # at 0.5 some seeds' transients look steady at 9 s and the others' do not by 15 s
+    mixed = LOOSE[:-1] + ("steady_tolerance=0.5",)
+    spec = SweepSpec(scenario="example2", overrides=mixed, grid={}, block_size=4,
+                     chunk_size=4, name="seq-steady",
+                     stop=StopRule((("median_ratio", 1e-9),), 8, 4))
+    result = run_sweep(spec, tmp_path / "q", progress=False)
+    ds = result.dataset
+    steady = np.asarray(ds["bound_trend"].values).astype(str) == "steady"
+    assert ds.sizes["run"] == 8 and 0 < steady.sum() < 8
+    last = result.stats["stop"]["points"][0]["statistics"]["median_ratio"]
+    assert last["runs"] == int(steady.sum())
+    expected = np.median(ds["bound_ratio"].values[steady])
+    assert last["estimate"] == pytest.approx(expected, rel=1e-12)

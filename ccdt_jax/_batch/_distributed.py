@@ -14,7 +14,6 @@ one thread each (``threads_per_worker=1``): the engine is single-threaded per de
 
 from __future__ import annotations
 
-import sys
 import time
 import uuid
 from pathlib import Path
@@ -22,15 +21,17 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .._errors import ScenarioError, SweepInterrupted
+from .._errors import ScenarioError
 from .._output_lock import output_lock
 from .._status import Status
 from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
 from ._engine import BlockEngine, nan_metrics
+from ._loop import interruptible, progress_bar
 from ._spec import SweepSpec, scenario_axes
 from ._store import (
     SweepResult,
+    chunk_runs,
     layout_of,
     status_counts,
     sweep_attrs,
@@ -149,7 +150,6 @@ def run_sweep_dask(spec: SweepSpec, out: str | Path, *, client, resume: bool = F
 
 def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     from distributed import as_completed
-    from tqdm import tqdm
 
     start = time.perf_counter()
     n_runs, chunk = ctx.n_runs, spec.chunk_size
@@ -158,14 +158,17 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     rows = template(ctx)
     done = set(create_or_reopen(out, rows, spec.fingerprint(), layout, resume=resume))
     todo = [c for c in range(n_chunks) if c not in done]
-    bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
-               desc=f"sweep {spec.name} on dask", dynamic_ncols=True)
-    bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
+    bar = progress_bar(f"sweep {spec.name} on dask", total=n_runs,
+                       done=sum(len(chunk_runs(layout, c)) for c in done), show=progress)
     token = uuid.uuid4().hex[:8]  # fresh keys: a resumed sweep never gets an old result
     futures = {client.submit(task, spec, c, str(out), retries=retries, pure=False,
                              key=f"ccdt-{spec.name}-chunk-{c}-{token}"): c for c in todo}
     infos, failures = [], {}
-    try:
+    # On Ctrl-C the queued chunks never start; running ones may still land (`recount`).
+    with interruptible(bar, lambda: f"interrupted: {len(done_chunks(out))} of {n_chunks} "
+                       f"chunks are safe in {out}; run the same command with --resume to "
+                       "continue", cancel=lambda: client.cancel(list(futures)),
+                       recount=lambda: len(done_chunks(out)), chunks=n_chunks, out=out):
         for future in as_completed(futures):
             c = futures[future]
             size = min(chunk, n_runs - c * chunk)
@@ -176,13 +179,6 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
                 part = rows.isel(run=slice(c * chunk, c * chunk + size))
                 write_region(out, c, c * chunk, failed_rows(part), failed=failures[c])
             bar.update(size)
-    except KeyboardInterrupt:
-        bar.close()
-        client.cancel(list(futures))  # queued chunks never start
-        raise SweepInterrupted(
-            f"interrupted: {len(done_chunks(out))} of {n_chunks} chunks are safe in {out}; "
-            "run the same command with --resume to continue",
-            recount=lambda: len(done_chunks(out)), chunks=n_chunks, out=out) from None
     bar.close()
     consolidate(out)
     dataset = open_results(out)

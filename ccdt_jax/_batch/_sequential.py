@@ -26,12 +26,11 @@ import numpy as np
 import xarray as xr
 
 from .._device_pool import local_devices
-from .._errors import SweepInterrupted
 from .._results import write_netcdf
 from .._statistics import stop_estimates
-from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext, run_values
 from ._engine import BlockEngine
+from ._loop import compute_chunks, interruptible, progress_bar
 from ._single_runs import write_trajectories
 from ._spec import SweepSpec
 from ._store import (
@@ -59,8 +58,9 @@ def checkpoints(spec: SweepSpec) -> list[int]:
 class _Cell:
     """One grid point of one layer: its chunks so far and where its checks stand."""
 
-    def __init__(self, index: int, layout: dict, checks: list[int]):
+    def __init__(self, index: int, layout: dict, checks: list[int], steady_only: bool):
         self.index, self.layout, self.checks = index, layout, checks
+        self.steady_only = steady_only  # until = "steady": only steady runs are counted
         self.position = 0  # the next check
         self.parts: dict[int, xr.Dataset] = {}  # by chunk number within the cell
         self._arrays: dict[int, tuple] = {}  # the same chunks' arrays that checks read
@@ -80,9 +80,11 @@ class _Cell:
     def add(self, j: int, dataset: xr.Dataset) -> None:
         """Chunk `j` of this cell, loaded."""
         self.parts[j] = dataset
+        trend = np.asarray(dataset["bound_trend"].values).astype(str)
         self._arrays[j] = (np.asarray(dataset["measured_ultimate_bound"].values, dtype=float),
                            np.asarray(dataset["theoretical_bound"].values, dtype=float),
-                           np.asarray(dataset["status"].values).astype(str) == "ok")
+                           np.asarray(dataset["status"].values).astype(str) == "ok",
+                           trend == "steady")
 
     def _contiguous(self) -> list[int]:
         """The loaded chunks, from the cell's first, up to the first gap."""
@@ -96,18 +98,20 @@ class _Cell:
         return sum(self.parts[j].sizes["run"] for j in self._contiguous())
 
     def arrays(self, runs: int):
-        """Measured bounds, ē_i and ok of the cell's first `runs` runs."""
+        """Measured bounds, ē_i, ok and steady of the cell's first `runs` runs."""
         chunks = self._contiguous()
         return tuple(np.concatenate([self._arrays[j][k] for j in chunks])[:runs]
-                     for k in range(3))
+                     for k in range(4))
 
     def check(self, spec: SweepSpec) -> None:
         """Run the checks the loaded runs reach; stop when the targets are met."""
         assert spec.stop is not None  # a sequential sweep
         while self.running and self.checks[self.position] <= self.available():
             n = self.checks[self.position]
-            estimates = stop_estimates([name for name, _ in spec.stop.targets],
-                                       *self.arrays(n), spec.confidence)
+            measured, theory, ok, steady = self.arrays(n)
+            estimates = stop_estimates(
+                [name for name, _ in spec.stop.targets], measured, theory, ok,
+                spec.confidence, steady if self.steady_only else None)
             met = {name: estimates[name].half_width <= width
                    for name, width in spec.stop.targets}
             self.history.append({"runs": n, **{k: e.to_dict() for k, e in estimates.items()}})
@@ -128,8 +132,6 @@ class _Cell:
 def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: bool,
                    progress: bool, devices, on_chunk) -> SweepResult:
     """Run (or resume) the sequential sweep `spec` into `out` (see the module's text)."""
-    from tqdm import tqdm
-
     start = time.perf_counter()
     assert spec.stop is not None  # a sequential sweep
     assert spec.block_size is not None and spec.chunk_size is not None  # set by the spec
@@ -138,15 +140,15 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
                        cell_stride=stride)
     n_cells = ctx.n_runs // stride
     checks = checkpoints(spec)
-    cells = [_Cell(k, layout, checks) for k in range(n_cells)]
+    steady_only = ctx.scenario.simulation.until == "steady"
+    cells = [_Cell(k, layout, checks, steady_only) for k in range(n_cells)]
     on_disk = set(open_store(out, spec.fingerprint(), layout, resume=resume,
                              table=ctx.table))
     found = set(on_disk)  # written by an earlier call: resumed, not computed
     devices = local_devices(devices)
-    bar = tqdm(total=None, unit="run", file=sys.stderr,  # the stop is not known ahead
-               disable=not progress, desc=f"sweep {spec.name} (until "
-               + ", ".join(f"{k} ± {w:g}" for k, w in spec.stop.targets) + ")",
-               dynamic_ncols=True)
+    bar = progress_bar(f"sweep {spec.name} (until "  # the stop is not known ahead
+                       + ", ".join(f"{k} ± {w:g}" for k, w in spec.stop.targets) + ")",
+                       total=None, show=progress)
     engine, compile_s, computed, resumed = None, 0.0, 0, 0
     steady_start = None
 
@@ -158,40 +160,35 @@ def run_sequential(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume: boo
             resumed += 1
             bar.update(cells[cell].parts[j].sizes["run"])
 
+    def write(c: int, dataset: xr.Dataset) -> None:
+        path = write_chunk(out, c, dataset, spec.fingerprint())
+        on_disk.add(c)
+        load(c)
+        if on_chunk is not None:
+            on_chunk(c, path)
+
     try:
-        while any(cell.running for cell in cells):
-            need = [c for cell in cells if cell.running
-                    for c in cell.chunk_ids(cell.checks[cell.position])
-                    if c % layout["chunks_per_cell"] not in cell.parts]
-            for c in [c for c in need if c in on_disk]:
-                load(c)
-            todo = [c for c in need if c not in on_disk]
-            if todo and engine is None:
-                engine = BlockEngine(ctx, devices[: math.ceil(ctx.n_runs / block)])
-                compile_s = engine.compile_s
-                steady_start = time.perf_counter()
-            upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[0]))
-                        if todo and engine is not None else None)  # todo: engine is built
-            for k, c in enumerate(todo):
-                assert engine is not None and upcoming is not None  # built, dispatched
-                current = upcoming
-                upcoming = (dispatch_chunk(ctx, engine, chunk_runs(layout, todo[k + 1]))
-                            if k + 1 < len(todo) else None)
-                path = write_chunk(out, c, finish_chunk(ctx, engine, current,
-                                                        on_block=bar.update),
-                                   spec.fingerprint())
-                on_disk.add(c)
-                computed += len(current[0])
-                load(c)
-                if on_chunk is not None:
-                    on_chunk(c, path)
-            for cell in cells:
-                cell.check(spec)
-    except KeyboardInterrupt:
-        bar.close()
-        raise SweepInterrupted(
-            f"interrupted: {len(on_disk)} chunks are safe in {out}; run the same command with "
-            "--resume to continue (the sweep replays its checks and goes on exactly)") from None
+        with interruptible(bar, lambda: f"interrupted: {len(on_disk)} chunks are safe in "
+                           f"{out}; run the same command with --resume to continue (the "
+                           "sweep replays its checks and goes on exactly)"):
+            while any(cell.running for cell in cells):
+                need = [c for cell in cells if cell.running
+                        for c in cell.chunk_ids(cell.checks[cell.position])
+                        if c % layout["chunks_per_cell"] not in cell.parts]
+                for c in [c for c in need if c in on_disk]:
+                    load(c)
+                todo = [c for c in need if c not in on_disk]
+                if todo and engine is None:
+                    engine = BlockEngine(ctx, devices[: math.ceil(ctx.n_runs / block)])
+                    compile_s = engine.compile_s
+                    steady_start = time.perf_counter()
+                if todo:
+                    assert engine is not None  # built just above
+                    computed += compute_chunks(ctx, engine, todo,
+                                               lambda c: chunk_runs(layout, c), write,
+                                               on_block=bar.update)
+                for cell in cells:
+                    cell.check(spec)
     finally:
         if engine is not None:
             engine.close()

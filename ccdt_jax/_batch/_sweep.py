@@ -14,16 +14,17 @@ import xarray as xr
 
 from .._design import synthesize
 from .._device_pool import local_devices
-from .._errors import ScenarioError, SweepInterrupted
+from .._errors import ScenarioError
 from .._output_lock import output_lock
 from .._results import write_netcdf
-from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext, check_run_budget, prepare
 from ._engine import BlockEngine
+from ._loop import compute_chunks, interruptible, progress_bar
 from ._single_runs import write_trajectories
 from ._spec import SweepSpec, scenario_axes
 from ._store import (
     SweepResult,
+    chunk_runs,
     combine,
     layout_of,
     open_store,
@@ -85,8 +86,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, resume: bool = False, force: 
 
 def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, progress,
                   devices, on_chunk) -> SweepResult:
-    from tqdm import tqdm
-
     start = time.perf_counter()
     assert spec.block_size is not None and spec.chunk_size is not None  # set by the spec
     n_runs, block, chunk = ctx.n_runs, spec.block_size, spec.chunk_size
@@ -99,38 +98,26 @@ def _run_prepared(ctx: SweepContext, spec: SweepSpec, out: Path, *, resume, prog
     # No more devices than blocks: a device that gets no block is not compiled for.
     devices = local_devices(devices)[: math.ceil(n_runs / block)]
     compile_s, computed, verification, reused = 0.0, 0, None, 0
-    bar = tqdm(total=n_runs, unit="run", file=sys.stderr, disable=not progress,
-               desc=f"sweep {spec.name}", dynamic_ncols=True)
-    bar.update(sum(min(chunk, n_runs - c * chunk) for c in done))
-    safe = len(done)
+    bar = progress_bar(f"sweep {spec.name}", total=n_runs,
+                       done=sum(len(chunk_runs(layout, c)) for c in done), show=progress)
+    safe = [len(done)]
     if todo:
         engine = BlockEngine(ctx, devices)
         compile_s = engine.compile_s
         steady_start = time.perf_counter()
 
-        def dispatch(c):
-            return dispatch_chunk(ctx, engine, np.arange(c * chunk, min((c + 1) * chunk,
-                                                                        n_runs)))
+        def write(c, dataset):
+            path = write_chunk(out, c, dataset, spec.fingerprint())
+            safe[0] += 1
+            if on_chunk is not None:
+                on_chunk(c, path)
 
         try:
-            upcoming = dispatch(todo[0])
-            for k, c in enumerate(todo):
-                # The next chunk is queued on the devices before this one is written, so
-                # they never wait for the disk or for the host's set-up of a block.
-                current, upcoming = upcoming, dispatch(todo[k + 1]) if k + 1 < len(todo) else None
-                assert current is not None  # dispatched: k < len(todo)
-                path = write_chunk(out, c, finish_chunk(ctx, engine, current,
-                                                        on_block=bar.update),
-                                   spec.fingerprint())
-                safe += 1
-                if on_chunk is not None:
-                    on_chunk(c, path)
-                computed += len(current[0])
-        except KeyboardInterrupt:
-            bar.close()
-            raise SweepInterrupted(
-                f"interrupted: {safe} of {n_chunks} chunks are safe in {out}; run the same "
-                "command with --resume to continue") from None
+            with interruptible(bar, lambda: f"interrupted: {safe[0]} of {n_chunks} chunks are "
+                               f"safe in {out}; run the same command with --resume to "
+                               "continue"):
+                computed = compute_chunks(ctx, engine, todo, lambda c: chunk_runs(layout, c),
+                                          write, on_block=bar.update)
         finally:
             engine.close()
         steady_s = time.perf_counter() - steady_start
