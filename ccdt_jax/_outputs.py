@@ -159,9 +159,8 @@ def lane_observation(t: Scalar, state: BlockState, params: LaneParams) -> Observ
     for group, gs, g in zip(cast(tuple[LaneGroup, ...], params.groups), state.runs.groups,
                             errors.groups):
         idx, n = np.asarray(group.index), group.state_size
-        _, chi_hat, _, u, attack = lane_control(t, group, g["eps"], g["Y_hat"][:, n:],
-                                                gs.adaptive_gain, errors.zeta[idx],
-                                                params.omega)
+        _, chi_hat, _, u, attack = lane_control(t, params, group, g["eps"], g["Y_hat"][:, n:],
+                                                gs.adaptive_gain, errors.zeta[idx])
         rows = {"output": jnp.einsum("gpn,gnb->gpb", group.C, g["x"]),
                 "containment_error": g["e"], "tracking_error": g["eps"], "plant_state": g["x"],
                 "regulator_error": _lanes_of(g["Y_error"], B), "compensation": chi_hat,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -74,6 +75,12 @@ def run_dataset(result) -> xr.Dataset:
                            {"long_name": "integral of ||u_i||^2 over the horizon"}),
         "mu3_lower_bound": ("follower", d.mu3_lower_bounds),
     }
+    # Every other per-follower metric of RunMetrics under its own name (a new metric
+    # needs no line here); the settling time is an attribute below.
+    for f in dataclasses.fields(m):
+        value = np.asarray(getattr(m, f.name))
+        if f.name not in data and value.ndim == 1:
+            data[f.name] = ("follower", value)
     attrs = {
         "scenario": sc.name,
         "seed": result.seed,

@@ -40,7 +40,7 @@ from ._errors import ScenarioError, SolveError
 from ._metrics import RunMetrics, bound_trend, extend_metrics, is_steady, run_metrics
 from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
-from ._scenario import Scenario
+from ._scenario import Scenario, gain_table
 from ._simulate import solve_lanes, solve_status
 from ._solvers import DEFAULT_SOLVER, SOLVERS, solver_named
 from ._status import LAYERS, Status
@@ -554,7 +554,14 @@ def run_summary(result: RunResult) -> dict:
         "dbar": d.dbar,
         "tau_a": d.tau_a,
         "mu_bounds": {"mu1": float(d.mu1_lower_bound), "mu3": _floats(d.mu3_lower_bounds)},
-        "gains": {"mu1": result.scenario.gains.mu1, "mu2": result.scenario.gains.mu2,
-                  "mu3": result.scenario.gains.mu3, "omega": result.scenario.gains.omega},
+        "gains": {k: v for k, v in gain_table(result.scenario.gains).items() if k != "G"},
         "solver_stats": result.solver_stats,
+        # any other metric of RunMetrics, under its own name (a new one needs no line here)
+        **{f.name: _floats(getattr(m, f.name)) for f in dataclasses.fields(m)
+           if f.name not in _SUMMARIZED},
     }
+
+
+#: The RunMetrics `run_summary` writes in its own form above.
+_SUMMARIZED = ("measured_ultimate_bound", "previous_window_bound", "epsilon_measured_bound",
+               "max_containment_error", "leader_model_settling_time", "control_effort")

@@ -313,3 +313,26 @@ def test_the_unconverged_advice_names_a_tolerance_the_user_tightened():
     assert "simulation.coordinates = 'error'" in _unconverged_hint(default, verification,
                                                                    "original")
     assert "coordinates" not in _unconverged_hint(default, verification, "error")
+
+
+@pytest.mark.slow
+def test_compare_and_tune_reach_120_s_on_example1():
+    """Issue 33's targets at small budgets: `ccdt compare` (both layers) and `ccdt tune`
+    (one step on two runs) integrate Example 1 to 120 s in error coordinates; the twin
+    layer's ultimate ratios are those of the long-horizon study, and the FDI attack
+    drives the single layer's far beyond ē_i."""
+    scenario = cj.load_scenario("example1", ["t_final=120"])
+    result = cj.compare(scenario, "fdi")
+    for layer in (result.twin_layer, result.single_layer):
+        assert layer.ok and layer.solver_stats["coordinates"] == "error"
+    np.testing.assert_allclose(_ratios(result.twin_layer), [0.3174, 0.7568, 0.5098, 0.5100],
+                               atol=3e-4)
+    assert np.min(_ratios(result.single_layer)) > 100
+    spec = cj.TuneSpec(scenario="example1", overrides=("t_final=120",), steps=1,
+                       batch_size=2, heldout_seeds=(0,), block_size=2, max_steps=100_000)
+    tuned = cj.tune(spec).summary()
+    assert tuned["coordinates"] == "error"
+    for which in ("paper", "tuned"):
+        held = tuned["heldout"][which]
+        assert [r["status"] for r in held["per_seed"]] == ["ok"]
+        assert held["largest_measured_bound"] < max(held["theoretical_bound"])

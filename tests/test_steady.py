@@ -300,3 +300,14 @@ def test_a_sequential_steady_sweep_counts_only_the_steady_runs(tmp_path):
     assert last["runs"] == int(steady.sum())
     expected = np.median(ds["bound_ratio"].values[steady])
     assert last["estimate"] == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_compare_runs_each_layer_to_its_own_steady_horizon():
+    scenario = cj.load_scenario("example2", list(LOOSE))
+    result = cj.compare(scenario, "fdi")
+    s = result.summary()
+    for key, layer in (("twin_layer", result.twin_layer), ("single_layer", result.single_layer)):
+        assert layer.ok and s[key]["horizon"] == layer.horizon
+        assert s[key]["steady"] == layer.summary()["steady"]
+    assert result.twin_layer.horizon == cj.run(scenario).horizon == 9.0

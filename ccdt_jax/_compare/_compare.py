@@ -78,6 +78,10 @@ class CompareResult:
                 "epsilon_measured_bound": [float(v) for v in m.epsilon_measured_bound],
                 "control_effort": float(np.sum(m.control_effort)),
                 "num_steps": result.solver_stats["num_steps"],
+                # the time the layer was integrated to (each layer's own with until =
+                # "steady"), and whether its bound ended steady
+                "horizon": result.horizon,
+                "steady": result.summary()["steady"],
             }
 
         twin, single = layer(self.twin_layer), layer(self.single_layer)

@@ -477,15 +477,16 @@ def lane_attack(t, group: LaneGroup) -> Float[Array, "g m B"]:
     return value + (waveform if waveform.ndim == value.ndim else waveform[..., None])
 
 
-def lane_control(t, group: LaneGroup, eps, Gamma, rho, zeta, omega):
+def lane_control(t, params: LaneParams, group: LaneGroup, eps, Gamma, rho, zeta):
     """‖B_iᵀP_iε_i‖, χ̂_i, K_iε_i, u_i = Γ̂_iζ_i + K_iε_i − χ̂_i and χ_i of a group for every
-    run (EQ58–EQ65), from its tracking error ε_i.
+    run (EQ58–EQ65), from its tracking error ε_i: the one control law of the field and of
+    the observation (its gains read from `params` here).
 
     `Gamma` is the group's Γ̂_i as the run lanes read it (lane axis 1 or B).
     """
     s_vec = jnp.einsum("gnm,gnb->gmb", group.PB, eps)
     s_norm = jnp.sqrt(jnp.sum(s_vec**2, axis=1))
-    chi_hat = s_vec * (rho / (s_norm + omega[None, :]))[:, None, :]
+    chi_hat = s_vec * (rho / (s_norm + params.omega[None, :]))[:, None, :]
     K_eps = jnp.einsum("gmn,gnb->gmb", group.K, eps)
     u = per_lane_matvec(Gamma, zeta) + K_eps - chi_hat
     return s_norm, chi_hat, K_eps, u, lane_attack(t, group)
@@ -648,7 +649,7 @@ def run_rates(t, state: BlockState, params: LaneParams, terms: SharedTerms) -> R
         else:
             eps = gs.plant_state - per_lane_matvec(Y_hat[:, :n], zeta[members])
         s_norm, chi_hat, K_eps, u, attack = lane_control(
-            t, group, eps, Y_hat[:, n:], gs.adaptive_gain, zeta[members], params.omega)
+            t, params, group, eps, Y_hat[:, n:], gs.adaptive_gain, zeta[members])
         if error:
             # ε' = A_iε + B_i(K_iε − χ̂_i + χ_i) + E1ζ_i − Π̂_i(ζ_i' − Ŝ_iζ_i) − Π̂_i'ζ_i
             d_plant = (_shared_matmul(group.A, eps)

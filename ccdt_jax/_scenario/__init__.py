@@ -34,6 +34,7 @@ from ._toml import (
     BUILTIN_SCENARIOS as BUILTIN_SCENARIOS,
     apply_overrides as apply_overrides,
     check_keys as check_keys,
+    gain_table as gain_table,
     load_scenario as load_scenario,
     load_spec_file as load_spec_file,
     override_path as override_path,

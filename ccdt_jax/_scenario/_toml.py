@@ -228,6 +228,20 @@ def _number_or_list(value):
     return float(value) if np.ndim(value) == 0 else _listify(value)
 
 
+def gain_table(gains: Gains) -> dict[str, Any]:
+    """The ``[gains]`` table: every field of `Gains`, the plain numbers first and then,
+    where set, the optional ones (``dbar``, ``G``), in field order (so that a new gain
+    is written without a line here)."""
+    fields = dataclasses.fields(gains)
+    optional = [f for f in fields if f.default is None]
+    table: dict[str, Any] = {}
+    for f in [f for f in fields if f not in optional] + optional:
+        value = getattr(gains, f.name)
+        if value is not None:
+            table[f.name] = _listify(value) if isinstance(value, np.ndarray) else value
+    return table
+
+
 def scenario_to_dict(scenario: Scenario) -> dict:
     """The TOML tables of a scenario; [`scenario_from_dict`][ccdt_jax.scenario_from_dict] inverts it
     exactly.
@@ -270,14 +284,7 @@ def scenario_to_dict(scenario: Scenario) -> dict:
     if scenario.dos.edges:
         dos["edges"] = [list(e) for e in scenario.dos.edges]
     out["dos"] = dos
-    g = scenario.gains
-    gains: dict[str, Any] = {"mu1": g.mu1, "mu2": g.mu2, "mu3": g.mu3, "omega": g.omega,
-                             "alpha1_tilde": g.alpha1_tilde}
-    if g.dbar is not None:
-        gains["dbar"] = g.dbar
-    if g.G is not None:
-        gains["G"] = _listify(g.G)
-    out["gains"] = gains
+    out["gains"] = gain_table(scenario.gains)
     i = scenario.initial
     out["initial"] = {"seed": i.seed, "distribution": i.distribution, "low": float(i.low),
                       "high": float(i.high), "scale": float(i.scale)}
