@@ -200,6 +200,22 @@ def is_steady(tail_bound, previous_bound, tolerance,
                                  theoretical_bound) == "steady", axis=0)
 
 
+def window_stop(sim, windows: int, tail_bound, previous_bound,
+                theoretical_bound: ArrayLike = 0.0) -> np.ndarray:
+    """The stop of ``until = "steady"`` after `windows` windows, per run (bounds (N, ...)):
+    steady (`is_steady`, at ``sim.steady_tolerance``) once the horizon has reached
+    t_final, and always at the last window before ``sim.max_t_final``; one rule for
+    `ccdt run` and the sweeps."""
+    fewest, most = sim.window_counts
+    shape = np.shape(tail_bound)[1:]
+    if windows >= most:
+        return np.ones(shape, dtype=bool)
+    if windows < fewest:
+        return np.zeros(shape, dtype=bool)
+    return np.asarray(is_steady(tail_bound, previous_bound, sim.steady_tolerance,
+                                theoretical_bound))
+
+
 def extend_metrics(so_far: dict | None, window: dict, window_start: float) -> dict:
     """The metrics of a horizon extended by one window, from those of the horizon so far
     and those of the window alone (its `reduce_metrics` with the window's start as

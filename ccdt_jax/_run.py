@@ -37,7 +37,7 @@ from ._dynamics import (
     target_coupling_under_attack,
 )
 from ._errors import ScenarioError, SolveError
-from ._metrics import RunMetrics, bound_trend, extend_metrics, is_steady, run_metrics
+from ._metrics import RunMetrics, bound_trend, extend_metrics, run_metrics, window_stop
 from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
 from ._scenario import Scenario, gain_table
@@ -418,11 +418,10 @@ def _windows(solved, rtol, atol, y0, sim, horizon: _Horizon, *, first: bool,
     returns for the whole horizon: the saved times and the observation joined, with
     `horizon` (seconds)."""
     length = sim.window_length
-    fewest, most = sim.window_counts
     pieces: list[dict] = []
     so_far = None
     y = y0
-    for k in range(most):
+    for k in range(sim.window_counts[1]):
         if not first and not horizon.go_on(k):
             break
         out = solved(rtol, atol, y, k * length, k * length)
@@ -431,9 +430,9 @@ def _windows(solved, rtol, atol, y0, sim, horizon: _Horizon, *, first: bool,
             break
         so_far = extend_metrics(so_far, _as_dict(out["metrics"]), k * length)
         y = out["final"]
-        if first and k + 1 >= fewest and is_steady(
-                so_far["measured_ultimate_bound"], so_far["previous_window_bound"],
-                sim.steady_tolerance, error_bounds):
+        if first and window_stop(sim, k + 1, so_far["measured_ultimate_bound"][:, None],
+                                 so_far["previous_window_bound"][:, None],
+                                 np.asarray(error_bounds)[:, None])[0]:
             break
         if first:
             horizon.allow(k + 2)

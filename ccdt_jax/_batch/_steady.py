@@ -17,7 +17,7 @@ import equinox as eqx
 import numpy as np
 
 from .._device_pool import padded_block
-from .._metrics import extend_metrics, is_steady
+from .._metrics import extend_metrics, window_stop
 from .._verdict import converged, convergence_gaps
 from ._context import run_values, theoretical_bounds
 from ._engine import (
@@ -55,9 +55,7 @@ class SteadyChain:
         self.members = pending.members
         ctx = engine.ctx
         sim = ctx.scenario.simulation
-        self.length = sim.window_length
-        self.fewest, self.most = sim.window_counts
-        self.tolerance = sim.steady_tolerance
+        self.sim, self.length = sim, sim.window_length
         B, N = ctx.block_size, ctx.scenario.n_followers
         n = len(self.members)
         self.status = np.full(B, TOO_STIFF)
@@ -105,14 +103,11 @@ class SteadyChain:
         self.active[todo] = False
         self.active[good] = True
         end = (k + 1) * self.length
-        if k + 1 >= self.fewest:
-            stop = is_steady(self.metrics["measured_ultimate_bound"][:, good],
-                             self.metrics["previous_window_bound"][:, good], self.tolerance,
-                             self.theory[:, good])
-            if k + 1 >= self.most:
-                stop[:] = True
-            self.horizon[good[stop]] = end
-            self.active[good[stop]] = False
+        stop = window_stop(self.sim, k + 1, self.metrics["measured_ultimate_bound"][:, good],
+                           self.metrics["previous_window_bound"][:, good],
+                           self.theory[:, good])
+        self.horizon[good[stop]] = end
+        self.active[good[stop]] = False
         self.window = k + 1
         if self.done:
             return
