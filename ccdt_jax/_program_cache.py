@@ -30,6 +30,7 @@ import hashlib
 import io
 import os
 import pickle
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -54,6 +55,11 @@ _PACKAGE = Path(__file__).parent
 #: memory mappings, of which a process may have only vm.max_map_count.
 _COMPILED: OrderedDict = OrderedDict()
 _COMPILED_KEEP = 32
+#: One lock per program key being built: a second thread that asks for a program while
+#: another builds it (``ccdt run``'s two solves of the verdict both measure their
+#: solve with one program) waits for it instead of compiling it again on the other core.
+_BUILDING: dict = {}
+_BUILDING_LOCK = threading.Lock()
 
 _VERSIONED = ("jax", "jaxlib", "diffrax", "equinox", "optax", "lineax", "optimistix")
 
@@ -146,11 +152,28 @@ def compile_programs(fn: Callable, args: tuple, static: dict, devices=(None,)
     start = time.perf_counter()
     signature, leaves = _Signature.of(args)
     key = _key(fn, signature, static)
+    if key is None:
+        return _build(fn, signature, leaves, static, devices, None), time.perf_counter() - start
     memory_keys = [(key, str(d)) for d in devices]
-    if key is not None and all(k in _COMPILED for k in memory_keys):
-        for k in memory_keys:
-            _COMPILED.move_to_end(k)
-        return [_COMPILED[k] for k in memory_keys], 0.0
+    with _BUILDING_LOCK:
+        building = _BUILDING.setdefault(tuple(memory_keys), threading.Lock())
+    asked = time.perf_counter()
+    with building:
+        if all(k in _COMPILED for k in memory_keys):
+            for k in memory_keys:
+                _COMPILED.move_to_end(k)
+            waited = time.perf_counter() - asked  # for a program another thread built
+            return [_COMPILED[k] for k in memory_keys], waited if waited > 1e-3 else 0.0
+        programs = _build(fn, signature, leaves, static, devices, key)
+        _COMPILED.update(zip(memory_keys, programs))
+        while len(_COMPILED) > _COMPILED_KEEP:
+            _COMPILED.popitem(last=False)
+    return programs, time.perf_counter() - start
+
+
+def _build(fn: Callable, signature: _Signature, leaves: list, static: dict, devices,
+           key: str | None) -> list[CompiledProgram]:
+    """Trace (or load, by `key`) and compile `fn`'s program for each of `devices`."""
     out_parts: dict = {}
 
     def flat(*dynamic_leaves):
@@ -173,12 +196,7 @@ def compile_programs(fn: Callable, args: tuple, static: dict, devices=(None,)
 
         with ThreadPoolExecutor(max_workers=len(devices)) as pool:
             compiled = list(pool.map(compile_for, devices))
-    programs = [CompiledProgram(c, signature, out_parts, source) for c in compiled]
-    if key is not None:
-        _COMPILED.update(zip(memory_keys, programs))
-        while len(_COMPILED) > _COMPILED_KEEP:
-            _COMPILED.popitem(last=False)
-    return programs, time.perf_counter() - start
+    return [CompiledProgram(c, signature, out_parts, source) for c in compiled]
 
 
 class _Pickler(pickle.Pickler):

@@ -40,6 +40,7 @@ from ._errors import ScenarioError, SolveError
 from ._metrics import RunMetrics, bound_trend, extend_metrics, run_metrics, window_stop
 from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
+from ._program_shapes import padded_switches, saved_count, solve_times
 from ._scenario import Scenario, gain_table
 from ._simulate import solve_lanes, solve_status
 from ._solvers import DEFAULT_SOLVER, SOLVERS, solver_named
@@ -148,10 +149,14 @@ def solve_run(params: LaneParams, y0: BlockState, ts, rtol, atol, *, max_steps: 
     (diffrax's) and `stats` (diffrax's step counts).
     """
     switches = params.dos_switch_times[:, 0]
+    # The padding's +inf switches as jump times past the horizon and every switch, in order.
+    finite = jnp.isfinite(switches)
+    past = jnp.maximum(ts[-1], jnp.max(jnp.where(finite, switches, -jnp.inf), initial=-jnp.inf))
+    jumps = jnp.where(finite, switches, past + 1.0 + jnp.arange(switches.shape[0]))
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)])
     sol = solve_lanes(lambda t, y, p: lane_vector_field(t, y, p), y0, params, params, saveat,
                       t0=ts[0], t1=ts[-1], rtol=rtol, atol=atol,
-                      jump_ts=switches if switches.shape[0] else None, max_steps=max_steps,
+                      jump_ts=jumps if switches.shape[0] else None, max_steps=max_steps,
                       solver=solver or solver_named(DEFAULT_SOLVER))
     assert sol.ys is not None and sol.ts is not None  # saveat saves both
     states, final = sol.ys
@@ -187,8 +192,11 @@ def _observed_part(params: LaneParams, state: BlockState) -> tuple[LaneParams, B
 def run_lanes(scenario: Scenario, design: Design, params: ClosedLoopParams, y0: ClosedLoopState,
               layer: str) -> tuple[LaneParams, BlockState]:
     """A run as a block of one lane: its `LaneParams` and initial `BlockState`, in the
-    scenario's coordinates, with the CPL attacks for the single layer."""
+    scenario's coordinates, with the CPL attacks for the single layer, and its DoS switch
+    list padded (``_program_shapes``)."""
     coordinates = integration_coordinates(scenario, design)
+    params = dataclasses.replace(params, dos_switch_times=jnp.asarray(
+        padded_switches(np.asarray(params.dos_switch_times))))
     target = None
     if coordinates == "error":
         target = target_coupling_under_attack(scenario, np.asarray(params.containment_weights))
@@ -272,8 +280,9 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     y0 = build_initial_state(scenario, params, seed)
     sim = scenario.simulation
     steady = sim.until == "steady"
-    # until = "steady": window after window, each saving at these times shifted.
-    ts = np.asarray(sim.window_times if steady else sim.output_times)
+    # until = "steady": window after window, each saving at these times shifted. Padded
+    # (_program_shapes): the first `saved` are the grid's, the rest repeat the last.
+    ts, saved = solve_times(sim), saved_count(sim)
     lanes, lanes_y0 = run_lanes(scenario, design, params, y0, layer)
     # Arrays, not Python floats: they are the program's inputs, so other tolerances,
     # tails and settling tolerances reuse it.
@@ -296,6 +305,8 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
         measure, _ = compile_program(measure_run, *args)
         out = jax.tree_util.tree_map(np.asarray, {**out, **measure(*args)})
         out.pop("states")
+        out["ts"] = out["ts"][:saved]
+        out["observation"] = jax.tree_util.tree_map(lambda a: a[:saved], out["observation"])
         out["status"] = Status.from_code(int(out["status"])).value
         return out
 

@@ -134,7 +134,7 @@ intervals = 2
 schedules = 2
 variants = 4
 confirm = 1
-horizon_factor = 1.5
+horizon_factor = 1.25
 """
 
 
@@ -154,7 +154,7 @@ def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
     assert np.isfinite(s["worst_objective"]) and s["worst_follower"]
     assert len(s["confirmations"]) <= 1
     for c in s["confirmations"]:
-        assert c["long_horizon"] == 3.0 and c["status"] == "ok"
+        assert c["long_horizon"] == 2.5 and c["status"] == "ok"
     # The gradient stage ran from the best candidate, and only a better score is kept.
     assert len(s["polish"]["history"]) == 1
     assert s["polish"]["end"] is None or s["polish"]["end"] > s["polish"]["start"]
@@ -387,7 +387,7 @@ def test_both_layers_are_searched_with_the_same_budget(tmp_path):
 def test_a_long_rerun_that_could_not_run_is_refused_before_the_first_run(tmp_path, capsys):
     """Defect 1: horizon_factor = 100000 used to run the whole search, then fail."""
     path = tmp_path / "spec.toml"
-    path.write_text(TINY_TOML.replace("horizon_factor = 1.5", "horizon_factor = 100000.0"))
+    path.write_text(TINY_TOML.replace("horizon_factor = 1.25", "horizon_factor = 100000.0"))
     code = main(["falsify", str(path), "--json", "--out", str(tmp_path / "o")])
     error = json.loads(capsys.readouterr().out)["error"]
     assert code == 2 and "search.horizon_factor = 100000" in error

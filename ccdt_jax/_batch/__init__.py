@@ -5,7 +5,6 @@ from ._blocks import block_inputs as block_inputs
 from ._context import (
     RunValues as RunValues,
     SweepContext as SweepContext,
-    padded_switch_count as padded_switch_count,
     prepare as prepare,
     prepare_sweep as prepare_sweep,
     run_values as run_values,

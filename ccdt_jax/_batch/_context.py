@@ -23,6 +23,7 @@ from .._dynamics import (
     integration_coordinates,
 )
 from .._errors import ScenarioError
+from .._program_shapes import padded_switch_count, solve_times
 from .._scenario import DoSSchedule, PeriodicDoS, Scenario, override_scenario, with_attack
 from .._solvers import SOLVERS
 from .._status import Layer
@@ -41,18 +42,6 @@ from ._spec import (
 _TOO_STIFF_MARGIN = 10.0
 
 
-#: Every block's list of DoS switch times is padded (with +inf, which changes no mask) to
-#: a multiple of this many: sweeps whose schedules switch 1 to 8 times before t_final, or
-#: 9 to 16, and so on, run one compiled program instead of one each.
-SWITCH_PADDING = 8
-
-
-def padded_switch_count(count: int) -> int:
-    """`count` switch times rounded up to a whole multiple of `SWITCH_PADDING` (at least
-    one multiple)."""
-    return SWITCH_PADDING * max(1, -(-int(count) // SWITCH_PADDING))
-
-
 @dataclass
 class SweepContext:
     """Host-side set-up shared by every block of a sweep.
@@ -62,7 +51,7 @@ class SweepContext:
     - `shared_lanes`: the shared lanes of every block (the most configurations any block
       holds; the block size when sharing is off).
     - `jump_count`: the length of every block's padded list of DoS switch times (a
-      multiple of `SWITCH_PADDING`).
+      multiple of ``_program_shapes.SWITCH_PADDING``).
     - `rate_factors`: ‖Ψ̄_L‖, max_i ‖Φ_i‖², ‖Ψ̄_L‖‖G‖ for `stiffness_estimate`.
     - `cpl_attacks`: when the single layer runs, the CPL attacks (numpy
       [`CPLAttackParams`][ccdt_jax.CPLAttackParams]) and the attackers' initial states of each
@@ -417,12 +406,6 @@ def stiffness_estimate(ctx: SweepContext, run: RunValues) -> float:
     μ1‖Ψ̄_L‖, μ3‖Φ_i‖² and μ2‖Ψ̄_L‖‖G‖ (the norms are computed once, in `prepare`)."""
     psi, phi, psi_g = ctx.rate_factors
     return max(run.mu1 * psi, run.mu3 * phi, run.mu2 * psi_g)
-
-
-def solve_times(sim) -> np.ndarray:
-    """The saved times of one block solve: the output grid to t_final, or with
-    `until = "steady"` the first window's (each window shifts them)."""
-    return sim.window_times if sim.until == "steady" else sim.output_times
 
 
 def too_stiff(ctx: SweepContext, row: RunValues) -> bool:

@@ -43,11 +43,11 @@ from .._batch import (
     SweepContext,
     SweepSpec,
     collect_blocks,
-    padded_switch_count,
     prepare,
 )
 from .._device_pool import local_devices
 from .._errors import ScenarioError, SweepInterrupted
+from .._program_shapes import padded_switch_count
 from .._status import LAYERS, RUN_STATUSES
 from ._admissible import dos_bounds
 from ._space import Decoded, SearchSpace
