@@ -13,7 +13,8 @@ horizons whose lengths fall in one bucket share them:
   last); ``ccdt run`` drops the repeats from the trajectory it returns.
 - **DoS switch times** (`padded_switches`): +inf appended up to a multiple of
   `SWITCH_PADDING`. A switch never reached changes no DoS mask; as jump times of the
-  step control they become `jump_times` past the horizon, where they clip no step.
+  step control they become times past the horizon (`jump_times`), where they clip
+  no step.
 
 The tuner's objective averages over its saved times, so its grid is not padded.
 """
@@ -64,10 +65,19 @@ def saved_count(sim) -> int:
     return int((sim.window_times if sim.until == "steady" else sim.output_times).size)
 
 
-def padded_switches(switch_times) -> np.ndarray:
-    """Sorted DoS switch times (along axis 0) with +inf appended to
-    `padded_switch_count`."""
+def padded_switches(switch_times, count: int | None = None) -> np.ndarray:
+    """Sorted DoS switch times (along axis 0) with +inf appended up to `count` (by default
+    `padded_switch_count` of theirs)."""
     switch_times = np.asarray(switch_times, dtype=float)
-    extra = padded_switch_count(switch_times.shape[0]) - switch_times.shape[0]
-    return np.concatenate([switch_times,
-                           np.full((extra,) + switch_times.shape[1:], np.inf)])
+    count = padded_switch_count(switch_times.shape[0]) if count is None else count
+    return np.concatenate([switch_times, np.full(
+        (count - switch_times.shape[0],) + switch_times.shape[1:], np.inf)])
+
+
+def jump_times(switch_times, horizon: float) -> np.ndarray:
+    """The step control's jump times of a padded switch list (`padded_switches`, 1-D):
+    its finite switches, then horizon + 1, + 2, … in place of the +inf, past every
+    solve of the run, where they clip no step."""
+    switch_times = np.asarray(switch_times, dtype=float)
+    finite = switch_times[np.isfinite(switch_times)]
+    return np.concatenate([finite, horizon + 1.0 + np.arange(switch_times.size - finite.size)])

@@ -40,7 +40,7 @@ from ._errors import ScenarioError, SolveError
 from ._metrics import RunMetrics, bound_trend, extend_metrics, run_metrics, window_stop
 from ._outputs import Observation, observe_run
 from ._program_cache import compile_program
-from ._program_shapes import padded_switches, saved_count, solve_times
+from ._program_shapes import jump_times, padded_switches, saved_count, solve_times
 from ._scenario import Scenario, gain_table
 from ._simulate import solve_lanes, solve_status
 from ._solvers import DEFAULT_SOLVER, SOLVERS, solver_named
@@ -137,9 +137,10 @@ class RunResult:
 
 
 @eqx.filter_jit
-def solve_run(params: LaneParams, y0: BlockState, ts, rtol, atol, *, max_steps: int,
+def solve_run(params: LaneParams, y0: BlockState, ts, jump_ts, rtol, atol, *, max_steps: int,
               solver: diffrax.AbstractSolver | None = None) -> dict:
-    """Integrate one run, a block of one lane, saving its state at every `ts`.
+    """Integrate one run, a block of one lane, saving its state at every `ts`, its steps
+    clipped at `jump_ts` (the DoS switches, `_program_shapes.jump_times`).
 
     The block's field is the lane field (the one closed loop), its error norm the
     engine's (`solve_lanes`).
@@ -148,15 +149,10 @@ def solve_run(params: LaneParams, y0: BlockState, ts, rtol, atol, *, max_steps: 
     `states` (the block states at `ts`), `final` (the block state at the end), `result`
     (diffrax's) and `stats` (diffrax's step counts).
     """
-    switches = params.dos_switch_times[:, 0]
-    # The padding's +inf switches as jump times past the horizon and every switch, in order.
-    finite = jnp.isfinite(switches)
-    past = jnp.maximum(ts[-1], jnp.max(jnp.where(finite, switches, -jnp.inf), initial=-jnp.inf))
-    jumps = jnp.where(finite, switches, past + 1.0 + jnp.arange(switches.shape[0]))
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)])
     sol = solve_lanes(lambda t, y, p: lane_vector_field(t, y, p), y0, params, params, saveat,
                       t0=ts[0], t1=ts[-1], rtol=rtol, atol=atol,
-                      jump_ts=jumps if switches.shape[0] else None, max_steps=max_steps,
+                      jump_ts=jump_ts, max_steps=max_steps,
                       solver=solver or solver_named(DEFAULT_SOLVER))
     assert sol.ys is not None and sol.ts is not None  # saveat saves both
     states, final = sol.ys
@@ -286,7 +282,9 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     lanes, lanes_y0 = run_lanes(scenario, design, params, y0, layer)
     # Arrays, not Python floats: they are the program's inputs, so other tolerances,
     # tails and settling tolerances reuse it.
-    inputs = (lanes, lanes_y0, jnp.asarray(ts), jnp.asarray(sim.rtol), jnp.asarray(sim.atol))
+    jumps = jnp.asarray(jump_times(np.asarray(lanes.dos_switch_times[:, 0]), sim.horizon_limit))
+    inputs = (lanes, lanes_y0, jnp.asarray(ts), jumps, jnp.asarray(sim.rtol),
+              jnp.asarray(sim.atol))
     # Compiling ahead of time separates compile time from solve time in the stats; the
     # program cache (``_program_cache``) makes repeated runs of one scenario shape (other
     # seeds, other gains, a new process) skip the trace.
@@ -297,7 +295,8 @@ def run(scenario: Scenario | str | Path, *, seed: int | None = None,
     def solved(rtol, atol, y=lanes_y0, shift=0.0, tail_start=sim.tail_start):
         """One solve from `y`, its saved times `ts` shifted by `shift`, measured with
         its tail from `tail_start`."""
-        out = compiled(lanes, y, jnp.asarray(ts + shift), jnp.asarray(rtol), jnp.asarray(atol))
+        out = compiled(lanes, y, jnp.asarray(ts + shift), jumps, jnp.asarray(rtol),
+                       jnp.asarray(atol))
         observed, states = _observed_part(lanes, out["states"])
         _, final = _observed_part(lanes, out["final"])
         args = (observed, out["ts"], states, final, out["result"], jnp.asarray(tail_start),

@@ -13,6 +13,7 @@ import ccdt_jax as cj
 from ccdt_jax import _program_cache
 from ccdt_jax._metrics import reduce_metrics
 from ccdt_jax._program_shapes import (
+    jump_times,
     padded_length,
     padded_switch_count,
     padded_switches,
@@ -31,6 +32,9 @@ def test_padded_lengths_by_hand():
     assert np.all(padded_times(np.linspace(0, 2, 201))[201:] == 2.0)
     s = padded_switches(np.array([[1.0, 2.0], [3.0, 4.0]]))
     assert s.shape == (8, 2) and np.all(np.isinf(s[2:])) and s[1, 1] == 4.0
+    assert padded_switches([1.0], 16).shape == (16,)
+    np.testing.assert_array_equal(jump_times([1.0, 2.0, np.inf, np.inf], 10.0),
+                                  [1.0, 2.0, 11.0, 12.0])
 
 
 def test_repeated_last_times_change_no_metric():

@@ -26,6 +26,7 @@ from .._dynamics import (
     to_block_state,
     to_error_lanes,
 )
+from .._program_shapes import jump_times, padded_switches
 from ._context import SweepContext, gain_G, run_cpl_attacks, run_values, too_stiff
 from ._spec import AXES, LANE_AXES
 
@@ -95,10 +96,9 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
     shared = ctx.shared_lanes
     first = representatives(configuration, shared)
     schedules = [rows[k].dos.switch_times(t_final) for k in first]
-    switches = np.stack([np.concatenate([s, np.full(ctx.jump_count - s.shape[0], np.inf)])
-                         for s in schedules])
+    switches = np.stack([padded_switches(s, ctx.jump_count) for s in schedules])
     union = np.unique(switches[np.isfinite(switches)])
-    jump_ts = np.concatenate([union, t_final + 1.0 + np.arange(ctx.jump_count - union.size)])
+    jump_ts = jump_times(padded_switches(union, ctx.jump_count), t_final)
 
     lanes = [AXES[k].lane for k in LANE_AXES]  # every per-run parameter, one per run
     batch = eqx.tree_at(
