@@ -27,22 +27,15 @@ def _log(enabled: bool, message: str) -> None:
 
 
 def _enable_compilation_cache() -> None:
-    """Reuse compiled XLA programs across invocations (compile time is the user's wait)."""
+    """Reuse compiled XLA programs across invocations (compile time is the user's wait):
+    both caches under ``CCDT_CACHE_DIR`` or ``~/.cache/ccdt_jax/xla``, unless
+    ``CCDT_NO_CACHE``."""
     if os.environ.get("CCDT_NO_CACHE"):
         return
-    import jax
+    from ._program_cache import enable_caches
 
-    cache = os.environ.get("CCDT_CACHE_DIR") or str(Path.home() / ".cache" / "ccdt_jax" / "xla")
-    try:
-        from ._program_cache import enable
-
-        enable(cache)  # the traced programs, exported (see _program_cache)
-        jax.config.update("jax_compilation_cache_dir", cache)
-        # Every program, however quick to compile: a warm run has dozens of small ones
-        # (observing, metrics), each under JAX's default threshold of 1 s.
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    except Exception:  # an unwritable home must never stop a run
-        pass
+    enable_caches(os.environ.get("CCDT_CACHE_DIR")
+                  or str(Path.home() / ".cache" / "ccdt_jax" / "xla"))
 
 
 #: The output locks the running command holds; `main` releases them when it returns.

@@ -70,6 +70,26 @@ def enable(directory: str | Path | None) -> None:
     _DIRECTORY = None if directory is None else Path(directory) / "exported"
 
 
+def enable_caches(directory: str | Path) -> None:
+    """Both caches of compiled programs under `directory`: JAX's persistent compilation
+    cache (every program, however quick to compile: a warm run has dozens of small ones,
+    each under JAX's default threshold of 1 s) and the exported programs (`enable`).
+    What ``ccdt`` does at start, and each Dask worker of a sweep or search
+    (``_batch._distributed.share_caches_with_workers``). Never raises: an unwritable
+    directory only costs the compiles."""
+    try:
+        enable(directory)
+        jax.config.update("jax_compilation_cache_dir", str(directory))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    except Exception:  # an unwritable home must never stop a run
+        pass
+
+
+def caches_directory() -> Path | None:
+    """The directory `enable_caches` (or `enable`) named in this process, or None."""
+    return None if _DIRECTORY is None else _DIRECTORY.parent
+
+
 @functools.cache
 def environment_fingerprint() -> str:
     """A digest of this package's source, the numerical stack's versions and the flags

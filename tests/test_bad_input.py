@@ -145,12 +145,13 @@ def test_dbar_below_an_attack_slope_breaks_assumption5():
 
 
 def test_max_steps_reached_is_reported_not_hidden():
-    scenario = cj.load_scenario("example1", ["max_steps=20", "t_final=2.0"])
+    # The budget and horizon of tests/test_cli.py's max_steps tests: one compiled solve.
+    scenario = cj.load_scenario("example1", ["max_steps=30", "t_final=2.0"])
     with pytest.raises(cj.SolveError, match="max_steps_reached") as info:
         cj.run(scenario)
     partial = info.value.result
     assert partial.status == "max_steps_reached"
-    assert partial.solver_stats["num_steps"] == 20
+    assert partial.solver_stats["num_steps"] == 30
 
 
 def test_divergence_is_reported_not_hidden():

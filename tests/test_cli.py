@@ -92,8 +92,9 @@ def test_hull_helpers_handle_degenerate_and_general_leader_sets():
 
 
 def test_a_run_that_did_not_finish_shows_no_bound(tmp_path, capsys):
-    # It reported a perfect bound [0, 0, 0, 0] before.
-    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=1", "--out",
+    # It reported a perfect bound [0, 0, 0, 0] before. (The step budget of the other
+    # max_steps tests, so that they share one compiled solve.)
+    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=30", "--out",
                  str(tmp_path), "--json", "--no-figures"])
     summary = json.loads(capsys.readouterr().out)
     assert code == 3 and summary["status"] == "max_steps_reached"
@@ -102,7 +103,7 @@ def test_a_run_that_did_not_finish_shows_no_bound(tmp_path, capsys):
         assert summary[key] == [None] * 4, key
     assert summary["control_effort"] is None and summary["leader_model_settling_time"] is None
     assert np.all(np.isnan(load_run(tmp_path / "trajectories.nc")["measured_ultimate_bound"]))
-    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=1", "--out",
+    code = main(["run", "example1", "--set", "t_final=2", "--set", "max_steps=30", "--out",
                  str(tmp_path), "--no-figures"])
     printed = capsys.readouterr().out
     assert code == 3 and "no measured bounds" in printed

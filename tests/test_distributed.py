@@ -64,6 +64,28 @@ def test_dask_sweep_equals_the_in_process_sweep(tmp_path, client):
     assert store.sizes["run"] == 24
 
 
+def test_the_workers_use_the_drivers_compiled_program_caches(tmp_path, client):
+    """A spawned worker holds none of the driver's JAX settings: the sweep hands it the
+    driver's cache directory (the session's, tests/conftest.py), so that a worker loads
+    what the driver, another worker or an earlier sweep compiled instead of compiling it
+    again (before, every new cluster traced and compiled every program anew)."""
+    from ccdt_jax._program_cache import caches_directory
+
+    directory = caches_directory()
+    assert directory is not None
+    run_sweep_dask(_spec(runs=8), tmp_path / "d", client=client, progress=False)
+
+    def worker_caches():
+        import jax
+
+        from ccdt_jax._program_cache import caches_directory
+
+        return (str(jax.config.jax_compilation_cache_dir), str(caches_directory()))
+
+    seen = client.run(worker_caches)
+    assert len(seen) == 2 and set(seen.values()) == {(str(directory), str(directory))}
+
+
 def flaky_task(spec, index, out):
     """Chunk 1 always raises; chunk 2 kills its worker on its first try."""
     attempts = Path(out) / f"attempts_{index}"

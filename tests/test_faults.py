@@ -115,13 +115,11 @@ def _spec_file(tmp_path):
     return path
 
 
-def _environment(tmp_path):
-    env = dict(os.environ)
-    env.pop("CCDT_NO_CACHE", None)  # the kills' restarts reuse one compilation cache
-    cache = str(tmp_path / "xla-cache")
-    env.update(CCDT_CACHE_DIR=cache, JAX_COMPILATION_CACHE_DIR=cache,
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5")
-    return env
+def _environment():
+    """The kills' processes share the session's caches (tests/conftest.py), Dask workers
+    included: each restart loads the programs the first process compiled, as do the
+    in-process reference sweep and the other mode's loop (the same spec)."""
+    return dict(os.environ)
 
 
 def _finished(out: Path, mode: str) -> int:
@@ -194,7 +192,7 @@ def test_sigkill_at_random_points_then_resume_gives_every_run_once(tmp_path, cap
     rng = np.random.default_rng({"in-process": 1, "dask": 2}[mode])
     spec_path = _spec_file(tmp_path)
     out = tmp_path / "killed"
-    env = _environment(tmp_path)
+    env = _environment()
     command = [sys.executable, "-m", "ccdt_jax._cli", "sweep", str(spec_path), "--out",
                str(out), "--json", "--no-figures"]
     if mode == "dask":

@@ -101,34 +101,59 @@ def short_specs(tmp_path_factory):
     return {"sweep": sweep, "tune": tune}
 
 
-@pytest.mark.parametrize("command", ["run", "sweep",
-                                     pytest.param("compare", marks=pytest.mark.slow),
-                                     pytest.param("tune", marks=pytest.mark.slow)])
-def test_every_program_is_cached_and_the_second_process_compiles_nothing(
-        tmp_path, short_specs, command):
-    """Every program of each command goes to the persistent cache (no host callback keeps
-    one out): the second process hits it for all of them and misses none. A program with
-    a callback would not even ask the cache (it is no miss), so every XLA compile of
-    the second process must be a hit."""
-    argv = {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
+#: Each command's short form, for the cache tests.
+def _short_argv(command, short_specs):
+    return {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
             "sweep": ["sweep", str(short_specs["sweep"]), "--no-figures", "--devices", "1"],
             "compare": ["compare", "example1", "--set", "t_final=1", "--no-figures"],
             "tune": ["tune", str(short_specs["tune"]), "--no-figures", "--devices", "1"]}[command]
+
+
+@pytest.mark.parametrize("command", ["run", "sweep",
+                                     pytest.param("compare", marks=pytest.mark.slow),
+                                     pytest.param("tune", marks=pytest.mark.slow)])
+def test_the_second_process_compiles_nothing_and_traces_nothing(tmp_path, short_specs,
+                                                                 command):
+    """Two processes of one command on one cache directory.
+
+    - Every program goes to JAX's persistent cache (no host callback keeps one out): the
+      second process hits it for all of them and misses none. A program with a callback
+      would not even ask the cache (it is no miss), so every XLA compile of the second
+      process must be a hit.
+    - The first process exports each solve it traces; the second loads them all and
+      traces (and so stores) none.
+
+    (One test since issue 31: it was two, which ran the same two processes each.)"""
+    argv = _short_argv(command, short_specs)
     cache = tmp_path / "cache"
     first = _probe(argv, cache, tmp_path / "a")
+    stored = _stored(cache)
+    if command != "compare":  # compare's solves are not exported programs
+        assert len(stored) >= (2 if command == "tune" else 1), stored  # tune: forward, gradient
     second = _probe(argv, cache, tmp_path / "b")
     assert first["misses"] > 0 and second["misses"] == 0
     # (The second process may compile fewer programs than the first missed: it loads the
     # traced solves, so the small programs that tracing ran are not needed.)
     assert second["hits"] > 0
     assert second["compiles"] == second["hits"], second
+    assert _stored(cache) == stored  # nothing traced again, so nothing written again
+    if command == "run":
+        assert first["report"]["solver_stats"]["program"] == "traced"
+        assert second["report"]["solver_stats"]["program"] == "exported"
+        assert second["report"]["measured_ultimate_bound"] == (
+            first["report"]["measured_ultimate_bound"])
 
 
 @pytest.mark.slow
-def test_cached_results_are_bit_identical_and_a_changed_scenario_recompiles(tmp_path):
+def test_cached_runs_are_bit_identical_damage_is_traced_again_new_shapes_recompile(tmp_path):
+    """One cache directory through five processes of `ccdt run`: cold, warm (bit-identical
+    to a run with no cache), with its exported programs damaged (traced again, same
+    numbers, the files rewritten), and at another horizon (other shapes, so another
+    program; the cache must not serve the old). (One test since issue 31: it was two,
+    each with its own cold process.)"""
     argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
     cache = tmp_path / "cache"
-    _probe(argv, cache, tmp_path / "cold")
+    cold = _probe(argv, cache, tmp_path / "cold")
     warm = _probe(argv, cache, tmp_path / "warm")
     plain = _python(PROBE, *argv, "--out", str(tmp_path / "none"), "--json",
                     env={"CCDT_NO_CACHE": "1"})
@@ -137,7 +162,16 @@ def test_cached_results_are_bit_identical_and_a_changed_scenario_recompiles(tmp_
     b = xr.load_dataset(tmp_path / "none" / "trajectories.nc")
     for name in ("containment_error", "plant_state", "measured_ultimate_bound"):
         assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
-    # Another horizon: other shapes, so another program; the cache must not serve the old.
+    # A damaged program file is traced again.
+    assert _stored(cache)
+    for name in _stored(cache):
+        (cache / "exported" / name).write_bytes(b"not a program")
+    again = _probe(argv, cache, tmp_path / "damaged")
+    assert again["report"]["status"] == "ok"
+    assert again["report"]["solver_stats"]["program"] == "traced"
+    assert again["report"]["measured_ultimate_bound"] == cold["report"]["measured_ultimate_bound"]
+    assert all((cache / "exported" / n).stat().st_size > 1000 for n in _stored(cache))
+    # Another horizon: other shapes, so another program.
     other = _probe(["run", "example1", "--set", "t_final=1.5", "--no-figures"], cache,
                    tmp_path / "other")
     assert other["misses"] > 0
@@ -184,41 +218,6 @@ def test_each_command_imports_only_what_it_needs(tmp_path, argv, absent):
 
 def _stored(cache: Path) -> dict:
     return {p.name: p.stat().st_mtime_ns for p in (cache / "exported").glob("*.jaxexport")}
-
-
-@pytest.mark.parametrize("command", ["run", pytest.param("sweep", marks=pytest.mark.slow),
-                                     pytest.param("tune", marks=pytest.mark.slow)])
-def test_the_second_process_loads_every_solve_it_traced_before(tmp_path, short_specs, command):
-    """The first process exports each solve it traces; the second loads them all and
-    traces (and so stores) none."""
-    argv = {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
-            "sweep": ["sweep", str(short_specs["sweep"]), "--no-figures", "--devices", "1"],
-            "tune": ["tune", str(short_specs["tune"]), "--no-figures", "--devices", "1"]}[command]
-    cache = tmp_path / "cache"
-    first = _probe(argv, cache, tmp_path / "a")
-    stored = _stored(cache)
-    assert len(stored) >= (2 if command == "tune" else 1), stored  # tune: forward, gradient
-    second = _probe(argv, cache, tmp_path / "b")
-    assert _stored(cache) == stored  # nothing traced again, so nothing written again
-    if command == "run":
-        assert first["report"]["solver_stats"]["program"] == "traced"
-        assert second["report"]["solver_stats"]["program"] == "exported"
-        assert second["report"]["measured_ultimate_bound"] == (
-            first["report"]["measured_ultimate_bound"])
-
-
-@pytest.mark.slow
-def test_a_damaged_program_file_is_traced_again(tmp_path):
-    argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
-    cache = tmp_path / "cache"
-    first = _probe(argv, cache, tmp_path / "a")
-    for name in _stored(cache):
-        (cache / "exported" / name).write_bytes(b"not a program")
-    again = _probe(argv, cache, tmp_path / "b")
-    assert again["report"]["status"] == "ok"
-    assert again["report"]["solver_stats"]["program"] == "traced"
-    assert again["report"]["measured_ultimate_bound"] == first["report"]["measured_ultimate_bound"]
-    assert all((cache / "exported" / n).stat().st_size > 1000 for n in _stored(cache))
 
 
 def _example_solve_arguments():

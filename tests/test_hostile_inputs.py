@@ -386,17 +386,21 @@ def test_a_real_sigint_to_tune_exits_130_without_a_crash(tmp_path, when):
 
     out = tmp_path / "o"
     env = {k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"}
+    # "compile" needs a compile to interrupt: no cache. "steps" shares the session's
+    # (tests/conftest.py) and the tuning tests' horizon, so its programs are loaded.
+    if when == "compile":
+        env["CCDT_NO_CACHE"] = "1"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ccdt_jax._cli", "tune", "example1", "--steps", "50",
-         "--batch-size", "2", "--set", "t_final=2", "--devices", "1", "--no-figures",
+        [sys.executable, "-m", "ccdt_jax._cli", "tune", "example1", "--steps", "500",
+         "--batch-size", "2", "--set", "t_final=1", "--devices", "1", "--no-figures",
          "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env=dict(env, CCDT_NO_CACHE="1", MPLBACKEND="Agg"))
+        env=dict(env, MPLBACKEND="Agg"))
     deadline = time.time() + 300
     seen = ""
     # "compile": once the command has said what it tunes (it then builds the problem and
     # compiles); "steps": once the progress bar shows step 3.
-    wanted = "tuning example1" if when == "compile" else "3/50"
+    wanted = "tuning example1" if when == "compile" else "3/500"
     while wanted not in seen:
         assert proc.poll() is None, proc.communicate()
         assert time.time() < deadline

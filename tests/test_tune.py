@@ -89,8 +89,9 @@ def test_gradient_matches_central_differences_on_example2():
 @pytest.mark.slow
 def test_gradient_split_over_two_devices_equals_one_device():
     assert len(jax.local_devices()) >= 2
-    # Three runs in blocks of two: a full block and a padded one, on one device or two.
-    spec = TuneSpec(scenario="example1", batch_size=3, overrides=("t_final=3",))
+    # Three runs in blocks of two: a full block and a padded one, on one device or two
+    # (at the other tuning tests' horizon: the first device's programs are theirs).
+    spec = TuneSpec(scenario="example1", batch_size=3, overrides=("t_final=1",))
     problem = build_problem(spec)
     terms = ShardedBatch(problem, problem.devices[:1]).terms(problem.variables)
     assert terms.soft_bound.shape == (3,)
@@ -109,7 +110,7 @@ def test_gradient_split_over_two_devices_equals_one_device():
 def test_tune_cli_end_to_end_report_and_reproduction(tmp_path, capsys):
     spec_path = tmp_path / "tune.toml"
     spec_path.write_text(
-        'scenario = "example1"\nset = ["t_final=6"]\n'
+        'scenario = "example1"\nset = ["t_final=1"]\n'
         "[tune]\nbatch_size = 2\nsteps = 2\nheldout_seeds = [0]\n"
         '[optimizer]\nname = "adam"\nlearning_rate = 0.1\nschedule = "constant"\n'
     )
@@ -134,7 +135,7 @@ def test_tune_cli_end_to_end_report_and_reproduction(tmp_path, capsys):
     assert len(list((out / "figures").glob("*.png"))) == 3
     # The held-out figure is what a plain run with the tuned gains gives on that seed.
     g = report["tuned_gains"]
-    scenario = cj.load_scenario("example1", ["t_final=6"] + [f"{k}={g[k]!r}" for k in g])
+    scenario = cj.load_scenario("example1", ["t_final=1"] + [f"{k}={g[k]!r}" for k in g])
     result = cj.run(scenario, seed=0)
     assert float(np.max(result.metrics.measured_ultimate_bound)) == pytest.approx(
         report["heldout_measured_bound_tuned"], rel=1e-12)
@@ -235,11 +236,12 @@ def test_a_failed_step_shows_no_number(monkeypatch):
 
 def test_the_tuner_trains_in_error_coordinates_with_the_same_terms():
     """Issue 33: `ccdt tune` accepts simulation.coordinates = "error"; where the original
-    coordinates are accurate (3 s) the training runs' terms are the same in both."""
+    coordinates are accurate (1 s, the horizon of the other tuning tests, so that they
+    share its compiled programs) the training runs' terms are the same in both."""
     terms = {}
     for coordinates in ("original", "error"):
         spec = TuneSpec(scenario="example1", batch_size=2,
-                        overrides=("t_final=3", f"coordinates={coordinates}"))
+                        overrides=("t_final=1", f"coordinates={coordinates}"))
         problem = build_problem(spec)
         assert problem.setup.coordinates == coordinates
         terms[coordinates] = ShardedBatch(problem, problem.devices[:1]).terms(

@@ -9,7 +9,10 @@ from ._context import (
     prepare_sweep as prepare_sweep,
     run_values as run_values,
 )
-from ._distributed import run_sweep_dask as run_sweep_dask
+from ._distributed import (
+    run_sweep_dask as run_sweep_dask,
+    share_caches_with_workers as share_caches_with_workers,
+)
 from ._engine import BlockEngine as BlockEngine
 from ._single_runs import scenario_for_run as scenario_for_run
 from ._spec import (

@@ -10,6 +10,10 @@ the sweep goes on. ``--resume`` recomputes exactly the chunks without a done mar
 
 Workers start by spawning, not forking (Dask's default), which suits JAX; run them with
 one thread each (``threads_per_worker=1``): the engine is single-threaded per device.
+A spawned worker holds none of the driver's JAX settings, so the driver hands its cache
+directory (``_program_cache.caches_directory``) to every worker, present and future
+(`share_caches_with_workers`): a worker loads the programs that the driver, another
+worker or an earlier sweep compiled, instead of tracing and compiling each again.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import xarray as xr
 
 from .._errors import ScenarioError
 from .._output_lock import output_lock
+from .._program_cache import caches_directory
 from .._status import Status
 from ._chunks import chunk_dataset, compute_chunk
 from ._context import SweepContext, prepare
@@ -49,6 +54,18 @@ from ._zarr_store import (
 
 # Per worker process: the prepared sweep and its compiled engine, by spec fingerprint.
 _WORKER_CACHE: dict = {}
+
+
+def share_caches_with_workers(client) -> None:
+    """Give every worker of `client`'s cluster, and every worker that joins later, this
+    process's compiled-program caches, if it has any (``ccdt`` enables them unless
+    ``CCDT_NO_CACHE``; a Python session that enabled none shares none). Re-registering
+    replaces the plugin, so a second sweep on one cluster costs nothing."""
+    directory = caches_directory()
+    if directory is not None:
+        from ._worker_caches import CompiledProgramCaches
+
+        client.register_plugin(CompiledProgramCaches(str(directory)))
 
 
 def template(ctx: SweepContext) -> xr.Dataset:
@@ -160,6 +177,7 @@ def _run_on(client, ctx, spec, out: Path, *, resume, progress, retries, task):
     todo = [c for c in range(n_chunks) if c not in done]
     bar = progress_bar(f"sweep {spec.name} on dask", total=n_runs,
                        done=sum(len(chunk_runs(layout, c)) for c in done), show=progress)
+    share_caches_with_workers(client)
     token = uuid.uuid4().hex[:8]  # fresh keys: a resumed sweep never gets an old result
     futures = {client.submit(task, spec, c, str(out), retries=retries, pure=False,
                              key=f"ccdt-{spec.name}-chunk-{c}-{token}"): c for c in todo}

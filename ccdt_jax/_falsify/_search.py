@@ -44,6 +44,7 @@ from .._batch import (
     SweepSpec,
     collect_blocks,
     prepare,
+    share_caches_with_workers,
 )
 from .._device_pool import local_devices
 from .._errors import ScenarioError, SweepInterrupted
@@ -138,6 +139,8 @@ class LayerSearch:
     def __init__(self, spec: FalsifySpec, layer: str, devices, client=None):
         self.spec, self.layer = spec, layer
         self.client = client
+        if client is not None:
+            share_caches_with_workers(client)
         sweep = SweepSpec(scenario=spec.scenario, overrides=spec.overrides,
                           grid={"seed": (0.0,)}, block_size=spec.variants,
                           chunk_size=spec.variants, layers=(layer,),
