@@ -6,9 +6,10 @@ outside, the compile time the command reports, and the persistent cache's hits a
 misses (JAX's monitoring events). `--baseline` runs the same with EQX_ON_ERROR=raise,
 which puts equinox's runtime checks back in the compiled programs as host callbacks
 (the behaviour before), so that no solve is cached: the ratio warm/cold of each shows
-what the cache saves.
+what the cache saves. `--dask` adds a sweep on a LocalCluster of 2 worker processes
+(its workers load the driver's caches; before, a new cluster compiled everything anew).
 
-Run:  python benchmarks/first_answer.py [--baseline] [--tune] [--json FILE]
+Run:  python benchmarks/first_answer.py [--baseline] [--tune] [--dask] [--json FILE]
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ COMMANDS = {
     "compare example2": ["compare", "example2", "--no-figures", "--json"],
 }
 TUNE = {"tune example2": ["tune", "example2", "--no-figures", "--json"]}
+DASK = {"sweep example1 --runs 16 --dask-local 2": [
+    "sweep", "example1", "--runs", "16", "--block-size", "4", "--chunk-size", "8",
+    "--set", "t_final=2", "--dask-local", "2", "--no-figures", "--json"]}
 
 
 def compile_seconds(name: str, report: dict) -> float | None:
@@ -94,6 +98,10 @@ def main() -> None:
                         help="also run every command with EQX_ON_ERROR=raise (no solve cached)")
     parser.add_argument("--tune", action="store_true", help="include ccdt tune example2 "
                         "(its defaults: a few minutes per call)")
+    parser.add_argument("--dask", action="store_true", help="include a 16-run sweep on a "
+                        "Dask LocalCluster of 2 worker processes")
+    parser.add_argument("--only", metavar="TEXT", help="only the commands whose name "
+                        "contains TEXT (e.g. dask-local)")
     parser.add_argument("--json", metavar="FILE", help="write the rows as JSON")
     args = parser.parse_args()
     rows = []
@@ -104,7 +112,9 @@ def main() -> None:
     floor = min(_floor() for _ in range(3))
     rows.append({"command": f"python -c '{_FLOOR}'", "wall_s": floor})
     print(f"python -c '{_FLOOR}' (the floor of a solving command): {floor:.2f} s (best of 3)")
-    commands = dict(COMMANDS, **(TUNE if args.tune else {}))
+    commands = dict(COMMANDS, **(TUNE if args.tune else {}), **(DASK if args.dask else {}))
+    if args.only:
+        commands = {k: v for k, v in commands.items() if args.only in k}
     modes = ["nan"] + (["raise"] if args.baseline else [])
     for mode in modes:
         for name, argv in commands.items():

@@ -146,20 +146,21 @@ def test_the_second_process_compiles_nothing_and_traces_nothing(tmp_path, short_
 
 @pytest.mark.slow
 def test_cached_runs_are_bit_identical_damage_is_traced_again_new_shapes_recompile(tmp_path):
-    """One cache directory through five processes of `ccdt run`: cold, warm (bit-identical
-    to a run with no cache), with its exported programs damaged (traced again, same
-    numbers, the files rewritten), and at another horizon (other shapes, so another
-    program; the cache must not serve the old). (One test since issue 31: it was two,
-    each with its own cold process.)"""
+    """One cache directory through four processes of `ccdt run`: cold (traced and
+    compiled afresh, as with no cache), warm (loaded from both caches: bit-identical to
+    the cold one), with its exported programs damaged (traced again, same numbers, the
+    files rewritten), and at another horizon (other shapes, so another program; the
+    cache must not serve the old). (One test since issue 31: it was two, each with its
+    own cold process, and a third cold one with CCDT_NO_CACHE.)"""
     argv = ["run", "example1", "--set", "t_final=1", "--no-figures"]
     cache = tmp_path / "cache"
     cold = _probe(argv, cache, tmp_path / "cold")
     warm = _probe(argv, cache, tmp_path / "warm")
-    plain = _python(PROBE, *argv, "--out", str(tmp_path / "none"), "--json",
-                    env={"CCDT_NO_CACHE": "1"})
-    assert plain.returncode == 0 and warm["misses"] == 0
+    assert cold["misses"] > 0  # programs compiled afresh
+    assert cold["report"]["solver_stats"]["program"] == "traced"
+    assert warm["misses"] == 0 and warm["report"]["solver_stats"]["program"] == "exported"
     a = xr.load_dataset(tmp_path / "warm" / "trajectories.nc")
-    b = xr.load_dataset(tmp_path / "none" / "trajectories.nc")
+    b = xr.load_dataset(tmp_path / "cold" / "trajectories.nc")
     for name in ("containment_error", "plant_state", "measured_ultimate_bound"):
         assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
     # A damaged program file is traced again.

@@ -25,7 +25,7 @@ SHORT = ("t_final=2.0", "dt_output=0.02")
 
 def _spec(**kwargs):
     base = dict(scenario="example1", overrides=SHORT, grid={"seed": tuple(range(24))},
-                block_size=8, chunk_size=8, name="test")
+                block_size=4, chunk_size=8, name="test")
     base.update(kwargs)
     return SweepSpec(**base)
 
