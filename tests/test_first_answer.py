@@ -101,8 +101,8 @@ def short_specs(tmp_path_factory):
     return {"sweep": sweep, "tune": tune}
 
 
-#: Each command's short form, for the cache tests.
 def _short_argv(command, short_specs):
+    """Each command's short form, for the cache tests."""
     return {"run": ["run", "example1", "--set", "t_final=1", "--no-figures"],
             "sweep": ["sweep", str(short_specs["sweep"]), "--no-figures", "--devices", "1"],
             "compare": ["compare", "example1", "--set", "t_final=1", "--no-figures"],
@@ -128,8 +128,7 @@ def test_the_second_process_compiles_nothing_and_traces_nothing(tmp_path, short_
     cache = tmp_path / "cache"
     first = _probe(argv, cache, tmp_path / "a")
     stored = _stored(cache)
-    if command != "compare":  # compare's solves are not exported programs
-        assert len(stored) >= (2 if command == "tune" else 1), stored  # tune: forward, gradient
+    assert len(stored) >= (2 if command == "tune" else 1), stored  # tune: forward, gradient
     second = _probe(argv, cache, tmp_path / "b")
     assert first["misses"] > 0 and second["misses"] == 0
     # (The second process may compile fewer programs than the first missed: it loads the

@@ -22,11 +22,12 @@ HOOKED = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np, equinox as eqx
     from ccdt_jax._dynamics._lanes import lane_params, lane_vector_field, to_block_state
     import os
+    from ccdt_jax import _program_cache
     if os.environ.get("CCDT_CACHE_DIR"):
         # XLA's compiles from the session's cache (tests/conftest.py); not the exported
         # programs, which would skip the tracing that the checks run in.
-        jax.config.update("jax_compilation_cache_dir", os.environ["CCDT_CACHE_DIR"])
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        _program_cache.enable_caches(os.environ["CCDT_CACHE_DIR"])
+        _program_cache.enable(None)
 
     def example(name, values=None):
         s = cj.load_scenario(name, values or {})

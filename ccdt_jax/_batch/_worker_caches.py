@@ -11,10 +11,10 @@ from .._program_cache import enable_caches
 
 class CompiledProgramCaches(WorkerPlugin):
     """On each worker that joins: JAX's persistent compilation cache and the exported
-    programs under `directory` (`_program_cache.enable_caches`)."""
+    programs under `directory` (`_program_cache.enable_caches`). Not idempotent (Dask's
+    default): a later registration, with another directory, replaces it."""
 
     name = "ccdt-compiled-program-caches"
-    idempotent = False  # a later registration (another directory) replaces it
 
     def __init__(self, directory: str):
         self.directory = directory

@@ -139,8 +139,6 @@ class LayerSearch:
     def __init__(self, spec: FalsifySpec, layer: str, devices, client=None):
         self.spec, self.layer = spec, layer
         self.client = client
-        if client is not None:
-            share_caches_with_workers(client)
         sweep = SweepSpec(scenario=spec.scenario, overrides=spec.overrides,
                           grid={"seed": (0.0,)}, block_size=spec.variants,
                           chunk_size=spec.variants, layers=(layer,),
@@ -411,6 +409,8 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
     generation's blocks are tasks on its workers.
     """
     devices = local_devices() if devices is None else devices
+    if client is not None:
+        share_caches_with_workers(client)
     layers = {layer: LayerSearch(spec, layer, devices, client) for layer in spec.layers}
     state_path = None if out is None else Path(out) / "state.pkl"
     saved = None
