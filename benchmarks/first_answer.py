@@ -6,7 +6,9 @@ outside, the compile time the command reports, and the persistent cache's hits a
 misses (JAX's monitoring events). `--baseline` runs the same with EQX_ON_ERROR=raise,
 which puts equinox's runtime checks back in the compiled programs as host callbacks
 (the behaviour before), so that no solve is cached: the ratio warm/cold of each shows
-what the cache saves. `--dask` adds a sweep on a LocalCluster of 2 worker processes
+what the cache saves. The warm `ccdt run example2` is also timed as the best of 3 and
+compared with the floor (``python -c "import jax, diffrax"``): the first answer, whose
+target is at most 1.5 s over it. `--dask` adds a sweep on a LocalCluster of 2 worker processes
 (its workers load the driver's caches; before, a new cluster compiled everything anew).
 
 Run:  python benchmarks/first_answer.py [--baseline] [--tune] [--dask] [--json FILE]
@@ -39,6 +41,8 @@ finish(code)  # as the ccdt script ends
 
 #: The floor of any command that solves: Python, then JAX and diffrax imported.
 _FLOOR = "import jax, diffrax"
+#: A warm `ccdt run example2` may take this much more than the floor (issue 34).
+FIRST_ANSWER_TARGET_S = 1.5
 
 COMMANDS = {
     "run example2": ["run", "example2", "--no-figures", "--json"],
@@ -120,6 +124,17 @@ def main() -> None:
         for name, argv in commands.items():
             with tempfile.TemporaryDirectory(prefix="ccdt-first-") as tmp:
                 calls = [one_call(argv, f"{tmp}/cache", f"{tmp}/out{k}", mode) for k in (1, 2)]
+                if name.startswith("run") and mode == "nan":
+                    # The first answer (issue 34): the best of 3 warm calls over the floor.
+                    warm = min([calls[1]] + [one_call(argv, f"{tmp}/cache", f"{tmp}/out{k}",
+                                                      mode) for k in (3, 4)],
+                               key=lambda c: c["wall_s"])
+                    calls[1] = warm
+                    over = warm["wall_s"] - floor
+                    rows.append({"command": f"ccdt {name}", "first_answer_over_floor_s": over,
+                                 "target_s": FIRST_ANSWER_TARGET_S})
+                    print(f"ccdt {name}, warm (best of 3): {warm['wall_s']:.2f} s, "
+                          f"{over:.2f} s over the floor (target <= {FIRST_ANSWER_TARGET_S} s)")
             for k, call in zip(("cold", "warm"), calls):
                 c = compile_seconds(name, call["report"])
                 row = {"command": f"ccdt {name}", "EQX_ON_ERROR": mode, "cache": k,

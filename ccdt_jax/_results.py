@@ -17,7 +17,19 @@ if TYPE_CHECKING:  # imported where used: `ccdt check` and the JSON helpers need
 
 
 def run_dataset(result) -> xr.Dataset:
-    """The trajectories, metrics and bounds of one [`RunResult`][ccdt_jax.RunResult].
+    """The trajectories, metrics and bounds of one [`RunResult`][ccdt_jax.RunResult]
+    (`run_variables` as an `xarray.Dataset`)."""
+    import xarray as xr
+
+    coords, data, attrs = run_variables(result)
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def run_variables(result) -> tuple[dict, dict, dict]:
+    """What `run_dataset` and ``trajectories.nc`` hold, as `(coords, data_vars, attrs)` in
+    the form `xarray.Dataset` takes (name → ``(dims, values[, attrs])``): one definition
+    for the Dataset and the file, which `write_run_netcdf` writes without importing
+    xarray.
 
     Dimensions: ``time``, ``follower``, ``leader``, ``output`` (p), ``leader_state`` (q),
     ``upsilon_row`` (p+q), ``state`` (max n_i), ``input`` (max m_i) and
@@ -96,9 +108,7 @@ def run_dataset(result) -> xr.Dataset:
         "scenario_toml": scenario_to_toml(sc),
         "created_by": "ccdt_jax",
     }
-    import xarray as xr
-
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+    return coords, data, attrs
 
 
 def atomic_write(path: str | Path, write) -> Path:
@@ -123,6 +133,62 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def write_netcdf(dataset: xr.Dataset, path: str | Path) -> Path:
     """Write a dataset to netCDF4 atomically: a partial file never replaces a good one."""
     return atomic_write(path, lambda tmp: dataset.to_netcdf(tmp, engine="netcdf4"))
+
+
+def write_run_netcdf(result, path: str | Path) -> Path:
+    """`write_netcdf` of `run_dataset(result)`, written by netCDF4 directly.
+
+    The file is the one xarray writes (``xr.load_dataset`` of either is identical,
+    tested), but a run does not wait for xarray: importing it, and the Dask that its
+    Variables and netCDF writer import to look for dask arrays and a scheduler, took
+    about 1 s of a warm ``ccdt run`` (``benchmarks/first_answer.py``)."""
+    coords, data, attrs = run_variables(result)
+    return atomic_write(path, lambda tmp: _write_cf_netcdf4(tmp, coords, data, attrs))
+
+
+def _write_cf_netcdf4(path, coords: dict, data: dict, attrs: dict) -> None:
+    """Write the `xarray.Dataset` constructor form as xarray's netCDF4 writer encodes it,
+    for the types a run holds: floats with a NaN ``_FillValue``, integers as they are,
+    strings as variable-length strings, and on every variable that is neither a
+    non-dimension coordinate nor named like one of its dimensions a ``coordinates``
+    attribute naming the non-dimension coordinates whose dimensions it has. Anything else
+    raises TypeError (so that a new field of another type is noticed, not mis-encoded)."""
+    import netCDF4
+
+    def parts(entry):
+        dims, values, *rest = entry
+        dims = (dims,) if isinstance(dims, str) else tuple(dims)
+        return dims, np.asarray(values), dict(rest[0]) if rest else {}
+
+    data = {k: parts(v) for k, v in data.items()}
+    coords = {k: parts(v) for k, v in coords.items()}
+    auxiliary = sorted(k for k, (dims, _, _) in coords.items() if dims != (k,))
+    attached = set()
+    with netCDF4.Dataset(path, "w", format="NETCDF4") as nc:
+        for name, (dims, values, var_attrs) in {**data, **coords}.items():
+            for dim, size in zip(dims, values.shape, strict=True):
+                if dim not in nc.dimensions:
+                    nc.createDimension(dim, size)
+            if values.dtype.kind == "f":
+                var = nc.createVariable(name, values.dtype, dims, fill_value=np.nan)
+            elif values.dtype.kind in "iu":
+                var = nc.createVariable(name, values.dtype, dims, fill_value=False)
+            elif values.dtype.kind == "U":
+                var = nc.createVariable(name, str, dims, fill_value=False)
+                values = values.astype(object)
+            else:
+                raise TypeError(f"{name}: cannot write a {values.dtype} variable")
+            if name not in auxiliary and name not in dims:  # as xarray: not `output`
+                own = [c for c in auxiliary if set(coords[c][0]) <= set(dims)]
+                attached.update(own)
+                if own:
+                    var_attrs["coordinates"] = " ".join(own)
+            var.setncatts(var_attrs)
+            var[...] = values
+        global_attrs = dict(attrs)
+        if unattached := [c for c in auxiliary if c not in attached]:
+            global_attrs["coordinates"] = " ".join(unattached)
+        nc.setncatts(global_attrs)
 
 
 def load_run(path: str | Path) -> xr.Dataset:

@@ -116,12 +116,12 @@ class RunResult:
         False) and ``summary.json`` (the returned summary, with the files under
         "outputs" and the failure under "error" when the run did not finish).
         """
-        from ._results import atomic_write_text, finite_or_none, write_netcdf
+        from ._results import atomic_write_text, finite_or_none, write_run_netcdf
         from ._scenario import scenario_to_toml
 
         out = Path(out)
         atomic_write_text(out / "scenario.toml", scenario_to_toml(self.scenario))
-        netcdf = write_netcdf(self.to_dataset(), out / "trajectories.nc")
+        netcdf = write_run_netcdf(self, out / "trajectories.nc")
         paths = []
         if figures:
             from ._plots import plot_run

@@ -49,6 +49,39 @@ def test_run_json_prints_one_object_and_writes_files(tmp_path, capsys):
                                summary["measured_ultimate_bound"], rtol=1e-12)
 
 
+def _on_disk(path):
+    """A netCDF file as netCDF4 sees it: dimensions, and per variable its type,
+    dimensions and attributes; the global attributes."""
+    import netCDF4
+
+    def attributes(owner):
+        return {a: repr(owner.getncattr(a)) for a in owner.ncattrs()}
+
+    with netCDF4.Dataset(path) as nc:
+        return ({k: len(v) for k, v in nc.dimensions.items()},
+                {k: (str(v.dtype), v.dimensions, attributes(v)) for k, v in nc.variables.items()},
+                attributes(nc))
+
+
+@pytest.mark.parametrize("overrides", [["t_final=1.0"], ["t_final=2", "max_steps=30"]],
+                         ids=["ok", "max_steps_reached"])
+def test_a_run_file_is_the_one_xarray_writes(tmp_path, overrides):
+    """``trajectories.nc`` is written by netCDF4 directly (no xarray, no Dask in a run):
+    the same file as xarray's own writer makes of `to_dataset()`, a finished run and one
+    whose metrics are NaN alike."""
+    import xarray as xr
+
+    import ccdt_jax as cj
+    from ccdt_jax._results import write_netcdf, write_run_netcdf
+
+    result = cj.run(cj.load_scenario("example1", overrides), check=False)
+    direct = write_run_netcdf(result, tmp_path / "direct.nc")
+    by_xarray = write_netcdf(result.to_dataset(), tmp_path / "xarray.nc")
+    assert _on_disk(direct) == _on_disk(by_xarray)
+    assert xr.load_dataset(direct).identical(xr.load_dataset(by_xarray))
+    assert xr.load_dataset(direct).identical(result.to_dataset())
+
+
 def test_bad_scenario_exits_2_and_names_the_key(tmp_path, capsys):
     code = main(["run", "example1", "--set", "gains.mu4=1", "--out", str(tmp_path)])
     captured = capsys.readouterr()

@@ -198,7 +198,7 @@ def test_saved_times_are_checked_on_the_host(t_final, dt):
 @pytest.mark.parametrize("argv,absent", [
     (["check", "example1", "--json"], ("xarray", "matplotlib", "dask", "optax", "cma")),
     (["run", "example1", "--set", "t_final=1", "--no-figures", "--json"],
-     ("matplotlib", "optax", "cma", "zarr")),
+     ("matplotlib", "optax", "cma", "zarr", "xarray", "dask", "distributed", "pandas")),
     (["compare", "example1", "--set", "t_final=1", "--no-figures", "--json"],
      ("matplotlib", "optax", "cma", "xarray", "dask")),
 ])

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._results import write_netcdf
+from .._results import write_run_netcdf
 from .._run import run
 from .._scenario import override_scenario
 from ._context import RunValues, SweepContext, run_values
@@ -68,6 +68,6 @@ def write_trajectories(ctx: SweepContext, out: Path, indices) -> list[str]:
     for index in indices:
         scenario, _ = scenario_for_run(ctx, index)
         result = run(scenario, check=False, layer=run_values(ctx, index).layer)
-        paths.append(str(write_netcdf(result.to_dataset(),
-                                      out / "trajectories" / f"run_{index:06d}.nc")))
+        paths.append(str(write_run_netcdf(result,
+                                          out / "trajectories" / f"run_{index:06d}.nc")))
     return paths
