@@ -8,7 +8,7 @@ device; and with sharing off on one device, which is how the engine before shari
 runs/s (compile excluded), the shared lanes per block, and the largest relative
 difference of the measured bounds between the shared and unshared sweeps.
 
-Run:  python benchmarks/spec_throughput.py [SPEC.toml ...] [--runs N]
+Run:  python benchmarks/spec_throughput.py [SPEC.toml ...] [--runs N] [--json FILE]
 `--runs` keeps the first N seeds of each spec's `seed` axis, for a quicker look.
 """
 
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import tempfile
 from pathlib import Path
 
@@ -46,8 +47,10 @@ def main() -> None:
     parser.add_argument("specs", nargs="*", default=[str(p) for p in DEFAULT_SPECS])
     parser.add_argument("--runs", type=int, default=None,
                         help="keep only the first RUNS seeds of each spec's seed axis")
+    parser.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     args = parser.parse_args()
     n_devices = len(jax.local_devices())
+    rows = []
     print("| spec | runs | shared lanes per block | shared, "
           f"{n_devices} devices | sharing off, {n_devices} devices | sharing off, 1 device "
           "(the engine before) | shared / before | max rel. Δ bound |")
@@ -67,6 +70,14 @@ def main() -> None:
               f"{shared['runs_per_s']:.1f} | {off['runs_per_s']:.1f} | "
               f"{before['runs_per_s']:.1f} | "
               f"{shared['runs_per_s'] / before['runs_per_s']:.1f}x | {diff:.1e} |", flush=True)
+        rows.append({"spec": Path(path).name, "runs": spec.n_runs,
+                     "shared_lanes": int(shared["shared_lanes"]),
+                     "shared_runs_per_s": shared["runs_per_s"],
+                     "off_runs_per_s": off["runs_per_s"],
+                     "before_runs_per_s": before["runs_per_s"],
+                     "max_rel_bound_difference": diff})
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
 
 
 if __name__ == "__main__":
