@@ -13,13 +13,19 @@ from ccdt_jax._cli import main
 
 
 def _brute_T0(intervals, tau, horizon, step=0.01):
-    """sup over a fine grid of windows of T_a(t1, t2) − (t2 − t1)/τ (independent check)."""
+    """sup over every window [t1, t2] of a fine grid of T_a(t1, t2) − (t2 − t1)/τ
+    (independent check): T_a from the attack time before each grid point, Σ_k of
+    clip(t − s_k, 0, e_k − s_k), so that every pair of grid points is one subtraction;
+    `attack_time` is checked against it on a sample of the windows."""
     grid = np.arange(0.0, horizon + step / 2, step)
-    best = 0.0
-    for i, t1 in enumerate(grid):
-        for t2 in grid[i + 1:]:
-            best = max(best, attack_time(intervals, t1, t2) - (t2 - t1) / tau)
-    return best
+    starts, ends = np.asarray(intervals, float).T
+    before = np.clip(grid[:, None] - starts, 0.0, ends - starts).sum(axis=1)
+    rng = np.random.default_rng(0)
+    for i, j in np.sort(rng.integers(0, len(grid), size=(50, 2)), axis=1):
+        assert attack_time(intervals, grid[i], grid[j]) == pytest.approx(
+            before[j] - before[i], abs=1e-12)
+    gain = (before[None, :] - before[:, None]) - (grid[None, :] - grid[:, None]) / tau
+    return max(0.0, float(np.max(np.triu(gain, k=1) + np.tril(np.full(gain.shape, -np.inf)))))
 
 
 def test_single_interval():
