@@ -24,7 +24,7 @@ Measurements (`--only` takes their names, comma-separated):
 - ``first_answer``: `first_answer.py` for ``ccdt run example2`` (a warm run against the
   ``import jax, diffrax`` floor).
 
-Run:  python benchmarks/all.py                      # everything, about 30 minutes
+Run:  python benchmarks/all.py                      # everything, about 50 minutes
       python benchmarks/all.py --only outside,flops  # some; the others' saved results stay
       python benchmarks/all.py --render              # rewrite the blocks from all.json only
 
