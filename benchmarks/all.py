@@ -142,19 +142,16 @@ def outside(small: int = 128, large: int = 1152) -> dict:
         _sweep_seconds(small, env, Path(tmp) / "cold")
         t_small, _ = _sweep_seconds(small, env, Path(tmp) / "small")
         t_large, report = _sweep_seconds(large, env, Path(tmp) / "large")
-    counts = report.get("status_counts", {})
     return {"small": small, "large": large, "small_s": t_small, "large_s": t_large,
             "runs_per_s": (large - small) / (t_large - t_small),
             "in_process_runs_per_s": report.get("trajectories_per_s"),
-            "status_counts": counts, "devices": report.get("devices"),
+            "status_counts": report.get("status_counts", {}), "devices": report.get("devices"),
             "block_size": report.get("block_size")}
 
 
-def measure(names: list[str]) -> dict:
-    results = {}
-    for name in names:
-        results[name] = outside() if name == "outside" else _script(_SCRIPTS[name])
-    return results
+def measure(name: str) -> dict | list:
+    """What measurement `name` (one of `MEASUREMENTS`) measures, as JSON data."""
+    return outside() if name == "outside" else _script(_SCRIPTS[name])
 
 
 # --- rendering -------------------------------------------------------------------------------
@@ -194,14 +191,14 @@ def _competitors(table: dict) -> str:
              "|---|---|---|---|---|---|"]
     for name, r in _rows(table).items():
         da, dr = r["accuracy"]
-        miss = " ✗" if (da > 1e-6 or dr > 5e-3) else ""
         shown = name.replace("ccdt_jax engine, blocks of", "engine, blocks of")
         runs = _n(r["runs_per_s"])
         if "twin layer shared" in name:
             shown, runs = f"**{shown}** (`ccdt sweep`)", f"**{runs}**"
         steps = "—" if r["steps"] is None else str(r["steps"])
         lines.append(f"| {shown} | {runs} | {_n(r['engine_speedup'])} | {steps} | "
-                     f"{da:.1e}{miss if da > 1e-6 else ''} | {dr:.1e}{miss if dr > 5e-3 else ''} |")
+                     f"{da:.1e}{' ✗' if da > 1e-6 else ''} | "
+                     f"{dr:.1e}{' ✗' if dr > 5e-3 else ''} |")
     return "\n".join(lines)
 
 
@@ -387,7 +384,7 @@ def main() -> None:
         rev, here = revision(args.allow_dirty), machine()
         for name in names:
             start = time.perf_counter()
-            saved["results"][name] = measure([name])[name]
+            saved["results"][name] = measure(name)
             saved["measured"][name] = {
                 "revision": rev, "date": datetime.date.today().isoformat(), "machine": here,
                 "seconds": round(time.perf_counter() - start, 1)}

@@ -36,9 +36,11 @@ from step_profile import _profile_block  # noqa: E402
 from ccdt_jax._batch._engine import solve_block  # noqa: E402
 
 REFERENCE = 1e-11
-PAIRS = {"default (1e-8, verified at 1e-9)": (1e-8, 1e-9),
-         "verified 3x tighter (1e-8, 3e-9)": (1e-8, 3e-9),
-         "1e-7 checked against 1e-8, the 1e-8 numbers reported": (1e-7, 1e-8)}
+#: name → (first solve's rtol, verification's rtol, rtol of the solve whose numbers are
+#: reported)
+PAIRS = {"default (1e-8, verified at 1e-9)": (1e-8, 1e-9, 1e-8),
+         "verified 3x tighter (1e-8, 3e-9)": (1e-8, 3e-9, 1e-8),
+         "1e-7 checked against 1e-8, the 1e-8 numbers reported": (1e-7, 1e-8, 1e-8)}
 
 
 def measure(scenario: str, block: int, rtols: list[float], repeats: int) -> dict:
@@ -74,9 +76,8 @@ def measure(scenario: str, block: int, rtols: list[float], repeats: int) -> dict
     one = rows[1e-8]["seconds"]
     pairs = {name: {"first": a, "verification": b,
                     "seconds_over_one_1e-8_solve": (rows[a]["seconds"] + rows[b]["seconds"]) / one,
-                    "reported_bound_rel_error": rows[min(a, b) if "reported" in name else a][
-                        "bound_rel_error"]}
-             for name, (a, b) in PAIRS.items() if a in rows and b in rows}
+                    "reported_bound_rel_error": rows[reported]["bound_rel_error"]}
+             for name, (a, b, reported) in PAIRS.items() if a in rows and b in rows}
     return {"scenario": scenario, "block": block, "rows": list(rows.values()), "pairs": pairs}
 
 

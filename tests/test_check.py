@@ -25,7 +25,7 @@ def _brute_T0(intervals, tau, horizon, step=0.01):
         assert attack_time(intervals, grid[i], grid[j]) == pytest.approx(
             before[j] - before[i], abs=1e-12)
     gain = (before[None, :] - before[:, None]) - (grid[None, :] - grid[:, None]) / tau
-    return max(0.0, float(np.max(np.triu(gain, k=1) + np.tril(np.full(gain.shape, -np.inf)))))
+    return max(0.0, float(gain[np.triu_indices(len(grid), k=1)].max()))
 
 
 def test_single_interval():
