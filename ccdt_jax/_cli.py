@@ -943,6 +943,9 @@ def main(argv: list[str] | None = None) -> int:
             _set_cpu_devices(args.devices)
         except ScenarioError as exc:  # CCDT_DEVICES
             return _fail(args, str(exc), 2)
+    from ._interrupt import install
+
+    install()  # a Ctrl-C is never lost (ccdt_jax._interrupt)
     try:
         with _HELD:
             return args.func(args)

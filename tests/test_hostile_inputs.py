@@ -153,6 +153,61 @@ def test_ctrl_c_during_a_run_is_one_line_and_exit_130(monkeypatch, tmp_path, cap
     assert capsys.readouterr().err.strip().splitlines()[-1] == "ccdt: interrupted"
 
 
+class _InterruptedFinalizer:
+    """An object whose finalizer receives a SIGINT: CPython raises the KeyboardInterrupt
+    inside ``__del__``, prints "Exception ignored" and drops it, as it does in a callback
+    from C (what let a SIGINT during tune's first compile vanish under load)."""
+
+    def __del__(self):
+        import signal
+
+        signal.raise_signal(signal.SIGINT)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_an_interrupt_whose_exception_was_dropped_still_stops_the_command(
+        monkeypatch, tmp_path, capsys):
+    import signal
+
+    from ccdt_jax import _interrupt
+    from ccdt_jax._tune import _tuner
+
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        # as in a terminal (pytest-xdist's workers ignore SIGINT, and install() keeps an
+        # ignored SIGINT ignored)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        _interrupt.install()
+        _InterruptedFinalizer()  # collected at once: its KeyboardInterrupt is dropped
+        with pytest.raises(KeyboardInterrupt):
+            _interrupt.raise_if_interrupted()
+        _interrupt.raise_if_interrupted()  # used up: no second interrupt
+
+        # The whole path: a dropped interrupt during the second step's solve stops the
+        # tuner before its third, as a Ctrl-C there would (exit 130, the best gains kept).
+        calls = {"n": 0}
+        real = _tuner.ShardedBatch.value_and_grad
+
+        def dropped_interrupt_at_the_second_step(self, variables, objective):
+            calls["n"] += 1
+            if calls["n"] == 2:
+                _InterruptedFinalizer()
+            return real(self, variables, objective)
+
+        monkeypatch.setattr(_tuner.ShardedBatch, "value_and_grad",
+                            dropped_interrupt_at_the_second_step)
+        out = tmp_path / "o"
+        code = main(["tune", "example1", "--set", "t_final=1", "--batch-size", "2",
+                     "--steps", "20", "--json", "--no-figures", "--devices", "1",
+                     "--out", str(out)])
+        assert code == 130
+        report = json.loads((out / "tune.json").read_text())
+        assert report["stop_reason"] == "interrupted" and report["steps_taken"] == 2
+        assert calls["n"] == 2
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.slow
 def test_ctrl_c_during_tune_writes_the_best_gains_so_far(monkeypatch, tmp_path, capsys):
     from ccdt_jax._tune import _tuner

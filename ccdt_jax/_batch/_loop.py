@@ -17,6 +17,7 @@ import numpy as np
 import xarray as xr
 
 from .._errors import SweepInterrupted
+from .._interrupt import raise_if_interrupted
 from ._chunks import dispatch_chunk, finish_chunk
 from ._context import SweepContext
 from ._engine import BlockEngine
@@ -57,6 +58,7 @@ def compute_chunks(ctx: SweepContext, engine: BlockEngine, chunks: Sequence[int]
     computed = 0
     upcoming = dispatch_chunk(ctx, engine, runs_of(chunks[0])) if chunks else None
     for k, c in enumerate(chunks):
+        raise_if_interrupted()  # one whose exception was dropped (ccdt_jax._interrupt)
         current = upcoming
         assert current is not None  # dispatched: k < len(chunks)
         upcoming = (dispatch_chunk(ctx, engine, runs_of(chunks[k + 1]))

@@ -48,6 +48,7 @@ from .._batch import (
 )
 from .._device_pool import local_devices
 from .._errors import ScenarioError, SweepInterrupted
+from .._interrupt import raise_if_interrupted
 from .._program_shapes import padded_switch_count
 from .._status import LAYERS, RUN_STATUSES
 from ._admissible import dos_bounds
@@ -442,6 +443,7 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
         for layer, search in layers.items():
             layer_states = states[layer]
             while min(s.generations for s in layer_states.values()) < generations:
+                raise_if_interrupted()  # one whose exception was dropped (_interrupt)
                 search.generation(layer_states)
                 if state_path is not None:
                     _save_state(state_path, {"fingerprint": spec.fingerprint(),

@@ -33,6 +33,7 @@ from .._dynamics import (
     to_error_lanes,
 )
 from .._errors import ScenarioError, SolveError
+from .._interrupt import raise_if_interrupted
 from .._scenario import Scenario, load_scenario, scenario_from_dict, scenario_to_dict
 from ._loss import (
     GAIN_NAMES,
@@ -335,6 +336,7 @@ def train(problem: TrainingProblem, spec: TuneSpec, *,
     train_start = time.perf_counter()
     try:
         for step in range(spec.steps + 1):
+            raise_if_interrupted()  # one whose exception was dropped (ccdt_jax._interrupt)
             t0 = time.perf_counter()
             loss, terms, grads = batch.value_and_grad(variables, objective)
             step_s = time.perf_counter() - t0
