@@ -129,6 +129,7 @@ def test_new_attack_fields_round_trip_through_toml():
     assert again.fdi == scenario.fdi or len(again.fdi) == len(scenario.fdi)
 
 
+@pytest.mark.slow  # test_cpl_sweep's unattacked single layer checks it fast
 def test_single_layer_without_cpl_attacks_is_the_twin_layer_scheme():
     scenario = cj.load_scenario("example1", ["t_final=3"])
     twin = cj.run(scenario, layer="twin")

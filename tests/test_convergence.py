@@ -46,6 +46,7 @@ def test_the_error_coordinates_are_an_exact_change_of_variables(seed):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow  # the exact change of variables and lsoda check it fast
 def test_the_error_coordinates_agree_with_the_original_where_both_are_accurate():
     base = ["t_final=20", "tail=5"]
     original = cj.run(cj.load_scenario("example1", base + ["coordinates='original'"]))
@@ -179,6 +180,7 @@ def test_bad_convergence_settings_are_refused(override, message):
         cj.load_scenario("example1", [override])
 
 
+@pytest.mark.slow  # a cross-check of two paths, each tested fast
 def test_the_single_layer_runs_in_error_coordinates_as_in_the_original_ones():
     """Issue 33: the single layer is the lane field with its CPL attacks, in either
     coordinates. Where the original coordinates are accurate (Example 2's leaders are

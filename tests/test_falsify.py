@@ -331,6 +331,7 @@ confirm = 1
     assert s["reproduce"].endswith("worst_scenario.toml")
 
 
+@pytest.mark.slow  # a second falsification search
 def test_a_planted_worst_case_is_found_where_random_sampling_stays_below(tmp_path):
     """One follower, only its initial states searched (4 coordinates) in a wide box, the
     objective its control effort, which grows with ‖x_i(0)‖ and ‖ζ_i(0)‖: the worst of

@@ -199,8 +199,8 @@ def test_saved_times_are_checked_on_the_host(t_final, dt):
     (["check", "example1", "--json"], ("xarray", "matplotlib", "dask", "optax", "cma")),
     (["run", "example1", "--set", "t_final=1", "--no-figures", "--json"],
      ("matplotlib", "optax", "cma", "zarr", "xarray", "dask", "distributed", "pandas")),
-    (["compare", "example1", "--set", "t_final=1", "--no-figures", "--json"],
-     ("matplotlib", "optax", "cma", "xarray", "dask")),
+    pytest.param(["compare", "example1", "--set", "t_final=1", "--no-figures", "--json"],
+                 ("matplotlib", "optax", "cma", "xarray", "dask"), marks=pytest.mark.slow),
 ])
 def test_each_command_imports_only_what_it_needs(tmp_path, argv, absent):
     out = [] if argv[0] == "check" else ["--out", str(tmp_path / "o")]
@@ -310,6 +310,7 @@ print("HOST CALLBACKS OK")
 """
 
 
+@pytest.mark.slow  # a fresh interpreter that compiles programs no fast test needs
 def test_a_program_with_host_callbacks_is_compiled_as_before_and_never_stored(tmp_path):
     """Under EQX_ON_ERROR=raise (equinox's default, set for this one process) equinox's
     checks are host callbacks, which jax.export refuses: the program is traced and

@@ -429,7 +429,11 @@ def test_attack_scenario_without_cpl_tables_is_the_same_error_as_no_attack():
             prepare(spec)
 
 
-@pytest.mark.parametrize("when", ["compile", pytest.param("steps", marks=pytest.mark.slow)])
+# Whole processes and real signals (the slow tier); the fast tier checks the same paths in
+# this process: test_ctrl_c_during_a_run_is_one_line_and_exit_130 and
+# test_an_interrupt_whose_exception_was_dropped_still_stops_the_command.
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["compile", "steps"])
 def test_a_real_sigint_to_tune_exits_130_without_a_crash(tmp_path, when):
     """The issue's case: SIGINT during the first compile gave a traceback, then a
     segmentation fault (rc 139); during the steps, rc 130 and no output."""

@@ -53,6 +53,7 @@ def test_each_solver_meets_the_accuracy_target_on_example1(solver, reference):
     assert np.all(ratio_gap < result.scenario.simulation.verify_tolerance), ratio_gap
 
 
+@pytest.mark.slow  # a sweep engine per solver; the solvers are tested fast
 def test_a_sweep_integrates_with_the_scenarios_solver():
     overrides = tuple(SHORT) + ("solver=dopri8",)
     spec = SweepSpec("example1", overrides=overrides, grid={"seed": (0, 1)}, block_size=2)

@@ -250,6 +250,7 @@ def test_a_block_with_no_dos_switch_in_its_horizon_runs(tmp_path, overrides, gri
                                single.metrics.measured_ultimate_bound, rtol=1e-4)
 
 
+@pytest.mark.slow  # a cross-check of two paths, each tested fast
 def test_an_attack_field_axis_runs_per_run_and_matches_single_runs(tmp_path):
     # The attack library as a sweep axis: the amplitude of a ramp-plus-sinusoid attack.
     # It enters only the runs' own attacks, so it varies per run in one run table.
@@ -360,6 +361,7 @@ def test_a_small_sweep_is_one_block_of_its_own_size():
     assert spec.chunk_size % spec.block_size == 0
 
 
+@pytest.mark.slow  # its own shared-lane programs; the lane tests check the field
 def test_sharing_the_twin_layer_changes_no_number_beyond_the_tolerance(tmp_path):
     grid = {"mu1": (1.5, 3.0), "mu2": (0.5, 1.0), "seed": (0, 1, 2)}
     spec = _spec(grid=grid, block_size=12, chunk_size=12)  # two configurations per block
@@ -487,6 +489,7 @@ def test_a_sweep_in_error_coordinates_equals_single_runs_in_them(tmp_path):
                                rtol=1e-5)
 
 
+@pytest.mark.slow  # a cross-check of two paths, each tested fast
 def test_a_single_layer_sweep_in_error_coordinates_equals_its_single_runs(tmp_path):
     """Issue 33: both layers' lanes take the error coordinates; each single-layer run of
     the sweep equals `cj.run(..., layer="single")` in them."""

@@ -234,6 +234,7 @@ def test_a_failed_step_shows_no_number(monkeypatch):
     assert finite_or_none(last["largest_soft_bound"]) is None  # null in the JSON
 
 
+@pytest.mark.slow  # a second tuner program
 def test_the_tuner_trains_in_error_coordinates_with_the_same_terms():
     """Issue 33: `ccdt tune` accepts simulation.coordinates = "error"; where the original
     coordinates are accurate (1 s, the horizon of the other tuning tests, so that they
