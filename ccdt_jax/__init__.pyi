@@ -126,6 +126,9 @@ from ._falsify import (
     load_falsify_spec as load_falsify_spec,
 )
 
+# Monte Carlo intervals: a confidence sequence, valid at every look of a sequential sweep
+from ._statistics import proportion_confidence_sequence as proportion_confidence_sequence
+
 # The paper's conditions: DoS measures (Definitions 2, 3), Assumptions 1–5, Theorems 1–3
 from ._check import (
     check_scenario as check_scenario,

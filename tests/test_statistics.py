@@ -45,6 +45,19 @@ def order_statistic_interval(x, q: float, confidence: float):
     return low, high
 
 
+def sequence_quantile_interval(x, q: float, confidence: float):
+    """The quantile's confidence sequence at this n, from the mixture martingale written
+    out here: the counts k with B(k+1, n−k+1) / (q^k (1−q)^(n−k)) < 1/α, as ranks."""
+    from scipy.special import betaln
+
+    xs, n = np.sort(x), len(x)
+    k = np.arange(n + 1)
+    log_m = betaln(k + 1, n - k + 1) - k * np.log(q) - (n - k) * np.log1p(-q)
+    held = k[log_m < np.log(1 / (1 - confidence))]
+    lo, hi = int(held.min()), int(held.max()) + 1
+    return (xs[lo - 1] if lo >= 1 else None), (xs[hi - 1] if hi <= n else None)
+
+
 @pytest.mark.parametrize("k,n", [(0, 256), (256, 256), (3, 256), (0, 1), (1, 1), (7, 40)])
 @pytest.mark.parametrize("confidence", [0.95, 0.99, 0.5])
 def test_proportion_is_clopper_pearson(k, n, confidence):
@@ -204,6 +217,27 @@ def test_sequential_budget_and_block_messages():
                      stop=StopRule((("p_exceed", 0.1),), 100))
 
 
+def test_a_fixed_sweep_keeps_clopper_pearson_and_a_sequential_one_reports_sequences():
+    import ccdt_jax._statistics as st
+
+    ds = _synthetic(grid=np.repeat([1.0, 2.0], 150))
+    fixed = st.sweep_statistics(ds)
+    assert fixed["interval_method"] == "clopper_pearson"
+    g = fixed["groups"][0]
+    assert g["worst"]["p_exceed"]["interval_method"] == "clopper_pearson"
+    assert g["worst"]["ratio"]["p99"]["interval_method"] == "order_statistics"
+    ds.attrs["sequential"] = 1
+    sequence = st.sweep_statistics(ds)
+    assert sequence["interval_method"] == "confidence_sequence"
+    s = sequence["groups"][0]
+    assert s["worst"]["p_exceed"]["interval_method"] == "confidence_sequence"
+    assert s["followers"]["F1"]["ratio"]["median"]["interval_method"] == "confidence_sequence"
+    # same estimates, wider intervals
+    for key in ("p_exceed",):
+        a, b = g["worst"][key], s["worst"][key]
+        assert a["estimate"] == b["estimate"] and b["low"] <= a["low"] and a["high"] <= b["high"]
+
+
 def test_many_grid_points_keep_the_worst_follower_only(monkeypatch):
     import ccdt_jax._statistics as st
 
@@ -279,10 +313,12 @@ def test_sequential_sweep_stops_at_its_target(sequential):
         ok = mine["status"].values.astype(str) == "ok"
         worst = (mine["measured_ultimate_bound"] / mine["theoretical_bound"]).max(
             "follower").values[ok]
-        low, high = order_statistic_interval(worst, 0.5, 0.95)
+        # A sequential sweep's interval is the confidence sequence, valid at every check.
+        low, high = sequence_quantile_interval(worst, 0.5, 0.95)
         e = p["statistics"]["median_ratio"]
+        assert e["interval_method"] == "confidence_sequence"
         assert (e["low"], e["high"]) == (pytest.approx(low), pytest.approx(high))
-        met = (high - low) / 2 <= 1.2
+        met = low is not None and high is not None and (high - low) / 2 <= 1.2
         assert (p["reason"] == "target met") == met
         # Every earlier check did not meet the target.
         widths = p["history"]["median_ratio"]["half_width"][:-1]
@@ -320,6 +356,20 @@ def test_sequential_summary_figures_and_cli(sequential, tmp_path, capsys):
     assert {"ratio_histogram.png", "intervals.png", "convergence.png"} <= names
     groups = summary["statistics"]["groups"]
     assert [g["runs"] for g in groups] == [p["runs"] for p in summary["stop"]["points"]]
+    # Every probability and quantile of a sequential sweep is a confidence sequence, the
+    # means Student t; the summary says so at its top.
+    assert summary["statistics"]["interval_method"] == "confidence_sequence"
+    for g in groups:
+        worst = g["worst"]
+        assert worst["p_exceed"]["interval_method"] == "confidence_sequence"
+        assert g["p_not_ok"]["interval_method"] == "confidence_sequence"
+        for what in ("ratio", "bound"):
+            assert {k: v["interval_method"] for k, v in worst[what].items()} == {
+                "mean": "student_t", "median": "confidence_sequence",
+                "p95": "confidence_sequence", "p99": "confidence_sequence"}
+        # the last check's interval is the summary's
+        point = summary["stop"]["points"][groups.index(g)]
+        assert point["statistics"]["median_ratio"] == worst["ratio"]["median"]
     stored = json.loads((sequential.out / "summary.json").read_text())
     assert stored["stop"]["points"][0]["runs"] == summary["stop"]["points"][0]["runs"]
     # The CLI on an equal spec, with --until: the closing lines carry the intervals.
