@@ -301,8 +301,10 @@ def _print_bound_ratios(dataset, statistics: dict) -> None:
     count, why = left_out(dataset)
     groups = statistics["groups"]
     level = f"{100 * statistics['confidence']:g} %"
-    print(f"measured/theoretical bound of the worst follower, {level} intervals "
-          "(exact for probabilities, distribution-free for quantiles):")
+    kind = ("confidence sequences, valid at every check of the sequential sweep"
+            if statistics.get("interval_method") == "confidence_sequence"
+            else "exact for probabilities, distribution-free for quantiles")
+    print(f"measured/theoretical bound of the worst follower, {level} intervals ({kind}):")
     shown = groups
     if len(groups) > _POINT_LINES:  # the points most likely to exceed first
         # A point with no ok run first (nothing is known there), then by upper P(exceed).

@@ -380,6 +380,7 @@ def test_sequential_summary_figures_and_cli(sequential, tmp_path, capsys):
     out = capsys.readouterr().out
     assert code == 0
     assert "P(bound > ē_i) = " in out and "ratio median" in out and "stopped: " in out
+    assert "intervals (confidence sequences, valid at every check" in out
 
 
 # ---------------------------------------------------------------------------------------
