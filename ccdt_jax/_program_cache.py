@@ -178,16 +178,24 @@ def compile_programs(fn: Callable, args: tuple, static: dict, devices=(None,)
     with _BUILDING_LOCK:
         building = _BUILDING.setdefault(tuple(memory_keys), threading.Lock())
     asked = time.perf_counter()
-    with building:
+    # The seconds spent waiting for a program that another thread was building count as
+    # its compile; taking a free lock costs nothing (not a time threshold: under
+    # coverage.py or a loaded machine, the bookkeeping alone can take milliseconds).
+    contended = not building.acquire(blocking=False)
+    if contended:
+        building.acquire()
+    try:
         if all(k in _COMPILED for k in memory_keys):
             for k in memory_keys:
                 _COMPILED.move_to_end(k)
-            waited = time.perf_counter() - asked  # for a program another thread built
-            return [_COMPILED[k] for k in memory_keys], waited if waited > 1e-3 else 0.0
+            waited = time.perf_counter() - asked if contended else 0.0
+            return [_COMPILED[k] for k in memory_keys], waited
         programs = _build(fn, signature, leaves, static, devices, key)
         _COMPILED.update(zip(memory_keys, programs))
         while len(_COMPILED) > _COMPILED_KEEP:
             _COMPILED.popitem(last=False)
+    finally:
+        building.release()
     return programs, time.perf_counter() - start
 
 
