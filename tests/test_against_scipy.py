@@ -1,5 +1,6 @@
 """Example 2 agrees with scipy's DOP853 at tight tolerance: over 3 s in the fast tier, the
-paper's whole 30 s in the full tier (a long-horizon number)."""
+paper's whole 30 s in the full tier (a long-horizon number), and the ultimate bound at
+300 s, where Example 2 leaves it (the full tier)."""
 
 import numpy as np
 import pytest
@@ -45,3 +46,31 @@ def test_whole_trajectory_matches_dop853(example2_pair):
     rho = np.array(final["rho"])
     # ρ̂ integrates ‖ε_iᵀP_iB_i‖ over the horizon, so it accumulates the solvers' differences.
     np.testing.assert_allclose(result.observation.adaptive_gain[-1], rho, rtol=1e-5)
+
+
+@pytest.mark.slow
+def test_example2_leaves_its_bound_at_300_s_as_scipy_finds_too():
+    """The headline of issue 35, checked by a solver that is not the project's: Example 2
+    under the paper's gains and ramp attack, seed 0, over 300 s with the tail window
+    [280, 300] s. Every follower's ratio measured/ē_i of `ccdt_jax.run` agrees to 1 %
+    with the same window of the NumPy transcription (tests/reference_numpy.py)
+    integrated by scipy's DOP853, and every one is above 1: the bound of Theorem 3 does
+    not hold ultimately."""
+    scenario = cj.load_scenario("example2", ["t_final=300", "tail=20"])
+    result = cj.run(scenario)
+    assert result.status == "ok", result.status
+    design = result.design
+    ref = ReferenceLoop(scenario, design)
+    params = cj.build_params(scenario, design)
+    y0 = ref.pack(reference_state_from_jax(ref, cj.build_initial_state(scenario, params), params))
+    # DOP853 at 1e-6 (about 3.5 min on 2 cores): its ratios agreed with those at 1e-8
+    # (25 min) to 2e-6, far inside the 1 % this checks.
+    ys = ref.solve(y0, result.ts, rtol=1e-6, atol=1e-8)
+    errors = np.stack([ref.containment_error(ref.unpack(y)) for y in ys])
+    tail = result.ts >= 280.0
+    assert scenario.simulation.tail_start == pytest.approx(280.0)
+    bounds = np.asarray(design.error_bounds)
+    want = np.linalg.norm(errors[tail], axis=-1).max(axis=0) / bounds
+    got = np.asarray(result.metrics.measured_ultimate_bound) / bounds
+    np.testing.assert_allclose(got, want, rtol=0.01)
+    assert np.all(want > 1.0), want
