@@ -10,17 +10,22 @@ import ccdt_jax as cj
 from reference_numpy import ReferenceLoop, reference_state_from_jax
 
 
+def reference_of(scenario, result, rtol: float, atol: float):
+    """The NumPy transcription of `result`'s closed loop, from the same initial state,
+    integrated by DOP853 at `result.ts`: (loop, states, containment errors)."""
+    ref = ReferenceLoop(scenario, result.design)
+    params = cj.build_params(scenario, result.design)
+    y0 = ref.pack(reference_state_from_jax(ref, cj.build_initial_state(scenario, params), params))
+    ys = ref.solve(y0, result.ts, rtol=rtol, atol=atol)
+    return ref, ys, np.stack([ref.containment_error(ref.unpack(y)) for y in ys])
+
+
 @pytest.fixture(scope="module", params=[pytest.param(["t_final=3"], id="3s"),
                                         pytest.param([], id="30s", marks=pytest.mark.slow)])
 def example2_pair(request):
     scenario = cj.load_scenario("example2", request.param)
     result = cj.run(scenario)
-    design = result.design
-    ref = ReferenceLoop(scenario, design)
-    params = cj.build_params(scenario, design)
-    y0 = ref.pack(reference_state_from_jax(ref, cj.build_initial_state(scenario, params), params))
-    ys = ref.solve(y0, result.ts, rtol=1e-10, atol=1e-12)
-    errors = np.stack([ref.containment_error(ref.unpack(y)) for y in ys])
+    ref, ys, errors = reference_of(scenario, result, rtol=1e-10, atol=1e-12)
     return scenario, result, ref, ys, errors
 
 
@@ -59,17 +64,12 @@ def test_example2_leaves_its_bound_at_300_s_as_scipy_finds_too():
     scenario = cj.load_scenario("example2", ["t_final=300", "tail=20"])
     result = cj.run(scenario)
     assert result.status == "ok", result.status
-    design = result.design
-    ref = ReferenceLoop(scenario, design)
-    params = cj.build_params(scenario, design)
-    y0 = ref.pack(reference_state_from_jax(ref, cj.build_initial_state(scenario, params), params))
     # DOP853 at 1e-6 (about 3.5 min on 2 cores): its ratios agreed with those at 1e-8
     # (25 min) to 2e-6, far inside the 1 % this checks.
-    ys = ref.solve(y0, result.ts, rtol=1e-6, atol=1e-8)
-    errors = np.stack([ref.containment_error(ref.unpack(y)) for y in ys])
+    _, _, errors = reference_of(scenario, result, rtol=1e-6, atol=1e-8)
     tail = result.ts >= 280.0
     assert scenario.simulation.tail_start == pytest.approx(280.0)
-    bounds = np.asarray(design.error_bounds)
+    bounds = np.asarray(result.design.error_bounds)
     want = np.linalg.norm(errors[tail], axis=-1).max(axis=0) / bounds
     got = np.asarray(result.metrics.measured_ultimate_bound) / bounds
     np.testing.assert_allclose(got, want, rtol=0.01)
