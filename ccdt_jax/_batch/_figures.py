@@ -88,7 +88,9 @@ def plot_convergence(stop: dict, path: Path, title: str = "") -> Path:
         right.set_yscale("log")
         right.set_xscale("log")
         right.set_xlabel("runs of the grid point")
-        right.set_ylabel(f"half-width of the {100 * stop['confidence']:g} % interval")
+        # a mean's interval is Student t's; the others are confidence sequences
+        kind = "interval" if name.startswith("mean_") else "confidence sequence"
+        right.set_ylabel(f"half-width, {100 * stop['confidence']:g} % {kind}")
         right.legend(fontsize=8)
     fig.suptitle((title + ": " if title else "") + stop["message"], fontsize=10)
     fig.savefig(path, dpi=110)
