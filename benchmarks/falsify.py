@@ -8,6 +8,17 @@ of the same scenario with share_twin_layer = false runs in the same process as t
 throughput reference.
 
     python benchmarks/falsify.py --spec sweeps/example1_falsify.toml --seeds 0 1 2
+
+``--protocol arch`` compares the two by the falsification protocol of ARCH-COMP's
+falsification category instead: for each requirement, 10 seeds (``--seeds``) at a budget
+of 1,500 simulations per method (``--budget``); a seed falsifies when a method's first
+case above ē_i (in run order, ``runs_to_first_exceedance``) is confirmed by a
+`ccdt_jax.run` of its scenario; reported per method are the falsification rate and the
+mean and median number of simulations to that first confirmed counterexample. The
+requirements: Example 2's bound at the steady horizon (``until = "steady"``), Example 2's
+bound at 30 s, and Example 1's bound at 10 s (``--requirement`` picks some).
+
+    python benchmarks/falsify.py --protocol arch [--requirement example1-10s] [--json F]
 """
 
 from __future__ import annotations
@@ -33,10 +44,80 @@ def sweep_rate(scenario: str, runs: int, block: int) -> float:
     return result.stats["trajectories_per_s"]
 
 
+#: The requirements of ``--protocol arch``: name → (spec, extra overrides).
+ARCH_REQUIREMENTS = {
+    "example2-steady": ("sweeps/example2_falsify.toml", ("simulation.until=steady",)),
+    "example2-30s": ("sweeps/example2_falsify.toml", ()),
+    "example1-10s": ("sweeps/example1_falsify.toml", ()),
+}
+#: ARCH-COMP's falsification protocol: seeds per requirement and simulations per method.
+ARCH_SEEDS, ARCH_BUDGET = tuple(range(10)), 1500
+
+
+def first_confirmed(result, layer: str = "twin") -> dict[str, int | None]:
+    """Per method, the simulations to its first case above ē_i when a `run` of that
+    case confirms it (ratio > 1 at the search's horizon), else None."""
+    from ccdt_jax._falsify._result import confirm
+
+    findings = result.layers[layer]
+    out = {}
+    for method, state in findings.states.items():
+        first = state.first_exceeding
+        if first is None:
+            out[method] = None
+            continue
+        check = confirm(findings.search, first)
+        out[method] = first.run + 1 if check.ratio > 1.0 else None
+    return out
+
+
+def arch_protocol(args) -> None:
+    """``--protocol arch``: the falsification rate and simulations to a first confirmed
+    counterexample, per requirement and method."""
+    names = args.requirement or list(ARCH_REQUIREMENTS)
+    seeds = args.seeds if args.seeds_given else list(ARCH_SEEDS)
+    budget = args.budget or ARCH_BUDGET
+    rows = []
+    for name in names:
+        path, extra = ARCH_REQUIREMENTS[name]
+        base = cj.load_falsify_spec(path)
+        # confirm = 0 and polish = 0: the first counterexample is confirmed here, and
+        # every simulation counted is a scored candidate
+        base = dataclasses.replace(base, budget=budget, overrides=base.overrides + extra,
+                                   confirm=0, polish=0)
+        for seed in seeds:
+            start = time.perf_counter()
+            with tempfile.TemporaryDirectory() as out:
+                result = cj.falsify(dataclasses.replace(base, seed=seed), out=out,
+                                    figures=False)
+            first = first_confirmed(result)
+            rows.append({"requirement": name, "seed": seed, "budget": budget,
+                         "first": first, "wall_s": time.perf_counter() - start})
+            print(f"{name} seed {seed}: simulations to a first confirmed counterexample "
+                  + ", ".join(f"{m} {v if v is not None else '-'}" for m, v in first.items())
+                  + f" ({rows[-1]['wall_s']:.0f} s)", flush=True)
+    print("\n| requirement | method | falsified | mean simulations | median simulations |"
+          "\n|---|---|---|---|---|")
+    for name in names:
+        mine = [r for r in rows if r["requirement"] == name]
+        for method in ("search", "random"):
+            found = [r["first"][method] for r in mine if r["first"].get(method) is not None]
+            mean = f"{statistics.mean(found):.0f}" if found else "-"
+            median = f"{statistics.median(found):.0f}" if found else "-"
+            print(f"| {name} | {method} | {len(found)}/{len(mine)} | {mean} | {median} |")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--spec", action="append", required=True)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--protocol", choices=["arch"],
+                        help="arch: ARCH-COMP's falsification protocol (see above)")
+    parser.add_argument("--requirement", action="append", choices=list(ARCH_REQUIREMENTS),
+                        help="with --protocol arch: the requirements (default: all)")
+    parser.add_argument("--spec", action="append")
+    parser.add_argument("--seeds", type=int, nargs="+")
     parser.add_argument("--budget", type=int, help="override the spec's budget")
     parser.add_argument("--sweep-runs", type=int, default=256)
     parser.add_argument("--json", help="write the table as JSON here")
@@ -44,6 +125,12 @@ def main() -> None:
                         help="keep the first seed's report (and figures) of each spec in "
                              "DIR/NAME instead of a temporary directory")
     args = parser.parse_args()
+    args.seeds_given = args.seeds is not None
+    if args.protocol == "arch":
+        return arch_protocol(args)
+    if not args.spec:
+        parser.error("--spec is required (or --protocol arch)")
+    args.seeds = args.seeds or [0, 1, 2]
     rows = []
     for path in args.spec:
         base = cj.load_falsify_spec(path)

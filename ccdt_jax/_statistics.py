@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: The confidence level of every interval unless a spec or ``--confidence`` says otherwise.
 DEFAULT_CONFIDENCE = 0.95
@@ -153,7 +154,8 @@ def _confidence_sequence_level(successes, trials, confidence):
     return _log_mixture_likelihood(successes, trials) - math.log(1.0 / (1.0 - confidence))
 
 
-def proportion_confidence_sequence(successes, trials, confidence: float = DEFAULT_CONFIDENCE):
+def proportion_confidence_sequence(successes: ArrayLike, trials: ArrayLike,
+                                   confidence: float = DEFAULT_CONFIDENCE) -> tuple[Any, Any]:
     """A confidence sequence for a Bernoulli probability p: ``(low, high)`` after
     `successes` of `trials` draws, such that with probability at least `confidence` the
     interval holds p at every `trials` at once, however many times it is looked at and
@@ -177,9 +179,12 @@ def proportion_confidence_sequence(successes, trials, confidence: float = DEFAUL
             strictly between 0 and 1.
 
     Returns:
-        ``(low, high)``: floats, or arrays of the broadcast shape; ``(0, 1)`` without
-        trials. Raises ValueError on counts that are not whole numbers with
-        0 ≤ successes ≤ trials, and on a confidence outside (0, 1).
+        The pair (low, high), of floats or of arrays of the broadcast shape; (0, 1)
+        without trials.
+
+    Raises:
+        ValueError: Counts that are not whole numbers with 0 ≤ successes ≤ trials, or a
+            confidence outside (0, 1).
     """
     confidence = check_confidence(confidence)
     s = np.asarray(successes, dtype=float)

@@ -155,6 +155,13 @@ def test_the_cli_runs_a_tiny_search_end_to_end(tmp_path, capsys):
     assert len(s["confirmations"]) <= 1
     for c in s["confirmations"]:
         assert c["long_horizon"] == 2.5 and c["status"] == "ok"
+    # Runs to the first case above its bound, per method: within the budget, or null
+    # when no ok run exceeded (then the method's worst ratio is at most 1).
+    first = s["runs_to_first_exceedance"]
+    assert set(first) == {"search", "random"}
+    for method, runs in first.items():
+        worst = s[f"{method}_worst_ratio"]
+        assert (1 <= runs <= 8) if runs is not None else (worst is None or worst <= 1.0)
     # The gradient stage ran from the best candidate, and only a better score is kept.
     assert len(s["polish"]["history"]) == 1
     assert s["polish"]["end"] is None or s["polish"]["end"] > s["polish"]["start"]
@@ -455,6 +462,35 @@ def _candidate(search, objective, ratio, follower, run, method="search"):
     return Candidate(np.full(search.space.schedule_size, 0.5),
                      np.full(search.space.variant_size, 0.5), objective, ratio, follower,
                      "ok", method, run)
+
+
+def test_the_first_case_above_its_bound_is_kept_in_run_order(monkeypatch):
+    """The ARCH-COMP count: the first ok candidate, in run order, whose ratio exceeds 1;
+    a case that is not ok, or a later and larger one, does not replace it."""
+    from ccdt_jax._falsify._search import _STATUS_NAMES, MethodState
+
+    search, _ = _fake_layer(monkeypatch, {}, [])
+    code = {name: c for c, name in _STATUS_NAMES.items()}
+    n = len(search.pairs)
+    assert n >= 4
+    zs = np.full((search.n_schedules, search.space.schedule_size), 0.5)
+    zv = np.full((search.n_variants, search.space.variant_size), 0.5)
+    state = MethodState("random", rng=np.random.default_rng(0))
+
+    def generation(ratios, statuses):
+        ratios = np.asarray(ratios, float)
+        search._record(state, (zs, zv, None, None), ratios, ratios, np.zeros(n, int),
+                       np.asarray([code[s] for s in statuses]))
+
+    generation([0.5] * n, ["ok"] * n)
+    assert state.first_exceeding is None
+    ratios, statuses = [0.5] * n, ["ok"] * n
+    ratios[1], statuses[1] = 3.0, "max_steps_reached"  # not ok: not a counterexample
+    ratios[2], ratios[3] = 1.2, 2.0
+    generation(ratios, statuses)
+    assert state.first_exceeding is not None and state.first_exceeding.run == n + 2
+    generation([5.0] * n, ["ok"] * n)
+    assert state.first_exceeding.run == n + 2 and state.first_exceeding.ratio == 1.2
 
 
 def test_no_ok_run_has_no_verdict_and_no_worst_case(monkeypatch):

@@ -221,6 +221,10 @@ class LayerFindings:
             "repaired": {k: dict(v.repaired) for k, v in self.states.items()},
             "findings": {k: {status: {"run": c.run} for status, c in v.findings.items()}
                          for k, v in self.states.items()},
+            # per method: the simulations to its first case above ē_i (run + 1), or null
+            "runs_to_first_exceedance": {
+                k: None if v.first_exceeding is None
+                else v.first_exceeding.run + 1 for k, v in self.states.items()},
             "verdict": self.verdict,
             "verdict_detail": self.detail,
             "confirmations": [c.to_dict(names) for c in self.confirmations],

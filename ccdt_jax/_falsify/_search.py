@@ -132,6 +132,10 @@ class MethodState:
     statuses: Counter = dataclasses.field(default_factory=Counter)
     repaired: Counter = dataclasses.field(default_factory=Counter)
     findings: dict = dataclasses.field(default_factory=dict)  # status -> first Candidate
+    #: The first ok candidate, in run order, whose ratio exceeds 1 (some follower past its
+    #: ē_i at the search's horizon): the simulations to a first counterexample are its
+    #: run + 1 (the ARCH-COMP falsification count). None until one is found.
+    first_exceeding: Candidate | None = None
 
 
 class LayerSearch:
@@ -331,6 +335,8 @@ class LayerSearch:
             if c.status != "ok" and c.status not in state.findings:
                 state.findings[c.status] = c
         ok = [c for c in cands if c.status == "ok"]
+        if state.first_exceeding is None:
+            state.first_exceeding = next((c for c in ok if c.ratio > 1.0), None)
         best = max(ok, key=lambda c: c.objective, default=None)
         if best is not None and (state.best is None or best.objective > state.best.objective):
             state.best = best
