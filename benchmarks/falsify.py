@@ -80,7 +80,7 @@ def arch_protocol(args) -> None:
     rows = []
     for name in names:
         path, extra = ARCH_REQUIREMENTS[name]
-        base = cj.load_falsify_spec(path)
+        base = cj.load_falsify_spec(str(Path(__file__).resolve().parents[1] / path))
         # confirm = 0 and polish = 0: the first counterexample is confirmed here, and
         # every simulation counted is a scored candidate
         base = dataclasses.replace(base, budget=budget, overrides=base.overrides + extra,
