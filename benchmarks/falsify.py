@@ -82,9 +82,10 @@ def arch_protocol(args) -> None:
         path, extra = ARCH_REQUIREMENTS[name]
         base = cj.load_falsify_spec(str(Path(__file__).resolve().parents[1] / path))
         # confirm = 0 and polish = 0: the first counterexample is confirmed here, and
-        # every simulation counted is a scored candidate
+        # every simulation counted is a scored candidate; stop_at_first: a seed ends at
+        # the generation where both methods have one (the count does not depend on it)
         base = dataclasses.replace(base, budget=budget, overrides=base.overrides + extra,
-                                   confirm=0, polish=0)
+                                   confirm=0, polish=0, stop_at_first=True)
         for seed in seeds:
             start = time.perf_counter()
             with tempfile.TemporaryDirectory() as out:

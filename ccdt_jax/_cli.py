@@ -435,7 +435,8 @@ def _cmd_falsify(args) -> int:
             raise ScenarioError("give --dask-local or --scheduler, not both")
         spec, out = _spec_and_out(args, load_falsify_spec, "falsify", budget=args.budget,
                                   seed=args.seed, polish=args.polish,
-                                  random=False if args.no_random else None)
+                                  random=False if args.no_random else None,
+                                  stop_at_first=True if args.stop_at_first else None)
     except ScenarioError as exc:
         return _fail(args, f"bad falsification spec: {exc}", 2)
     _enable_compilation_cache()
@@ -873,6 +874,10 @@ def build_parser() -> argparse.ArgumentParser:
     falsify.add_argument("--seed", type=int, metavar="S", help="seed of the search")
     falsify.add_argument("--no-random", action="store_true",
                          help="skip the random-sampling competitor")
+    falsify.add_argument("--stop-at-first", action="store_true",
+                         help="stop after the generation where every method has a converged "
+                              "case above its bound (ARCH-COMP's simulations to a first "
+                              "counterexample); the budget stays the most")
     falsify.add_argument("--polish", type=int, metavar="STEPS",
                          help="gradient steps from the best candidate, on the initial "
                               "states and attack slopes (default: the spec's, 0)")

@@ -668,3 +668,53 @@ def test_a_search_in_error_coordinates_runs_polishes_and_reproduces(tmp_path, ca
     assert s["reproduced"]["objective"] == pytest.approx(s["worst_objective"], rel=1e-3)
     worst = cj.load_scenario(out / "worst_scenario.toml")
     assert worst.simulation.coordinates == "error"
+
+
+def test_stop_at_first_ends_at_the_generation_where_every_method_has_exceeded(
+        tmp_path, monkeypatch):
+    """ARCH-COMP's protocol needs only the simulations to a first counterexample: with
+    `stop_at_first` the search ends at the generation where the last method finds one
+    (here the search at its 2nd, random sampling at its 3rd), without it the budget
+    runs out; a resume of a finished search runs nothing more."""
+    import ccdt_jax._falsify._search as search_module
+    from ccdt_jax._falsify._search import MethodState
+
+    found_at = {"search": 2, "random": 3}
+
+    class FakeLayer:
+        engine = None
+
+        def __init__(self, spec, layer, devices, client=None):
+            self.spec = spec
+
+        def new_states(self):
+            return {m: MethodState(m) for m in found_at}
+
+        def generation(self, states):
+            for name, state in states.items():
+                state.generations += 1
+                state.runs += self.spec.runs_per_generation
+                if state.generations == found_at[name]:
+                    state.first_exceeding = _candidate_stub(state.runs - 1)
+
+    monkeypatch.setattr(search_module, "LayerSearch", FakeLayer)
+    base = cj.FalsifySpec(**{**SMALL, "budget": 10 * 16})
+    assert base.generations == 10
+    _, states, _ = search_module.run_search(base, progress=False)
+    assert [s.generations for s in states["twin"].values()] == [10, 10]
+    spec = dataclasses.replace(base, stop_at_first=True)
+    assert spec.fingerprint() != base.fingerprint()
+    _, states, timings = search_module.run_search(spec, out=tmp_path, progress=False)
+    assert [s.generations for s in states["twin"].values()] == [3, 3]
+    assert timings["runs"] == 2 * 3 * 16
+    _, states, timings = search_module.run_search(spec, out=tmp_path, resume=True,
+                                                  progress=False)
+    assert timings["runs"] == 0 and states["twin"]["random"].generations == 3
+    with pytest.raises(cj.ScenarioError, match="stop_at_first must be true or false"):
+        cj.FalsifySpec(**{**SMALL, "stop_at_first": 1})
+
+
+def _candidate_stub(run):
+    from ccdt_jax._falsify._search import Candidate
+
+    return Candidate(np.zeros(1), np.zeros(1), 2.0, 2.0, 0, "ok", "search", run)

@@ -409,7 +409,8 @@ def _save_state(path: Path, payload: dict) -> None:
 
 def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = False,
                progress: bool = True, devices=None, on_generation=None, client=None):
-    """Run every layer's search and random sampling to the budget.
+    """Run every layer's search and random sampling to the budget (or, with
+    `spec.stop_at_first`, to the generation where every method has exceeded its bound).
 
     **Returns:** ``(layers, states, timings)``: the `LayerSearch` of each layer,
     their method states, and wall-clock figures. With a Dask `client`, each
@@ -444,11 +445,20 @@ def run_search(spec: FalsifySpec, *, out: Path | None = None, resume: bool = Fal
     def runs_made() -> int:
         return sum(s.runs for layer_states in states.values() for s in layer_states.values())
 
+    def finished(layer: str, layer_states: dict[str, MethodState]) -> bool:
+        if spec.stop_at_first and all(s.first_exceeding is not None
+                                      for s in layer_states.values()):
+            if progress:
+                print(f"{layer}: every method has a case above its bound (stop_at_first)",
+                      file=sys.stderr, flush=True)
+            return True
+        return min(s.generations for s in layer_states.values()) >= generations
+
     resumed_runs = runs_made()
     try:
         for layer, search in layers.items():
             layer_states = states[layer]
-            while min(s.generations for s in layer_states.values()) < generations:
+            while not finished(layer, layer_states):
                 raise_if_interrupted()  # one whose exception was dropped (_interrupt)
                 search.generation(layer_states)
                 if state_path is not None:

@@ -99,6 +99,10 @@ class FalsifySpec:
             from the best candidate; 0: none.
         horizon_factor: The long re-run's horizon, in multiples of t_final (>= 1; the
             DoS pattern repeated, the actuation attacks continued).
+        stop_at_first: Stop each layer after the generation in which every method (the
+            search, and random sampling) has its first converged case above ē_i, as
+            ARCH-COMP's falsification protocol counts simulations to a first
+            counterexample; `budget` stays the most. False: run to the budget.
         confirm: How many of the best candidates above ratio 1 are re-run by
             `ccdt_jax.run` at both horizons; 0: none (the verdict is then
             "unconfirmed").
@@ -138,6 +142,7 @@ class FalsifySpec:
     polish: int = 0
     horizon_factor: float = 3.0
     confirm: int = 3
+    stop_at_first: bool = False
 
     def __post_init__(self):
         if not self.name:
@@ -165,7 +170,7 @@ class FalsifySpec:
                    minimum=0 if key == "confirm" else 1)
         _count(self.seed, "seed", minimum=0)
         _count(self.polish, "search.polish", minimum=0)
-        for key in ("dos", "attacks", "initial", "cpl", "random"):
+        for key in ("dos", "attacks", "initial", "cpl", "random", "stop_at_first"):
             if not isinstance(getattr(self, key), bool):
                 raise ScenarioError(f"search.{key} must be true or false, "
                                     f"got {getattr(self, key)!r}")
