@@ -523,3 +523,52 @@ def test_example1_at_120_s_sweeps_in_error_coordinates_and_equals_ccdt_run(tmp_p
                                    single.metrics.measured_ultimate_bound, rtol=1e-4)
     ratio = ds["measured_ultimate_bound"] / ds["theoretical_bound"]
     assert float(ratio.max()) < 1.0  # Example 1's bound holds at the ultimate horizon
+
+
+def test_attack_direction_turns_each_slope_at_its_norm_and_reproduces_by_ccdt_run(tmp_path):
+    """Issue 35: `attack_direction = k >= 1` gives each follower's slope a uniformly random
+    direction at its own norm (so d̄ and ē_i are the scenario's), a different one per
+    seed and per k; 0 is the scenario's own slopes, to the bit; every run equals
+    `ccdt run` of its scenario file."""
+    from ccdt_jax._batch._blocks import _block_attacks
+    from ccdt_jax._batch._context import run_attack_slopes
+
+    spec = _spec(grid={"attack_direction": (0, 1, 2), "seed": (0, 1)}, block_size=4,
+                 chunk_size=8)
+    ds = run_sweep(spec, tmp_path / "d", progress=False).dataset
+    plain = run_sweep(_spec(grid={"seed": (0, 1)}), tmp_path / "plain", progress=False).dataset
+    ctx = prepare(spec)
+    own = [np.asarray(f.actuation_attack.slope) for f in ctx.scenario.followers]
+    turned = {}
+    for index in range(ctx.n_runs):
+        values = run_values(ctx, index)
+        slopes = run_attack_slopes(ctx.scenario, values)
+        np.testing.assert_allclose([np.linalg.norm(s) for s in slopes],
+                                   [np.linalg.norm(s) for s in own], rtol=1e-14)
+        if values.attack_direction == 0:
+            assert all(np.array_equal(s, o) for s, o in zip(slopes, own))
+            np.testing.assert_allclose(  # to the tolerance: the blocks step differently
+                ds["measured_ultimate_bound"].values[index],
+                plain["measured_ultimate_bound"].values[values.seed], rtol=1e-6)
+        else:
+            assert not any(np.allclose(s, o) for s, o in zip(slopes, own))
+            turned[values.attack_direction, values.seed] = np.concatenate(slopes)
+        scenario, overrides = scenario_for_run(ctx, index)
+        assert any(o.startswith("followers.0.attack.slope=") for o in overrides) \
+            and np.allclose(scenario.followers[0].attack.slope, slopes[0], rtol=1e-15)
+        single = cj.run(scenario)
+        np.testing.assert_allclose(ds["theoretical_bound"].values[index],
+                                   single.design.error_bounds, rtol=1e-12)
+        np.testing.assert_allclose(ds["measured_ultimate_bound"].values[index],
+                                   single.metrics.measured_ultimate_bound, rtol=1e-4)
+    draws = list(turned.values())
+    assert len(draws) == 4 and all(not np.allclose(a, b) for k, a in enumerate(draws)
+                                   for b in draws[k + 1:])
+    # the block inputs hold exactly these slopes
+    rows = [run_values(ctx, i) for i in range(ctx.n_runs)]
+    for group, stacked in zip(ctx.params.groups, _block_attacks(ctx, rows)):
+        expected = np.stack([np.stack([run_attack_slopes(ctx.scenario, r)[i]
+                                       for i in group.index]) for r in rows])
+        np.testing.assert_array_equal(np.asarray(stacked.attack_slope), expected)
+    with pytest.raises(cj.ScenarioError, match="attack_direction"):
+        _spec(grid={"attack_direction": (0.5,)})

@@ -27,7 +27,14 @@ from .._dynamics import (
     to_error_lanes,
 )
 from .._program_shapes import jump_times, padded_switches
-from ._context import SweepContext, gain_G, run_cpl_attacks, run_values, too_stiff
+from ._context import (
+    SweepContext,
+    gain_G,
+    run_attack_slopes,
+    run_cpl_attacks,
+    run_values,
+    too_stiff,
+)
 from ._spec import AXES, LANE_AXES
 
 
@@ -132,17 +139,25 @@ def block_inputs(ctx: SweepContext, indices: np.ndarray) -> tuple[BlockInputs, n
 def _block_attacks(ctx: SweepContext, rows) -> tuple:
     """The groups of a block's params with per-run actuation attacks (EQ9): each slope
     and offset with a leading batch axis (the scenario's slope times the run's
-    `attack_scale`); when runs bring scenarios of their own, their whole attacks, the
-    waveform included, per run (the slopes times `attack_scale` too)."""
+    `attack_scale`, turned by its `attack_direction`: `run_attack_slopes`); when runs
+    bring scenarios of their own, their whole attacks, the waveform included, per run
+    (the slopes by `run_attack_slopes` too)."""
     base = ctx.params
     if all(r.scenario is None for r in rows):
-        scales = np.array([r.attack_scale for r in rows])
         size = len(rows)
+        if not any(r.attack_direction for r in rows):
+            scales = np.array([r.attack_scale for r in rows])
+            slopes = [scales[:, None, None] * np.asarray(g.attack_slope)[None]
+                      for g in base.groups]
+        else:
+            per_run = [run_attack_slopes(ctx.scenario, r) for r in rows]
+            slopes = [np.stack([np.stack([s[i] for i in g.index]) for s in per_run])
+                      for g in base.groups]
         return tuple(eqx.tree_at(
             lambda g: (g.attack_slope, g.attack_offset), g,
-            (jnp.asarray(scales[:, None, None] * np.asarray(g.attack_slope)[None]),
+            (jnp.asarray(slope),
              jnp.broadcast_to(g.attack_offset, (size,) + g.attack_offset.shape)))
-            for g in base.groups)
+            for g, slope in zip(base.groups, slopes))
     per_run = ("attack_slope", "attack_offset", "attack_amplitude", "attack_frequency",
                "attack_phase", "attack_knot_values")
     groups = []
@@ -150,7 +165,8 @@ def _block_attacks(ctx: SweepContext, rows) -> tuple:
         arrays = [group_attack_arrays(ctx.scenario if r.scenario is None else r.scenario,
                                       g.index) for r in rows]
         for a, r in zip(arrays, rows):
-            a["attack_slope"] = r.attack_scale * a["attack_slope"]
+            slopes = run_attack_slopes(ctx.scenario if r.scenario is None else r.scenario, r)
+            a["attack_slope"] = np.stack([slopes[i] for i in g.index])
         if any(a["attack_knot_times"].shape != g.attack_knot_times.shape
                or not np.array_equal(a["attack_knot_times"], g.attack_knot_times)
                for a in arrays):

@@ -338,6 +338,9 @@ class RunValues:
             falsification candidate, which differs from the sweep's in more than the
             swept axes, also its CPL attacks (`dos` is its schedule, and `attack_scale`
             is 1). None: the sweep's scenario.
+        attack_direction: k >= 1: every follower's attack slope turned to a uniformly
+            random direction at its own norm, draw k of `seed` (`run_attack_slopes`);
+            0: the scenario's directions.
     """
 
     mu1: float
@@ -352,6 +355,7 @@ class RunValues:
     swept: dict
     layer: str = "twin"
     scenario: Scenario | None = None
+    attack_direction: int = 0
 
 
 def lane_default(ctx: SweepContext, lane: str, attack_scale: float = 1.0,
@@ -389,7 +393,27 @@ def run_values(ctx: SweepContext, index: int) -> RunValues:
     return RunValues(
         **lanes, attack_scale=scale, seed=int(ctx.table["seed"][index]),
         dos=schedule_of(ctx.scenario, swept), configuration=int(ctx.configuration[index]),
-        swept=swept, layer=layer, scenario=own)
+        swept=swept, layer=layer, scenario=own,
+        attack_direction=int(swept.get("attack_direction", 0)))
+
+
+def run_attack_slopes(scenario: Scenario, values: RunValues) -> list[np.ndarray]:
+    """Each follower's actuation-attack slope in run `values` (EQ9), (m,) each: the
+    `scenario`'s (the run's own or the sweep's) times `attack_scale`, turned to a
+    uniformly random direction at the same norm when the run's `attack_direction` is
+    k >= 1 (a standard normal draw of ``default_rng([k, seed])``, normalized; ‖slope_i‖,
+    so d̄ of Assumption 5 and ē_i, are unchanged). The one definition the block inputs
+    and the ``ccdt run`` overrides of a run share."""
+    slopes = [values.attack_scale * np.asarray(f.actuation_attack.slope, dtype=float)
+              for f in scenario.followers]
+    if not values.attack_direction:
+        return slopes
+    rng = np.random.default_rng([values.attack_direction, values.seed])
+    turned = []
+    for slope in slopes:
+        draw = rng.standard_normal(slope.shape)
+        turned.append(np.linalg.norm(slope) * draw / np.linalg.norm(draw))
+    return turned
 
 
 def theoretical_bounds(ctx: SweepContext, values: list[RunValues]):

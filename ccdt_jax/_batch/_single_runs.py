@@ -6,12 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from .._results import write_run_netcdf
 from .._run import run
 from .._scenario import override_scenario
-from ._context import RunValues, SweepContext, run_values
+from ._context import RunValues, SweepContext, run_attack_slopes, run_values
 from ._spec import AXES, DOS_AXES
 
 
@@ -42,7 +40,7 @@ def scenario_for_run(ctx: SweepContext, index: int):
 def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
     """The fields (``{path: value}``) that turn the swept scenario into run `values`'s:
     each swept axis's `field` ([`AXES`][ccdt_jax.AXES]), the periodic DoS whole when a DoS axis is
-    swept, the slopes an attack scale scales, and the scenario-field and CPL axes as
+    swept, the slopes an attack scale or direction sets, and the scenario-field and CPL axes as
     they are. The seed is set too (the scenario's own when no seed axis is swept)."""
     changes = {key: value for key, value in values.swept.items()
                if key not in AXES and "." in key}  # scenario-field and CPL axes
@@ -52,10 +50,10 @@ def run_overrides(ctx: SweepContext, values: RunValues) -> dict:
     if p is not None and any(key in ctx.table for key in DOS_AXES):
         changes |= {AXES[key].field: getattr(p, AXES[key].field.split(".")[-1])
                     for key in DOS_AXES}
-    if "attack_scale" in ctx.table:  # on the run's own slopes, when it sweeps them
-        for i, f in enumerate((values.scenario or ctx.scenario).followers):
-            changes[f"followers.{i}.attack.slope"] = (
-                values.attack_scale * np.asarray(f.actuation_attack.slope)).tolist()
+    if "attack_scale" in ctx.table or "attack_direction" in ctx.table:
+        slopes = run_attack_slopes(values.scenario or ctx.scenario, values)
+        for i, slope in enumerate(slopes):  # on the run's own slopes, when it sweeps them
+            changes[f"followers.{i}.attack.slope"] = slope.tolist()
     changes["initial.seed"] = values.seed
     return changes
 

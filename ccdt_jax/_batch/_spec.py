@@ -45,7 +45,7 @@ class Axis:
 
     - `description`: for people.
     - `field`: the scenario field it sets (two axes may not set one field), or "" for
-      `attack_scale`, which scales every attack slope.
+      `attack_scale` and `attack_direction`, which set every attack slope.
     - `minimum`: "positive", "non-negative" or "" (any finite value).
     - `integer`: its values must be integers (the seed).
     - `twin_layer`: it changes the twin layer and the regulator solvers (a block's
@@ -86,6 +86,10 @@ AXES = {
                  "gains.dbar", "positive", lane="dbar"),
     "attack_scale": Axis("factor on every actuation-attack slope (d̄ scales with it)", "",
                          "non-negative"),
+    "attack_direction": Axis("draw k >= 1 of a uniformly random direction of every "
+                             "follower's attack slope at its own norm, from the run's seed "
+                             "(d̄ unchanged); 0: the scenario's directions", "",
+                             "non-negative", integer=True),
     "seed": Axis("seed of the initial-state draw", "initial.seed", "non-negative",
                  integer=True),
 }
@@ -96,7 +100,10 @@ order of the twin-layer ones.
 `dos_period`, `dos_duration`, `dos_start` (the periodic DoS pattern, Definitions 2 and
 3), `mu1` (EQ15), `mu3` (EQ48), `mu2` (EQ200), `omega` (EQ65), `dbar` (d̄ of Assumption 5
 in the adaptive law, EQ65, and the bounds), `attack_scale` (a factor on every
-actuation-attack slope, d̄ scaling with it) and `seed` (the initial-state draw). Any other
+actuation-attack slope, d̄ scaling with it), `attack_direction` (k >= 1: every follower's
+attack slope turned to a uniformly random direction at its own norm, draw k of the run's
+seed, so d̄ and ē_i are unchanged; 0: the scenario's directions) and `seed` (the
+initial-state draw). Any other
 axis is a CPL field (`CPL_AXIS_FIELDS`) or a dotted scenario field."""
 CPL_AXIS_FIELDS = {"fdi": ("bias", "slope"), "camouflage": ("weights", "initial_state")}
 """The CPL attacks' numeric fields that are sweep axes, table → field names:
