@@ -251,3 +251,30 @@ def test_the_tuner_trains_in_error_coordinates_with_the_same_terms():
         np.testing.assert_allclose(getattr(terms["error"], name),
                                    getattr(terms["original"], name), rtol=1e-5, err_msg=name)
     assert not np.any(terms["error"].failed)
+
+
+#: Example 2 in 3 s windows from 6 s with a tolerance so loose that the decaying transient
+#: looks steady (as in test_steady), and at the default tolerance: never steady by 15 s.
+_LOOSE = ("t_final=6", "tail=3", "dt_output=0.05", "until=steady", "max_t_final=15",
+          "steady_tolerance=0.55")
+_NEVER = ("t_final=9", "tail=3", "dt_output=0.05", "until=steady", "max_t_final=15")
+
+
+def test_a_steady_spec_trains_at_the_steady_horizon_and_holds_out_until_steady():
+    """Issue 35, item 3: with until = "steady" the tuner trains at the horizon where its
+    first training seed is steady at the starting gains (over that run's last window), and
+    the tuned scenario keeps until = "steady", so the held-out runs are ultimate bounds."""
+    from ccdt_jax._tune._tuner import tuned_scenario
+
+    spec = TuneSpec(scenario="example2", overrides=_LOOSE, batch_size=2, train_seed=100)
+    problem = build_problem(spec)
+    probe = cj.run(cj.load_scenario("example2", list(_LOOSE)), seed=100, check=False)
+    assert 6.0 < probe.horizon < 15.0  # steady before max_t_final, after t_final
+    tail = np.asarray(problem.setup.tail_times)
+    assert tail[-1] == pytest.approx(probe.horizon)
+    assert tail[0] == pytest.approx(probe.horizon - 3.0)
+    assert any(f"training at {probe.horizon:g} s" in note for note in problem.notes)
+    assert problem.scenario.simulation.until == "steady"
+    assert tuned_scenario(problem, problem.variables).simulation.until == "steady"
+    with pytest.raises(cj.ScenarioError, match="not steady by max_t_final = 15 s"):
+        build_problem(TuneSpec(scenario="example2", overrides=_NEVER, train_seed=100))

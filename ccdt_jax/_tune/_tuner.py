@@ -107,19 +107,37 @@ class TrainingProblem:
     notes: list = field(default_factory=list)
 
 
+def steady_training_scenario(scenario: Scenario, start_gains, seed: int
+                             ) -> tuple[Scenario, str]:
+    """With ``simulation.until = "steady"``: the fixed-horizon scenario the tuner trains
+    on, and a note that says so. Its horizon is where the run of `seed` at the starting
+    gains is steady (`ccdt_jax.run`, one solve); its tail is the scenario's window. A
+    gradient needs one horizon for every step; the held-out check runs the tuned gains
+    until steady again (the scenario keeps ``until = "steady"``), so the numbers it
+    reports are about t → ∞ at the gains it reports."""
+    from .._run import run, run_summary  # the single-run path, only for this horizon
+    from .._scenario import override_scenario
+
+    gains = {f"gains.{k}": float(v) for k, v in zip(GAIN_NAMES, start_gains)}
+    probe = run(override_scenario(scenario, gains), seed=seed, check=False)
+    if not run_summary(probe)["steady"]:
+        raise ScenarioError(
+            f"simulation.until = 'steady': the run of seed {seed} at the starting gains "
+            f"is not steady by max_t_final = {scenario.simulation.max_t_final:g} s "
+            f"({probe.status}); raise simulation.max_t_final or steady_tolerance")
+    horizon = probe.horizon
+    training = override_scenario(scenario, {"simulation.until": "t_final",
+                                            "simulation.t_final": horizon})
+    return training, (f"until = 'steady': training at {horizon:g} s, where seed {seed} at "
+                      "the starting gains is steady; the held-out runs go until steady")
+
+
 def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
                   devices: int | None = None) -> TrainingProblem:
     """Validate and set up a tuning problem (no gradient is taken yet), its training
     blocks spread over the first `devices` local devices (`local_devices`)."""
     scenario = scenario if scenario is not None else load_scenario(spec.scenario, spec.overrides)
-    if scenario.simulation.until == "steady":
-        raise ScenarioError(
-            "ccdt tune trains at a fixed horizon and does not take simulation.until = "
-            "'steady' yet: set t_final to the horizon to train at (the horizon that "
-            "`ccdt run --set until=steady` reports) and tail to its window")
     design = synthesize(scenario)
-    coordinates = integration_coordinates(scenario, design)
-    params = build_params(scenario, design)
     notes = []
     floor = _gain_floor(design, spec.enforce_theorem_bounds)
     mu0 = np.array([getattr(scenario.gains, k) for k in GAIN_NAMES])
@@ -128,7 +146,14 @@ def build_problem(spec: TuneSpec, scenario: Scenario | None = None,
         if start[k] != mu0[k]:
             notes.append(f"{name} = {mu0[k]:g} is below its theorem bound {floor[k]:.4g}; "
                          f"the tuner starts from {start[k]:.4g}")
-    sim = scenario.simulation
+    training = scenario
+    if scenario.simulation.until == "steady":
+        training, note = steady_training_scenario(scenario, start, spec.train_seed)
+        notes.append(note)
+        design = synthesize(training)
+    coordinates = integration_coordinates(training, design)
+    params = build_params(training, design)
+    sim = training.simulation
     ts = np.asarray(sim.output_times)
     setup = TuningSetup(
         params=params, mu_floor=jnp.asarray(floor), mu2_reference=jnp.asarray(mu0[1]),
