@@ -174,7 +174,11 @@ def test_quick_form_and_shipped_specs_parse():
 
     for path in sorted(Path(__file__).resolve().parents[1].glob("sweeps/*.toml")):
         if "tune" in tomllib.loads(path.read_text()):  # a tuning spec (ccdt tune)
-            assert load_tune_spec(path) == cj.TuneSpec(scenario="example2")  # the defaults
+            tune = load_tune_spec(path)
+            if path.name == "example2_tune.toml":  # the defaults, written out to edit
+                assert tune == cj.TuneSpec(scenario="example2")
+            else:
+                cj.load_scenario(tune.scenario, tune.overrides)
             continue
         if "search" in tomllib.loads(path.read_text()):  # a falsification spec
             spec = cj.load_falsify_spec(path)
