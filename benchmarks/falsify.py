@@ -44,11 +44,16 @@ def sweep_rate(scenario: str, runs: int, block: int) -> float:
     return result.stats["trajectories_per_s"]
 
 
-#: The requirements of ``--protocol arch``: name → (spec, extra overrides).
+#: The requirements of ``--protocol arch``: name → (spec, extra overrides, spec changes).
+#: At the steady horizon every admissible case exceeds (1,000 of 1,000 Monte Carlo runs,
+#: docs/examples.md), so a seed's count is settled by its first generation; generations
+#: of 2 x 4 instead of 2 x 64 runs make that generation 16 times cheaper (each candidate
+#: runs to its steady horizon, 200 s and more); the rows record the change.
 ARCH_REQUIREMENTS = {
-    "example2-steady": ("sweeps/example2_falsify.toml", ("simulation.until=steady",)),
-    "example2-30s": ("sweeps/example2_falsify.toml", ()),
-    "example1-10s": ("sweeps/example1_falsify.toml", ()),
+    "example2-steady": ("sweeps/example2_falsify.toml", ("simulation.until=steady",),
+                        {"variants": 4}),
+    "example2-30s": ("sweeps/example2_falsify.toml", (), {}),
+    "example1-10s": ("sweeps/example1_falsify.toml", (), {}),
 }
 #: ARCH-COMP's falsification protocol: seeds per requirement and simulations per method.
 ARCH_SEEDS, ARCH_BUDGET = tuple(range(10)), 1500
@@ -79,13 +84,13 @@ def arch_protocol(args) -> None:
     budget = args.budget or ARCH_BUDGET
     rows = []
     for name in names:
-        path, extra = ARCH_REQUIREMENTS[name]
+        path, extra, changes = ARCH_REQUIREMENTS[name]
         base = cj.load_falsify_spec(str(Path(__file__).resolve().parents[1] / path))
         # confirm = 0 and polish = 0: the first counterexample is confirmed here, and
         # every simulation counted is a scored candidate; stop_at_first: a seed ends at
         # the generation where both methods have one (the count does not depend on it)
         base = dataclasses.replace(base, budget=budget, overrides=base.overrides + extra,
-                                   confirm=0, polish=0, stop_at_first=True)
+                                   confirm=0, polish=0, stop_at_first=True, **changes)
         for seed in seeds:
             start = time.perf_counter()
             with tempfile.TemporaryDirectory() as out:
@@ -93,10 +98,13 @@ def arch_protocol(args) -> None:
                                     figures=False)
             first = first_confirmed(result)
             rows.append({"requirement": name, "seed": seed, "budget": budget,
+                         "spec_changes": changes,
                          "first": first, "wall_s": time.perf_counter() - start})
             print(f"{name} seed {seed}: simulations to a first confirmed counterexample "
                   + ", ".join(f"{m} {v if v is not None else '-'}" for m, v in first.items())
                   + f" ({rows[-1]['wall_s']:.0f} s)", flush=True)
+            if args.json:  # after every seed: an interrupted protocol keeps what it ran
+                Path(args.json).write_text(json.dumps(rows, indent=1))
     print("\n| requirement | method | falsified | mean simulations | median simulations |"
           "\n|---|---|---|---|---|")
     for name in names:
@@ -106,9 +114,6 @@ def arch_protocol(args) -> None:
             mean = f"{statistics.mean(found):.0f}" if found else "-"
             median = f"{statistics.median(found):.0f}" if found else "-"
             print(f"| {name} | {method} | {len(found)}/{len(mine)} | {mean} | {median} |")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(rows, fh, indent=1)
 
 
 def main() -> None:
