@@ -145,14 +145,9 @@ def _block_attacks(ctx: SweepContext, rows) -> tuple:
     base = ctx.params
     if all(r.scenario is None for r in rows):
         size = len(rows)
-        if not any(r.attack_direction for r in rows):
-            scales = np.array([r.attack_scale for r in rows])
-            slopes = [scales[:, None, None] * np.asarray(g.attack_slope)[None]
-                      for g in base.groups]
-        else:
-            per_run = [run_attack_slopes(ctx.scenario, r) for r in rows]
-            slopes = [np.stack([np.stack([s[i] for i in g.index]) for s in per_run])
-                      for g in base.groups]
+        per_run = [run_attack_slopes(ctx.scenario, r) for r in rows]
+        slopes = [np.stack([np.stack([s[i] for i in g.index]) for s in per_run])
+                  for g in base.groups]
         return tuple(eqx.tree_at(
             lambda g: (g.attack_slope, g.attack_offset), g,
             (jnp.asarray(slope),
@@ -162,10 +157,10 @@ def _block_attacks(ctx: SweepContext, rows) -> tuple:
                "attack_phase", "attack_knot_values")
     groups = []
     for g in base.groups:
-        arrays = [group_attack_arrays(ctx.scenario if r.scenario is None else r.scenario,
-                                      g.index) for r in rows]
-        for a, r in zip(arrays, rows):
-            slopes = run_attack_slopes(ctx.scenario if r.scenario is None else r.scenario, r)
+        scenarios = [ctx.scenario if r.scenario is None else r.scenario for r in rows]
+        arrays = [group_attack_arrays(sc, g.index) for sc in scenarios]
+        for a, sc, r in zip(arrays, scenarios, rows):
+            slopes = run_attack_slopes(sc, r)
             a["attack_slope"] = np.stack([slopes[i] for i in g.index])
         if any(a["attack_knot_times"].shape != g.attack_knot_times.shape
                or not np.array_equal(a["attack_knot_times"], g.attack_knot_times)
