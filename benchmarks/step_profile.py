@@ -20,7 +20,9 @@ Three measurements on one scenario (Example 2 by default), in one process:
    best of `--repeats` interleaved runs.
 4. **The engine's own block solve** (adaptive, jump-clipped), whole and without its
    per-step extras (the observables at every output time, the frozen-lane check at
-   every evaluation), and with sharing off: runs/s and µs per step on one device.
+   every evaluation), with the solver's loop carrying the state as a pytree instead of
+   packed (`LaneRows`, what `solve_lanes` does), and with sharing off: runs/s and µs per
+   step on one device.
 6. **Block size** (`blocks`): one device's runs/s against the block size.
 7. **Tolerance** (`tolerance`): steps, and the metrics' error against the same block at
    rtol 1e-11, at rtol 1e-6, 1e-7 and 1e-8.
@@ -52,7 +54,8 @@ from ccdt_jax._batch._engine import block_field, solve_block
 from ccdt_jax._dynamics import BlockState, lane_vector_field
 from ccdt_jax._dynamics._lanes import SharedTerms, run_rates, shared_rates
 from ccdt_jax._outputs import observe_lanes, observe_trajectory
-from ccdt_jax._simulate import solve_lanes
+from ccdt_jax._simulate import BlockNorm, solve_lanes
+from ccdt_jax._solvers import DEFAULT_SOLVER, adaptive_control, solver_named
 
 # --- 1. the stiffness, by state block ------------------------------------------------
 
@@ -254,11 +257,30 @@ def engine_solves(scenario_name, block, repeats):
             return sol.stats["num_steps"]
         return run
 
+    def pytree_loop(field, save):
+        """`variant`, its loop carrying the `BlockState` pytree: `solve_lanes` before
+        `LaneRows` (the same field, norm, step control and saves)."""
+        saveat = (diffrax.SaveAt(ts=ts, fn=lambda t, y, a: observe_lanes(y, a[0])) if save
+                  else diffrax.SaveAt(t1=True))
+
+        @jax.jit
+        def run(inputs):
+            norm = BlockNorm(inputs.params.configuration, inputs.params.sharing)
+            sol = diffrax.diffeqsolve(
+                diffrax.ODETerm(field), solver_named(DEFAULT_SOLVER), t0=ts[0], t1=ts[-1],
+                dt0=None, y0=inputs.y0, args=args, saveat=saveat, max_steps=sim.max_steps,
+                stepsize_controller=adaptive_control(sim.rtol, sim.atol, inputs.jump_ts, norm),
+                throw=False)
+            return sol.stats["num_steps"]
+        return run
+
     unshared_ctx, unshared = _profile_block(scenario_name, block, share=False)
     competitors = {
         "the engine's solve_block (all of it)": lambda i: solve_block(
             i, *tail, max_steps=sim.max_steps)[2],
         "frozen-lane field, observables saved": variant(block_field, True),
+        "frozen-lane field, observables saved, pytree state in the loop":
+            pytree_loop(block_field, True),
         "frozen-lane field, nothing saved": variant(block_field, False),
         "plain lane field, observables saved": variant(plain, True),
         "plain lane field, nothing saved": variant(plain, False),

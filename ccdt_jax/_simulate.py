@@ -26,6 +26,8 @@ from ._dynamics import (
     ClosedLoopParams,
     ClosedLoopState,
     LaneParams,
+    LaneRows,
+    RowState,
     read_shared,
     vector_field,
 )
@@ -130,13 +132,13 @@ class BlockNorm(eqx.Module):
     configuration: Int[Array, " B"]
     sharing: str = eqx.field(static=True)
 
-    def per_run(self, error: BlockState) -> Float[Array, " B"]:
+    def per_run(self, error: BlockState | RowState) -> Float[Array, " B"]:
         size = _lane_count(error.shared) + _lane_count(error.runs)
         squares = (read_shared(_per_lane_sq(error.shared), self.configuration, self.sharing)
                    + _per_lane_sq(error.runs))
         return jnp.sqrt(squares / size)
 
-    def __call__(self, error: BlockState):
+    def __call__(self, error: BlockState | RowState):
         per_run = self.per_run(error)
         # A run that just overflowed is frozen at the next evaluation; it must not
         # reject the step of the others.
@@ -158,6 +160,7 @@ def solve_lanes(
     max_steps: int,
     checkpoints: int | None = None,
     solver: diffrax.AbstractSolver | None = None,
+    alive=None,
 ) -> diffrax.Solution:
     """Integrate a block of runs in lane layout from t0 to t1 with one adaptive step.
 
@@ -169,14 +172,37 @@ def solve_lanes(
     - `saveat`: what to save; `rtol`, `atol`: the tolerances of the per-run norm.
     - `jump_ts`: the DoS switch times of the block (None when there are none).
     - `max_steps`, `checkpoints`, `solver`: as in [`solve`][ccdt_jax.solve] (static).
+    - `alive`: None, or `alive(y, args)` → (shared lanes, run lanes) still integrated,
+      boolean (S,) and (B,), read from the packed state (`RowState`); the others get zero
+      rates (frozen), so a lane that diverged cannot stall the block. Applied to the
+      packed rates, it is one operation per lane kind instead of one per leaf.
 
     **Returns:** a `diffrax.Solution`; it never throws: read `sol.result`.
     """
     controller = adaptive_control(rtol, atol, jump_ts,
                                   BlockNorm(params.configuration, params.sharing))
+    # The solver's loop carries the state packed in two arrays (`LaneRows`); `field`
+    # and the save functions see the `BlockState`. The same numbers, in less time per
+    # step than the pytree (docs/benchmarks.md, the engine's own solve).
+    rows = LaneRows.of(y0)
+
+    def packed_field(t, y, args):
+        rates = rows.pack(field(t, rows.unpack(y), args))
+        if alive is None:
+            return rates
+        shared_ok, run_ok = alive(y, args)
+        return RowState(jnp.where(shared_ok, rates.shared, 0.0),
+                        jnp.where(run_ok, rates.runs, 0.0))
+
+    def unpacked(sub: diffrax.SubSaveAt) -> diffrax.SubSaveAt:
+        return eqx.tree_at(lambda s: s.fn, sub, lambda t, y, a: sub.fn(t, rows.unpack(y), a))
+
+    subs = jax.tree_util.tree_map(unpacked, saveat.subs,
+                                  is_leaf=lambda x: isinstance(x, diffrax.SubSaveAt))
     return diffrax.diffeqsolve(
-        diffrax.ODETerm(field), solver or solver_named(DEFAULT_SOLVER), t0=t0, t1=t1,
-        dt0=None, y0=y0, args=args,
-        saveat=saveat, stepsize_controller=controller, max_steps=max_steps, throw=False,
+        diffrax.ODETerm(packed_field), solver or solver_named(DEFAULT_SOLVER), t0=t0, t1=t1,
+        dt0=None, y0=rows.pack(y0), args=args,
+        saveat=eqx.tree_at(lambda s: s.subs, saveat, subs), stepsize_controller=controller,
+        max_steps=max_steps, throw=False,
         adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
     )

@@ -139,6 +139,40 @@ def test_block_state_round_trip_keeps_every_run():
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("configuration", [(0, 0, 0, 0), (0, 1, 1, 0)])
+def test_packed_rows_are_the_block_state_and_its_error_norm(configuration):
+    """`LaneRows` (what every solve's loop carries, `solve_lanes`): unpacking a packed
+    state gives it back bit for bit, a lane's column holds that lane's numbers and no
+    other's, and the per-run error norm reads the packed state as it reads the state."""
+    from ccdt_jax._dynamics import LaneRows
+    from ccdt_jax._simulate import BlockNorm
+
+    scenario = random_scenario(3)  # several follower groups: several leaves of each kind
+    _, states, batch = _block_of_runs(scenario, configuration)
+    config = np.array(configuration)
+    params = lane_params(batch, config)
+    y = to_block_state(_stack(states), config)
+    rows = LaneRows.of(y)
+    packed = rows.pack(y)
+    S, B = params.shared_lanes, len(configuration)
+
+    def count(tree):
+        return sum(x.size // x.shape[-1] for x in jax.tree_util.tree_leaves(tree))
+
+    assert packed.shared.shape == (count(y.shared), S)
+    assert packed.runs.shape == (count(y.runs), B)
+    for a, b in zip(jax.tree_util.tree_leaves(rows.unpack(packed)),
+                    jax.tree_util.tree_leaves(y)):
+        np.testing.assert_array_equal(a, b)
+    lane = rows.unpack(eqx.tree_at(lambda r: r.runs, packed, packed.runs.at[:, 1].set(0.0)))
+    for a, b in zip(jax.tree_util.tree_leaves(lane.runs), jax.tree_util.tree_leaves(y.runs)):
+        np.testing.assert_array_equal(a[..., 1], 0.0)
+        np.testing.assert_array_equal(a[..., [0, 2, 3]], b[..., [0, 2, 3]])
+    norm = BlockNorm(params.configuration, params.sharing)
+    np.testing.assert_allclose(norm.per_run(packed), norm.per_run(y), rtol=1e-14)
+    assert len(set(np.asarray(norm.per_run(y)).tolist())) == B  # every run its own norm
+
+
 @pytest.mark.parametrize("name", ["example2", "random", "attack_library"])
 @pytest.mark.parametrize("configuration", [(0, 0, 0, 0), (0, 1, 1, 2, 0, 2)])
 def test_lane_single_layer_field_matches_the_single_run_one(name, configuration):

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._device_pool import DevicePool, padded_block
-from .._dynamics import BlockState, lane_vector_field
+from .._dynamics import BlockState, RowState, lane_vector_field
 from .._metrics import PER_RUN_METRICS, SWEEP_METRICS, reduce_metrics
 from .._outputs import observe_lanes
 from .._simulate import BlockNorm, solve_lanes, solve_status
@@ -61,8 +61,9 @@ def _bounded(tree):
     return bad == 0
 
 
-def alive(y: BlockState, args):
-    """(shared lanes, run lanes) still integrated: active, and bounded."""
+def alive(y: BlockState | RowState, args):
+    """(shared lanes, run lanes) still integrated: active, and bounded (of a block state,
+    or of its packed rows: what `solve_lanes` reads)."""
     params, run_active, shared_active = args
     shared_ok = shared_active & _bounded(y.shared)
     run_ok = run_active & _bounded(y.runs) & params.read_shared(shared_ok)
@@ -73,9 +74,14 @@ def _freeze(tree, keep):
     return jax.tree_util.tree_map(lambda x: jnp.where(keep, x, 0.0), tree)
 
 
+def _lane_field(t, y: BlockState, args) -> BlockState:
+    return lane_vector_field(t, y, args[0])
+
+
 def block_field(t, y: BlockState, args) -> BlockState:
     """`lane_vector_field` with frozen lanes: a lane that diverged, or that this
-    solve does not integrate, has zero rates, so it cannot stall the others."""
+    solve does not integrate, has zero rates, so it cannot stall the others. (The
+    block's solve gets the same field from `solve_lanes`' `alive`, on packed rows.)"""
     params = args[0]
     shared_ok, run_ok = alive(y, args)
     d = lane_vector_field(t, y, params)
@@ -125,9 +131,9 @@ def solve_block(inputs: BlockInputs, ts, rtol, atol, tail_start, settling_tolera
     args = (params, inputs.run_active, inputs.shared_active)
     saveat = diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=_observables),
                                   diffrax.SubSaveAt(t1=True, fn=_final)])
-    sol = solve_lanes(block_field, inputs.y0, args, params, saveat, t0=ts[0], t1=ts[-1],
+    sol = solve_lanes(_lane_field, inputs.y0, args, params, saveat, t0=ts[0], t1=ts[-1],
                       rtol=rtol, atol=atol, jump_ts=inputs.jump_ts, max_steps=max_steps,
-                      solver=solver)
+                      solver=solver, alive=alive)
     assert sol.ys is not None and sol.ts is not None  # saveat saves both
     obs, final = sol.ys
     reduced = reduce_metrics(ts, obs["e"], obs["eps"], obs["upsilon"], final["energy"][0],

@@ -17,6 +17,8 @@ from ._lanes import (
     LaneCPLAttacks as LaneCPLAttacks,
     LaneGroup as LaneGroup,
     LaneParams as LaneParams,
+    LaneRows as LaneRows,
+    RowState as RowState,
     containment_target as containment_target,
     from_error_lanes as from_error_lanes,
     lane_control as lane_control,

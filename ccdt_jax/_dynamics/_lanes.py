@@ -52,6 +52,7 @@ runs one lane each to 1e-12, with one and with several shared lanes.
 
 from __future__ import annotations
 
+import math
 from typing import cast
 
 import equinox as eqx
@@ -192,6 +193,62 @@ class BlockState(eqx.Module):
 
     shared: SharedLaneState
     runs: RunLaneState
+
+
+class RowState(eqx.Module):
+    """A `BlockState` packed by `LaneRows`: every shared-lane array stacked into one
+    (rows, S) array and every run-lane array into one (rows, B) array."""
+
+    shared: Float[Array, "rows_shared S"]
+    runs: Float[Array, "rows_runs B"]
+
+
+class LaneRows(eqx.Module):
+    """The layout of a block state as two (rows, lanes) arrays, for the solver's loop.
+
+    A Runge-Kutta step combines, scales and checks its state leaf by leaf; on the CPU
+    each of those is an operation of its own inside the solve's loop, whatever its
+    size. Packed, the state is one array per lane kind, and so is every combination of
+    the step; the field unpacks it (slices and reshapes that XLA folds into the
+    field's own loops). The lane axis stays last, so `BlockNorm`'s per-run norm reads a
+    `RowState` as it reads a `BlockState`.
+    """
+
+    shared_tree: object = eqx.field(static=True)
+    shared_shapes: tuple = eqx.field(static=True)
+    runs_tree: object = eqx.field(static=True)
+    runs_shapes: tuple = eqx.field(static=True)
+
+    @classmethod
+    def of(cls, block: BlockState) -> LaneRows:
+        """The layout of `block` (its shapes only)."""
+        shared, shared_tree = jax.tree_util.tree_flatten(block.shared)
+        runs, runs_tree = jax.tree_util.tree_flatten(block.runs)
+        return cls(shared_tree, tuple(tuple(x.shape) for x in shared),
+                   runs_tree, tuple(tuple(x.shape) for x in runs))
+
+    def pack(self, block: BlockState) -> RowState:
+        """`block` as a `RowState`."""
+        return RowState(_stack_rows(jax.tree_util.tree_leaves(block.shared)),
+                        _stack_rows(jax.tree_util.tree_leaves(block.runs)))
+
+    def unpack(self, rows: RowState) -> BlockState:
+        """The `BlockState` that `pack` made `rows` of."""
+        return BlockState(_split_rows(rows.shared, self.shared_tree, self.shared_shapes),
+                          _split_rows(rows.runs, self.runs_tree, self.runs_shapes))
+
+
+def _stack_rows(leaves) -> Array:
+    return jnp.concatenate([jnp.reshape(x, (-1, x.shape[-1])) for x in leaves], axis=0)
+
+
+def _split_rows(rows: Array, tree, shapes):
+    leaves, start = [], 0
+    for shape in shapes:
+        count = math.prod(shape[:-1])
+        leaves.append(jnp.reshape(rows[start:start + count], shape))
+        start += count
+    return jax.tree_util.tree_unflatten(tree, leaves)
 
 
 def read_shared(x: Shaped[Array, "... S"], configuration: Int[Array, " B"],
