@@ -45,10 +45,11 @@ def sweep_rate(scenario: str, runs: int, block: int) -> float:
 
 
 #: The requirements of ``--protocol arch``: name → (spec, extra overrides, spec changes).
-#: At the steady horizon every admissible case exceeds (1,000 of 1,000 Monte Carlo runs,
-#: docs/examples.md), so a seed's count is settled by its first generation; generations
-#: of 2 x 4 instead of 2 x 64 runs make that generation 16 times cheaper (each candidate
-#: runs to its steady horizon, 200 s and more); the rows record the change.
+#: At the steady horizon most admissible cases exceed (1,000 of 1,000 Monte Carlo runs at
+#: full slope norms, docs/examples.md), so a seed's count is settled by its first
+#: generation or two; generations of 2 x 4 instead of 2 x 64 runs make a generation 16
+#: times cheaper (each candidate runs to its steady horizon, 200 s and more); the rows
+#: record the change.
 ARCH_REQUIREMENTS = {
     "example2-steady": ("sweeps/example2_falsify.toml", ("simulation.until=steady",),
                         {"variants": 4}),
