@@ -13,6 +13,7 @@ Both take the scenario's solver (``simulation.solver``) and the one step control
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import cast
 
 import diffrax
@@ -145,6 +146,16 @@ class BlockNorm(eqx.Module):
         return jnp.max(jnp.where(jnp.isfinite(per_run), per_run, 0.0))
 
 
+def freeze_lanes(rates, shared_ok, run_ok):
+    """Lane rates (a `BlockState`, or its packed `RowState`) with the lanes that are not
+    `shared_ok` (S,) or `run_ok` (B,) set to zero: frozen, so a lane that diverged, or
+    that a solve does not integrate, cannot stall the others."""
+    def keep(tree, ok):
+        return jax.tree_util.tree_map(lambda x: jnp.where(ok, x, 0.0), tree)
+
+    return type(rates)(keep(rates.shared, shared_ok), keep(rates.runs, run_ok))
+
+
 def solve_lanes(
     field,
     y0: BlockState,
@@ -160,7 +171,7 @@ def solve_lanes(
     max_steps: int,
     checkpoints: int | None = None,
     solver: diffrax.AbstractSolver | None = None,
-    alive=None,
+    alive: Callable[[RowState, object], tuple[Array, Array]] | None = None,
 ) -> diffrax.Solution:
     """Integrate a block of runs in lane layout from t0 to t1 with one adaptive step.
 
@@ -174,8 +185,8 @@ def solve_lanes(
     - `max_steps`, `checkpoints`, `solver`: as in [`solve`][ccdt_jax.solve] (static).
     - `alive`: None, or `alive(y, args)` → (shared lanes, run lanes) still integrated,
       boolean (S,) and (B,), read from the packed state (`RowState`); the others get zero
-      rates (frozen), so a lane that diverged cannot stall the block. Applied to the
-      packed rates, it is one operation per lane kind instead of one per leaf.
+      rates (`freeze_lanes`). Applied to the packed rates, it is one operation per lane
+      kind instead of one per leaf.
 
     **Returns:** a `diffrax.Solution`; it never throws: read `sol.result`.
     """
@@ -188,11 +199,7 @@ def solve_lanes(
 
     def packed_field(t, y, args):
         rates = rows.pack(field(t, rows.unpack(y), args))
-        if alive is None:
-            return rates
-        shared_ok, run_ok = alive(y, args)
-        return RowState(jnp.where(shared_ok, rates.shared, 0.0),
-                        jnp.where(run_ok, rates.runs, 0.0))
+        return rates if alive is None else freeze_lanes(rates, *alive(y, args))
 
     def unpacked(sub: diffrax.SubSaveAt) -> diffrax.SubSaveAt:
         return eqx.tree_at(lambda s: s.fn, sub, lambda t, y, a: sub.fn(t, rows.unpack(y), a))

@@ -32,7 +32,7 @@ from .._device_pool import DevicePool, padded_block
 from .._dynamics import BlockState, RowState, lane_vector_field
 from .._metrics import PER_RUN_METRICS, SWEEP_METRICS, reduce_metrics
 from .._outputs import observe_lanes
-from .._simulate import BlockNorm, solve_lanes, solve_status
+from .._simulate import BlockNorm, freeze_lanes, solve_lanes, solve_status
 from .._solvers import DEFAULT_SOLVER, solver_named
 from .._status import RUN_STATUSES, Layer
 from .._verdict import converged, convergence_gaps
@@ -70,10 +70,6 @@ def alive(y: BlockState | RowState, args):
     return shared_ok, run_ok
 
 
-def _freeze(tree, keep):
-    return jax.tree_util.tree_map(lambda x: jnp.where(keep, x, 0.0), tree)
-
-
 def _lane_field(t, y: BlockState, args) -> BlockState:
     return lane_vector_field(t, y, args[0])
 
@@ -82,10 +78,7 @@ def block_field(t, y: BlockState, args) -> BlockState:
     """`lane_vector_field` with frozen lanes: a lane that diverged, or that this
     solve does not integrate, has zero rates, so it cannot stall the others. (The
     block's solve gets the same field from `solve_lanes`' `alive`, on packed rows.)"""
-    params = args[0]
-    shared_ok, run_ok = alive(y, args)
-    d = lane_vector_field(t, y, params)
-    return BlockState(_freeze(d.shared, shared_ok), _freeze(d.runs, run_ok))
+    return freeze_lanes(lane_vector_field(t, y, args[0]), *alive(y, args))
 
 
 def _observables(t, y: BlockState, args):
